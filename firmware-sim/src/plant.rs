@@ -1,0 +1,71 @@
+//! The simulated gridworld plant: walls, slip, and a position sensor.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Grid moves of the five actions (stay, up, down, left, right) as `(d_row, d_col)`.
+pub const MOVES: [(i32, i32); 5] = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)];
+
+/// A robot on a grid: with probability `slip` an action is replaced by a uniformly random one;
+/// a move into a wall or off the grid leaves it in place.
+#[derive(Clone, Debug)]
+pub struct GridPlant {
+    width: usize,
+    height: usize,
+    walls: Vec<bool>,
+    slip: f64,
+    position: (usize, usize),
+    rng: ChaCha8Rng,
+}
+
+impl GridPlant {
+    /// A plant over a row-major wall grid, starting at `start`, with its own seeded noise.
+    pub fn new(
+        width: usize,
+        height: usize,
+        walls: Vec<bool>,
+        slip: f64,
+        start: (usize, usize),
+        seed: u64,
+    ) -> Self {
+        GridPlant {
+            width,
+            height,
+            walls,
+            slip,
+            position: start,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// Moves the robot to `position` (the start of an episode).
+    pub fn reset(&mut self, position: (usize, usize)) {
+        self.position = position;
+    }
+
+    /// The sensor reading: the robot's `(row, col)`.
+    pub fn sense(&self) -> (u16, u16) {
+        (self.position.0 as u16, self.position.1 as u16)
+    }
+
+    fn free(&self, row: i32, col: i32) -> bool {
+        row >= 0
+            && col >= 0
+            && (row as usize) < self.height
+            && (col as usize) < self.width
+            && !self.walls[row as usize * self.width + col as usize]
+    }
+
+    /// Applies `action` for one tick (an out-of-range action is treated as stay).
+    pub fn apply(&mut self, action: usize) {
+        let mut action = if action < MOVES.len() { action } else { 0 };
+        if self.slip > 0.0 && self.rng.random::<f64>() < self.slip {
+            action = self.rng.random_range(0..MOVES.len());
+        }
+        let (dr, dc) = MOVES[action];
+        let (row, col) = (self.position.0 as i32 + dr, self.position.1 as i32 + dc);
+        if self.free(row, col) {
+            self.position = (row as usize, col as usize);
+        }
+    }
+}

@@ -1,0 +1,519 @@
+//! The artifact: a versioned, CRC-protected `postcard` blob holding the quantized basis.
+//!
+//! Layout: the postcard encoding of the fields below, followed by the CRC-32 (little endian) of
+//! those bytes. Numeric arrays are stored as byte strings (`f32` little endian, `i8` raw) so that
+//! decoding borrows them straight from flash without copying or alignment requirements.
+//! Row `i = (s·nA + a)·nS + s⁺` of the dequantized basis is `φ(s,a,s⁺) = scale[i] · q[i, ·]` with
+//! offset `b[i]`; `φ̄(s⁺) = Σ_{s,a} ρ(s,a) φ(s,a,s⁺)` for the uniform `ρ`.
+
+use crate::crc::crc32;
+use crate::error::{DecodeError, EncodeError};
+use serde::{Deserialize, Serialize};
+
+/// The four bytes every artifact starts with.
+pub const MAGIC: [u8; 4] = *b"PSMB";
+/// The format version this core reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Largest basis dimension `k` an artifact may declare.
+pub const MAX_K: usize = 1024;
+
+const SCHEMA: &str = "magic:[u8;4] version:u16 schema:u32 n_states:u16 n_actions:u8 k:u16 \
+gamma:f32 radius:f32 norm_bound:f32 quant:u8 env:str width:u16 height:u16 cells:[u16le;2nS] \
+phi_scales:[f32le;R] b:[f32le;R] phibar:[f32le;nS*k] w_feasible:[f32le;k] phi:[i8;R*k] crc32:u32le";
+
+// Evaluated at compile time only, where an out-of-bounds index is a build error.
+#[allow(clippy::indexing_slicing)]
+const fn fnv1a(bytes: &[u8]) -> u32 {
+    let mut hash = 0x811C_9DC5u32;
+    let mut i = 0;
+    while i < bytes.len() {
+        hash ^= bytes[i] as u32;
+        hash = hash.wrapping_mul(0x0100_0193);
+        i += 1;
+    }
+    hash
+}
+
+/// FNV-1a hash of the field layout, stored in every artifact so a layout change is detected.
+pub const SCHEMA_HASH: u32 = fnv1a(SCHEMA.as_bytes());
+
+/// How `φ` is quantized.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QuantScheme {
+    /// Symmetric int8 with one `f32` scale per row `(s, a, s⁺)`: `φ = scale · q`, `|q| ≤ 127`.
+    Int8PerRow,
+}
+
+impl QuantScheme {
+    /// The scheme's code on the wire.
+    pub const fn code(self) -> u8 {
+        match self {
+            QuantScheme::Int8PerRow => 1,
+        }
+    }
+
+    fn from_code(code: u8) -> Result<Self, DecodeError> {
+        match code {
+            1 => Ok(QuantScheme::Int8PerRow),
+            other => Err(DecodeError::UnknownQuantization(other)),
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct Prefix {
+    magic: [u8; 4],
+    version: u16,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Wire<'a> {
+    magic: [u8; 4],
+    version: u16,
+    schema: u32,
+    n_states: u16,
+    n_actions: u8,
+    k: u16,
+    gamma: f32,
+    radius: f32,
+    norm_bound: f32,
+    quant: u8,
+    #[serde(borrow)]
+    env: &'a str,
+    width: u16,
+    height: u16,
+    #[serde(borrow)]
+    cells: &'a [u8],
+    #[serde(borrow)]
+    phi_scales: &'a [u8],
+    #[serde(borrow)]
+    b: &'a [u8],
+    #[serde(borrow)]
+    phibar: &'a [u8],
+    #[serde(borrow)]
+    w_feasible: &'a [u8],
+    #[serde(borrow)]
+    phi: &'a [u8],
+}
+
+/// Everything an artifact holds, as borrowed slices; the input of [`ArtifactParts::encode_into`].
+#[derive(Clone, Copy, Debug)]
+pub struct ArtifactParts<'a> {
+    /// Number of cells (states).
+    pub n_states: u16,
+    /// Number of actions.
+    pub n_actions: u8,
+    /// Basis dimension.
+    pub k: u16,
+    /// Discount factor of the successor measures, in `(0, 1)`.
+    pub gamma: f32,
+    /// Radius `R` of the ball constraint `‖w‖ ≤ R`.
+    pub radius: f32,
+    /// Upper bound on `λ_max(AᵀA)` of the dequantized basis rows (the solver's step size).
+    pub norm_bound: f32,
+    /// Quantization scheme of `phi`.
+    pub quant: QuantScheme,
+    /// Name of the environment the basis was learned on.
+    pub env: &'a str,
+    /// Width of the environment's cell grid.
+    pub width: u16,
+    /// Height of the environment's cell grid.
+    pub height: u16,
+    /// `(row, col)` grid position of every state, as little-endian `u16` pairs.
+    pub cells: &'a [u8],
+    /// One little-endian `f32` scale per row.
+    pub phi_scales: &'a [u8],
+    /// One little-endian `f32` offset `b` per row.
+    pub b: &'a [u8],
+    /// `φ̄`, `n_states × k` little-endian `f32`.
+    pub phibar: &'a [u8],
+    /// A strictly feasible `w` (`k` little-endian `f32`), the anchor of feasibility repair.
+    pub w_feasible: &'a [u8],
+    /// Quantized `φ`, `rows × k` bytes (`i8`).
+    pub phi: &'a [u8],
+}
+
+/// A decoded artifact: validated header fields and zero-copy views into the blob.
+#[derive(Clone, Copy, Debug)]
+pub struct Artifact<'a> {
+    parts: ArtifactParts<'a>,
+}
+
+/// One dequantizable basis row `φ(s,a,s⁺) = scale · q` with offset `b`.
+#[derive(Clone, Copy, Debug)]
+pub struct Row<'a> {
+    /// Quantized coefficients (`i8` stored as bytes), `k` of them.
+    pub q: &'a [u8],
+    /// Dequantization scale of this row.
+    pub scale: f32,
+    /// Offset `b(s,a,s⁺)`.
+    pub b: f32,
+}
+
+impl Row<'_> {
+    /// Returns `φᵀw + b`, the row's successor-measure value at `w`.
+    #[inline]
+    pub fn value(&self, w: &[f32]) -> f32 {
+        self.dot(w) + self.b
+    }
+
+    /// Returns `φᵀw` (without the offset).
+    #[inline]
+    pub fn dot(&self, w: &[f32]) -> f32 {
+        let mut acc = glam::Vec4::ZERO;
+        let mut qc = self.q.chunks_exact(4);
+        let mut wc = w.chunks_exact(4);
+        for (q, w) in (&mut qc).zip(&mut wc) {
+            if let (&[q0, q1, q2, q3], &[w0, w1, w2, w3]) = (q, w) {
+                let qv = glam::Vec4::new(
+                    q0 as i8 as f32,
+                    q1 as i8 as f32,
+                    q2 as i8 as f32,
+                    q3 as i8 as f32,
+                );
+                acc += qv * glam::Vec4::new(w0, w1, w2, w3);
+            }
+        }
+        let tail: f32 = qc
+            .remainder()
+            .iter()
+            .zip(wc.remainder())
+            .map(|(&q, &w)| q as i8 as f32 * w)
+            .sum();
+        self.scale * (acc.element_sum() + tail)
+    }
+
+    /// Returns `‖φ‖²`.
+    #[inline]
+    pub fn norm_squared(&self) -> f32 {
+        let sum: i32 = self
+            .q
+            .iter()
+            .map(|&q| (q as i8 as i32) * (q as i8 as i32))
+            .sum();
+        self.scale * self.scale * sum as f32
+    }
+
+    /// Adds `alpha · φ` to `acc`.
+    #[inline]
+    pub fn add_scaled_to(&self, alpha: f32, acc: &mut [f32]) {
+        let a = alpha * self.scale;
+        for (x, &q) in acc.iter_mut().zip(self.q) {
+            *x += a * (q as i8 as f32);
+        }
+    }
+}
+
+fn le4(c: &[u8]) -> [u8; 4] {
+    <[u8; 4]>::try_from(c).unwrap_or_default()
+}
+
+fn le2(c: &[u8]) -> u16 {
+    u16::from_le_bytes(<[u8; 2]>::try_from(c).unwrap_or_default())
+}
+
+/// Reads little-endian `f32` values from a byte slice.
+pub fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    bytes.chunks_exact(4).map(|c| f32::from_le_bytes(le4(c)))
+}
+
+fn f32_at(bytes: &[u8], index: usize) -> Option<f32> {
+    let start = index.checked_mul(4)?;
+    let c = bytes.get(start..start.checked_add(4)?)?;
+    Some(f32::from_le_bytes(le4(c)))
+}
+
+fn check_len(
+    actual: usize,
+    expected: Option<usize>,
+    field: &'static str,
+) -> Result<(), DecodeError> {
+    if Some(actual) == expected {
+        Ok(())
+    } else {
+        Err(DecodeError::DimensionMismatch(field))
+    }
+}
+
+fn check_finite(bytes: &[u8], field: &'static str) -> Result<(), DecodeError> {
+    if f32s(bytes).all(f32::is_finite) {
+        Ok(())
+    } else {
+        Err(DecodeError::NonFinite(field))
+    }
+}
+
+impl<'a> ArtifactParts<'a> {
+    /// Number of basis rows, `nS · nA · nS`.
+    pub fn n_rows(&self) -> Option<usize> {
+        (self.n_states as usize)
+            .checked_mul(self.n_actions as usize)?
+            .checked_mul(self.n_states as usize)
+    }
+
+    /// Checks dimensions, ranges and finiteness: everything decoding checks after the CRC.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        let n_states = self.n_states as usize;
+        let k = self.k as usize;
+        if n_states == 0 {
+            return Err(DecodeError::OutOfRange("n_states"));
+        }
+        if self.n_actions == 0 {
+            return Err(DecodeError::OutOfRange("n_actions"));
+        }
+        if k == 0 || k > MAX_K {
+            return Err(DecodeError::OutOfRange("k"));
+        }
+        for (value, field) in [
+            (self.gamma, "gamma"),
+            (self.radius, "radius"),
+            (self.norm_bound, "norm_bound"),
+        ] {
+            if !value.is_finite() {
+                return Err(DecodeError::NonFinite(field));
+            }
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(DecodeError::OutOfRange("gamma"));
+        }
+        if self.radius <= 0.0 {
+            return Err(DecodeError::OutOfRange("radius"));
+        }
+        if self.norm_bound <= 0.0 {
+            return Err(DecodeError::OutOfRange("norm_bound"));
+        }
+        let rows = self.n_rows();
+        check_len(self.cells.len(), n_states.checked_mul(4), "cells")?;
+        check_len(
+            self.phi_scales.len(),
+            rows.and_then(|r| r.checked_mul(4)),
+            "phi_scales",
+        )?;
+        check_len(self.b.len(), rows.and_then(|r| r.checked_mul(4)), "b")?;
+        check_len(
+            self.phibar.len(),
+            n_states.checked_mul(k).and_then(|x| x.checked_mul(4)),
+            "phibar",
+        )?;
+        check_len(self.w_feasible.len(), k.checked_mul(4), "w_feasible")?;
+        check_len(self.phi.len(), rows.and_then(|r| r.checked_mul(k)), "phi")?;
+        check_finite(self.phi_scales, "phi_scales")?;
+        check_finite(self.b, "b")?;
+        check_finite(self.phibar, "phibar")?;
+        check_finite(self.w_feasible, "w_feasible")?;
+        let in_grid = self.cells.chunks_exact(4).all(|c| {
+            let (row, col) = c.split_at(2);
+            let (row, col) = (le2(row), le2(col));
+            row < self.height && col < self.width
+        });
+        if !in_grid {
+            return Err(DecodeError::OutOfRange("cells"));
+        }
+        Ok(())
+    }
+
+    /// Serializes the parts into `out` (postcard body, then CRC-32) and returns the length used.
+    pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
+        self.validate().map_err(EncodeError::Invalid)?;
+        let wire = Wire {
+            magic: MAGIC,
+            version: FORMAT_VERSION,
+            schema: SCHEMA_HASH,
+            n_states: self.n_states,
+            n_actions: self.n_actions,
+            k: self.k,
+            gamma: self.gamma,
+            radius: self.radius,
+            norm_bound: self.norm_bound,
+            quant: self.quant.code(),
+            env: self.env,
+            width: self.width,
+            height: self.height,
+            cells: self.cells,
+            phi_scales: self.phi_scales,
+            b: self.b,
+            phibar: self.phibar,
+            w_feasible: self.w_feasible,
+            phi: self.phi,
+        };
+        let body_len = postcard::to_slice(&wire, out)
+            .map_err(|_| EncodeError::BufferTooSmall)?
+            .len();
+        let crc = crc32(out.get(..body_len).ok_or(EncodeError::BufferTooSmall)?);
+        let total = body_len + 4;
+        out.get_mut(body_len..total)
+            .ok_or(EncodeError::BufferTooSmall)?
+            .copy_from_slice(&crc.to_le_bytes());
+        Ok(total)
+    }
+
+    /// An upper bound on the encoded size, for sizing the output buffer.
+    pub fn max_encoded_len(&self) -> usize {
+        let slices = self.env.len()
+            + self.cells.len()
+            + self.phi_scales.len()
+            + self.b.len()
+            + self.phibar.len()
+            + self.w_feasible.len()
+            + self.phi.len();
+        slices + 8 * 10 + 64
+    }
+}
+
+impl<'a> Artifact<'a> {
+    /// Decodes and validates an artifact, borrowing its arrays from `bytes`.
+    pub fn decode(bytes: &'a [u8]) -> Result<Self, DecodeError> {
+        if bytes.len() < 4 + 1 + 4 {
+            return Err(DecodeError::TooShort);
+        }
+        if bytes.get(..4) != Some(&MAGIC[..]) {
+            return Err(DecodeError::BadMagic);
+        }
+        let (prefix, _): (Prefix, _) =
+            postcard::take_from_bytes(bytes).map_err(|_| DecodeError::Malformed)?;
+        if prefix.version != FORMAT_VERSION {
+            return Err(DecodeError::UnsupportedVersion(prefix.version));
+        }
+        let split = bytes.len() - 4;
+        let (body, crc_bytes) = bytes.split_at(split);
+        let stored = match crc_bytes {
+            &[a, b, c, d] => u32::from_le_bytes([a, b, c, d]),
+            _ => return Err(DecodeError::TooShort),
+        };
+        if crc32(body) != stored {
+            return Err(DecodeError::BadCrc);
+        }
+        let (wire, rest): (Wire<'a>, _) =
+            postcard::take_from_bytes(body).map_err(|_| DecodeError::Malformed)?;
+        if !rest.is_empty() {
+            return Err(DecodeError::TrailingBytes);
+        }
+        if wire.schema != SCHEMA_HASH {
+            return Err(DecodeError::SchemaMismatch);
+        }
+        let parts = ArtifactParts {
+            n_states: wire.n_states,
+            n_actions: wire.n_actions,
+            k: wire.k,
+            gamma: wire.gamma,
+            radius: wire.radius,
+            norm_bound: wire.norm_bound,
+            quant: QuantScheme::from_code(wire.quant)?,
+            env: wire.env,
+            width: wire.width,
+            height: wire.height,
+            cells: wire.cells,
+            phi_scales: wire.phi_scales,
+            b: wire.b,
+            phibar: wire.phibar,
+            w_feasible: wire.w_feasible,
+            phi: wire.phi,
+        };
+        parts.validate()?;
+        Ok(Artifact { parts })
+    }
+
+    /// The validated fields as borrowed parts.
+    pub fn parts(&self) -> &ArtifactParts<'a> {
+        &self.parts
+    }
+
+    /// Number of states (cells).
+    pub fn n_states(&self) -> usize {
+        self.parts.n_states as usize
+    }
+
+    /// Number of actions.
+    pub fn n_actions(&self) -> usize {
+        self.parts.n_actions as usize
+    }
+
+    /// Basis dimension `k`.
+    pub fn k(&self) -> usize {
+        self.parts.k as usize
+    }
+
+    /// Discount factor.
+    pub fn gamma(&self) -> f32 {
+        self.parts.gamma
+    }
+
+    /// Radius of the ball constraint on `w`.
+    pub fn radius(&self) -> f32 {
+        self.parts.radius
+    }
+
+    /// Upper bound on `λ_max(AᵀA)` of the dequantized rows.
+    pub fn norm_bound(&self) -> f32 {
+        self.parts.norm_bound
+    }
+
+    /// Name of the environment.
+    pub fn env(&self) -> &'a str {
+        self.parts.env
+    }
+
+    /// Number of basis rows `nS · nA · nS` (validated not to overflow).
+    pub fn n_rows(&self) -> usize {
+        self.parts.n_rows().unwrap_or(0)
+    }
+
+    /// Index of row `(s, a, s⁺)`, or `None` when out of range.
+    pub fn row_index(&self, s: usize, a: usize, s_plus: usize) -> Option<usize> {
+        let (n_s, n_a) = (self.n_states(), self.n_actions());
+        if s >= n_s || a >= n_a || s_plus >= n_s {
+            return None;
+        }
+        Some((s * n_a + a) * n_s + s_plus)
+    }
+
+    /// Row `index` of the basis, or `None` when out of range.
+    pub fn row(&self, index: usize) -> Option<Row<'a>> {
+        let k = self.k();
+        let start = index.checked_mul(k)?;
+        Some(Row {
+            q: self.parts.phi.get(start..start.checked_add(k)?)?,
+            scale: f32_at(self.parts.phi_scales, index)?,
+            b: f32_at(self.parts.b, index)?,
+        })
+    }
+
+    /// All rows in order, streamed from the blob.
+    pub fn rows(&self) -> impl Iterator<Item = Row<'a>> + 'a {
+        let k = self.k();
+        self.parts
+            .phi
+            .chunks_exact(k.max(1))
+            .zip(f32s(self.parts.phi_scales))
+            .zip(f32s(self.parts.b))
+            .map(|((q, scale), b)| Row { q, scale, b })
+    }
+
+    /// `φ̄(s⁺)` as `k` values, or an empty iterator when `s_plus` is out of range.
+    pub fn phibar(&self, s_plus: usize) -> impl Iterator<Item = f32> + 'a {
+        let k = self.k();
+        let bytes = s_plus
+            .checked_mul(k * 4)
+            .and_then(|start| self.parts.phibar.get(start..start + k * 4))
+            .unwrap_or(&[]);
+        f32s(bytes)
+    }
+
+    /// The strictly feasible anchor `w` shipped with the basis.
+    pub fn w_feasible(&self) -> impl Iterator<Item = f32> + 'a {
+        f32s(self.parts.w_feasible)
+    }
+
+    /// Grid `(row, col)` of state `s`.
+    pub fn cell(&self, s: usize) -> Option<(u16, u16)> {
+        let start = s.checked_mul(4)?;
+        let c = self.parts.cells.get(start..start.checked_add(4)?)?;
+        let (row, col) = c.split_at(2);
+        Some((le2(row), le2(col)))
+    }
+
+    /// State at grid position `(row, col)`, or `None` for a wall or outside the grid.
+    pub fn state_at(&self, row: u16, col: u16) -> Option<usize> {
+        (0..self.n_states()).find(|&s| self.cell(s) == Some((row, col)))
+    }
+}

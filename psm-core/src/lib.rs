@@ -1,0 +1,32 @@
+//! Device core of PSM-embedded: decode a quantized Proto Successor Measure basis from flash,
+//! solve the reward-weight problem for a new task, and act greedily.
+//!
+//! The crate is `#![no_std]` and never allocates. Every operation on untrusted input
+//! (artifact bytes, task rewards) returns a typed error instead of panicking.
+//!
+//! ```
+//! use psm_core::{Artifact, DecodeError};
+//! // A blob that is too short for even a header is rejected, not a panic.
+//! assert_eq!(Artifact::decode(&[0u8; 3]).unwrap_err(), DecodeError::TooShort);
+//! ```
+#![no_std]
+#![deny(missing_docs)]
+#![deny(
+    clippy::indexing_slicing,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic
+)]
+
+pub mod artifact;
+pub mod crc;
+pub mod error;
+pub mod policy;
+pub mod reward;
+pub mod solver;
+
+pub use artifact::{Artifact, ArtifactParts, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH};
+pub use error::{DecodeError, EncodeError, RewardError, SolveError};
+pub use policy::{greedy_action, q_value};
+pub use reward::{Reward, MAX_ABS_REWARD, MAX_SPARSE_REWARDS};
+pub use solver::{Progress, Solution, SolveStatus, Solver, SolverConfig};

@@ -1,0 +1,266 @@
+//! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
+
+use crate::basis::Basis;
+use crate::codebook::Codebook;
+use crate::dataset::Dataset;
+use crate::device::{self, LoopStats};
+use crate::env::grid::GridWorld;
+use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
+use crate::export::{dequantize, export};
+use crate::inference::WeightProblem;
+use crate::model::{Policy, TabularModel};
+use crate::oracle::successor_measure;
+use crate::tasks::{generate, SuiteSize};
+use crate::td::{self, TdConfig};
+use psm_core::{Artifact, SolverConfig};
+use serde::Serialize;
+use std::error::Error;
+
+/// Settings of a demo run.
+#[derive(Clone, Debug)]
+pub struct DemoConfig {
+    /// Seed of the codebook, the initialization, the tasks and the plant.
+    pub seed: u64,
+    /// Number of codes (policies) in the codebook.
+    pub n_codes: usize,
+    /// TD learner settings (`k`, `γ`, steps, …).
+    pub td: TdConfig,
+    /// Size of the task suite.
+    pub suite: SuiteSize,
+    /// Closed-loop episodes per start cell and task.
+    pub episodes_per_start: usize,
+}
+
+impl Default for DemoConfig {
+    fn default() -> Self {
+        DemoConfig {
+            seed: 0,
+            n_codes: 256,
+            td: TdConfig::default(),
+            suite: SuiteSize {
+                goals: 10,
+                weighted: 5,
+                hazards: 5,
+            },
+            episodes_per_start: 1,
+        }
+    }
+}
+
+/// Device-solver figures over the task suite.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SolverStats {
+    /// Largest relative objective gap of the device solution vs the exact reference.
+    pub max_gap: f64,
+    /// Mean relative objective gap.
+    pub mean_gap: f64,
+    /// Largest constraint violation of a device solution.
+    pub max_violation: f64,
+    /// Mean passes over the basis per solve.
+    pub mean_passes: f64,
+    /// Largest passes over the basis per solve.
+    pub max_passes: u32,
+}
+
+/// The demo's report (`--report OUT.json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoReport {
+    /// Environment name.
+    pub env: String,
+    /// Slip probability.
+    pub slip: f64,
+    /// Basis dimension.
+    pub k: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Number of states.
+    pub n_states: usize,
+    /// Number of dataset transitions.
+    pub dataset_transitions: usize,
+    /// Size of the exported artifact in bytes.
+    pub artifact_bytes: usize,
+    /// Largest relative objective gap of the device solution vs the exact reference on the artifact.
+    pub solver_gap: f64,
+    /// Device-solver figures.
+    pub solver: SolverStats,
+    /// Number of tasks.
+    pub n_tasks: usize,
+    /// PSM, int8 artifact, solved by the device core.
+    pub psm_device: Scores,
+    /// PSM, f64 basis, solved exactly on the host.
+    pub psm_host: Scores,
+    /// Greedy on the uniform policy's successor measure (same data).
+    pub uniform_sr_greedy: Scores,
+    /// The optimal policy (value iteration on the true model).
+    pub oracle: Scores,
+    /// Closed-loop episodes of the controller on the plant.
+    pub controller: LoopStats,
+    /// Final TD loss.
+    pub final_td_loss: f64,
+}
+
+/// Runs the whole pipeline on `world`; `log` receives one line per stage.
+pub fn run(
+    world: &GridWorld,
+    config: &DemoConfig,
+    mut log: impl FnMut(&str),
+) -> Result<DemoReport, Box<dyn Error>> {
+    let (ns, na) = (world.n_states(), crate::env::grid::N_ACTIONS);
+    let gamma = config.td.gamma;
+    let dataset = Dataset::enumerate(world);
+    log(&format!(
+        "dataset: {} enumerated transitions over {ns} cells",
+        dataset.transitions.len()
+    ));
+    let codebook = Codebook::sample(config.n_codes, ns, na, config.seed);
+    let td_config = TdConfig {
+        seed: config.seed,
+        ..config.td.clone()
+    };
+    let (mut basis, td_report) = td::train(&dataset, &codebook, &td_config, |_, _| {});
+    let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
+    log(&format!(
+        "train: k={} codes={} steps={} final TD loss {final_loss:.3e}",
+        basis.k,
+        codebook.len(),
+        td_config.steps
+    ));
+    basis.orthonormalize();
+    let bytes = export(&basis, &world.map)?;
+    let artifact = Artifact::decode(&bytes)?;
+    log(&format!(
+        "export: {} bytes (int8 per-row scales)",
+        bytes.len()
+    ));
+    let device_basis = dequantize(&artifact);
+    let radius = artifact.radius() as f64;
+
+    let true_model = world.model();
+    let data_model = TabularModel::from_dataset(&dataset);
+    let uniform_m = successor_measure(&data_model, &Policy::uniform(ns, na), gamma);
+    let uniform_basis = Basis {
+        phi: faer::Mat::zeros(basis.n_rows(), 1),
+        b: uniform_m,
+        k: 1,
+        w_codes: faer::Mat::zeros(0, 1),
+        ..basis.clone()
+    };
+    let tasks = generate(world, config.suite, config.seed);
+    let (mut dev, mut host, mut usr, mut orc) = (
+        ScoreSum::default(),
+        ScoreSum::default(),
+        ScoreSum::default(),
+        ScoreSum::default(),
+    );
+    let mut solver = SolverStats::default();
+    let mut controller = LoopStats::default();
+    for (i, task) in tasks.iter().enumerate() {
+        let reward = task.dense(ns);
+        let device_reward = task.device_reward();
+        let reference = WeightProblem::new(&device_basis, &reward, radius);
+        let exact = reference.solve_exact()?;
+        let solved = device::solve(&artifact, &device_reward, &SolverConfig::DEFAULT)?;
+        let w_dev: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();
+        let gap = reference.relative_gap(&exact, &w_dev);
+        solver.max_gap = solver.max_gap.max(gap);
+        solver.mean_gap += gap / tasks.len() as f64;
+        solver.max_violation = solver.max_violation.max(reference.max_violation(&w_dev));
+        solver.mean_passes += solved.passes as f64 / tasks.len() as f64;
+        solver.max_passes = solver.max_passes.max(solved.passes);
+
+        let host_w = WeightProblem::new(&basis, &reward, radius).solve_exact()?.w;
+        let optimal = optimal_policy(&true_model, task, gamma);
+        let h = horizons(world, &optimal, task);
+        let s = |p: &Policy| score(world, &true_model, p, task, gamma, &h);
+        dev.add(s(&solved.policy(na)));
+        host.add(s(&basis.greedy_policy(&host_w, &reward)));
+        usr.add(s(&uniform_basis.greedy_policy(&[0.0], &reward)));
+        orc.add(s(&optimal));
+        let stats = device::closed_loop(
+            &artifact,
+            world,
+            &device_reward,
+            &task.goals(),
+            &h,
+            config.episodes_per_start,
+            config.seed + i as u64,
+        )?;
+        controller.episodes += stats.episodes;
+        controller.reached += stats.reached;
+        controller.steps += stats.steps;
+        controller.optimal_steps += stats.optimal_steps;
+        controller.solve_ticks += stats.solve_ticks;
+        controller.max_passes_per_tick = controller
+            .max_passes_per_tick
+            .max(stats.max_passes_per_tick);
+    }
+    log(&format!(
+        "device: {} tasks solved, max gap {:.2e}, max violation {:.1e}",
+        tasks.len(),
+        solver.max_gap,
+        solver.max_violation
+    ));
+    Ok(DemoReport {
+        env: world.map.name.clone(),
+        slip: world.slip,
+        k: basis.k,
+        seed: config.seed,
+        gamma,
+        n_states: ns,
+        dataset_transitions: dataset.transitions.len(),
+        artifact_bytes: bytes.len(),
+        solver_gap: solver.max_gap,
+        solver,
+        n_tasks: tasks.len(),
+        psm_device: dev.mean(),
+        psm_host: host.mean(),
+        uniform_sr_greedy: usr.mean(),
+        oracle: orc.mean(),
+        controller,
+        final_td_loss: final_loss,
+    })
+}
+
+/// The report as a short human-readable table.
+pub fn table(report: &DemoReport) -> String {
+    let mut out = format!(
+        "env {} (slip {}, {} cells), k={}, seed {}, {} tasks, artifact {} bytes\n",
+        report.env,
+        report.slip,
+        report.n_states,
+        report.k,
+        report.seed,
+        report.n_tasks,
+        report.artifact_bytes
+    );
+    out += &format!(
+        "{:<20} {:>18} {:>13}\n",
+        "method", "normalized return", "success rate"
+    );
+    for (name, s) in [
+        ("psm_device (int8)", report.psm_device),
+        ("psm_host (f64)", report.psm_host),
+        ("uniform_sr_greedy", report.uniform_sr_greedy),
+        ("oracle", report.oracle),
+    ] {
+        out += &format!(
+            "{name:<20} {:>18.4} {:>13.4}\n",
+            s.normalized_return, s.success_rate
+        );
+    }
+    let c = &report.controller;
+    out += &format!(
+        "device solver: max gap {:.2e}, max violation {:.1e}, mean passes {:.0}\n",
+        report.solver.max_gap, report.solver.max_violation, report.solver.mean_passes
+    );
+    out += &format!(
+        "controller loop: {}/{} episodes reached the goal, steps/optimal {:.3}, max {} passes per tick\n",
+        c.reached,
+        c.episodes,
+        c.steps as f64 / c.optimal_steps.max(1) as f64,
+        c.max_passes_per_tick
+    );
+    out
+}

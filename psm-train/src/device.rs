@@ -1,0 +1,174 @@
+//! The device side as the host drives it: the `psm-core` solver on an artifact, the greedy
+//! policy it yields, and closed-loop episodes of the `firmware-sim` controller on the plant.
+
+use crate::env::grid::GridWorld;
+use crate::model::Policy;
+use firmware_sim::controller::Controller;
+use firmware_sim::episode;
+use firmware_sim::plant::GridPlant;
+use psm_core::{greedy_action, Artifact, Reward, SolveError, SolveStatus, Solver, SolverConfig};
+
+/// Basis dimensions the host can run the (const-generic) device solver for.
+pub const SUPPORTED_K: &[usize] = &[8, 16, 32, 64, 128, 256];
+
+/// Passes over the basis the controller runs per tick in the closed loop.
+pub const PASSES_PER_TICK: u32 = 50;
+
+/// A device solve and the policy it acts by.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DeviceSolve {
+    /// Reward weights found by the core.
+    pub w: Vec<f32>,
+    /// Passes over the basis used.
+    pub passes: u32,
+    /// How the solve ended.
+    pub status: SolveStatus,
+    /// Largest constraint violation of the returned `w`.
+    pub max_violation: f32,
+    /// The core's greedy action in every cell.
+    pub actions: Vec<usize>,
+}
+
+impl DeviceSolve {
+    /// The greedy actions as a policy.
+    pub fn policy(&self, n_actions: usize) -> Policy {
+        Policy::deterministic(&self.actions, n_actions)
+    }
+}
+
+/// Summary of closed-loop episodes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LoopStats {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes that reached a goal within the horizon.
+    pub reached: usize,
+    /// Sum of steps of the successful episodes.
+    pub steps: usize,
+    /// Sum of the slip-free optimal path lengths of the successful episodes.
+    pub optimal_steps: usize,
+    /// Largest number of solver passes in one tick.
+    pub max_passes_per_tick: u32,
+    /// Ticks spent solving before the first action of each task, summed.
+    pub solve_ticks: usize,
+}
+
+fn solve_k<const K: usize>(
+    artifact: &Artifact<'_>,
+    task: &[(u16, f32)],
+    config: &SolverConfig,
+) -> Result<DeviceSolve, SolveError> {
+    let reward = Reward::Sparse(task);
+    let mut solver = Solver::<K>::new();
+    let solution = solver.solve(artifact, &reward, config)?;
+    let actions = (0..artifact.n_states())
+        .map(|s| greedy_action(artifact, &solution.w, &reward, s).unwrap_or(0))
+        .collect();
+    Ok(DeviceSolve {
+        w: solution.w.to_vec(),
+        passes: solution.passes,
+        status: solution.status,
+        max_violation: solution.max_violation,
+        actions,
+    })
+}
+
+fn loop_k<const K: usize>(
+    artifact: &Artifact<'_>,
+    world: &GridWorld,
+    task: &[(u16, f32)],
+    goals: &[usize],
+    horizons: &[usize],
+    episodes_per_start: usize,
+    seed: u64,
+) -> Result<LoopStats, SolveError> {
+    let map = &world.map;
+    let goal_cells: Vec<(u16, u16)> = goals
+        .iter()
+        .map(|&g| (map.cells[g].0 as u16, map.cells[g].1 as u16))
+        .collect();
+    let mut stats = LoopStats::default();
+    let mut plant = GridPlant::new(
+        map.width,
+        map.height,
+        map.walls.clone(),
+        world.slip,
+        map.cells[0],
+        seed,
+    );
+    let mut controller = Controller::<K>::new(*artifact, SolverConfig::DEFAULT, PASSES_PER_TICK);
+    controller.set_task(task)?;
+    // The solve runs in bounded slices of ticks while the robot holds still.
+    while !controller.is_solved() {
+        let tick = controller.tick(plant.sense());
+        stats.max_passes_per_tick = stats.max_passes_per_tick.max(tick.passes);
+        stats.solve_ticks += 1;
+    }
+    for (start, &cell) in map.cells.iter().enumerate() {
+        for _ in 0..episodes_per_start {
+            plant.reset(cell);
+            let e = episode::run(
+                &mut controller,
+                &mut plant,
+                &goal_cells,
+                horizons[start],
+                true,
+            );
+            stats.episodes += 1;
+            stats.max_passes_per_tick = stats.max_passes_per_tick.max(e.max_passes_per_tick);
+            if e.reached {
+                stats.reached += 1;
+                stats.steps += e.steps;
+                stats.optimal_steps += horizons[start] / 2;
+            }
+        }
+    }
+    Ok(stats)
+}
+
+macro_rules! dispatch_k {
+    ($k:expr, $f:ident :: <K> ($($arg:expr),*)) => {
+        match $k {
+            8 => $f::<8>($($arg),*),
+            16 => $f::<16>($($arg),*),
+            32 => $f::<32>($($arg),*),
+            64 => $f::<64>($($arg),*),
+            128 => $f::<128>($($arg),*),
+            256 => $f::<256>($($arg),*),
+            other => Err(SolveError::DimensionMismatch { artifact_k: other, solver_k: 0 }),
+        }
+    };
+}
+
+/// Solves a task with the core's solver for the artifact's `k` (one of [`SUPPORTED_K`]).
+pub fn solve(
+    artifact: &Artifact<'_>,
+    task: &[(u16, f32)],
+    config: &SolverConfig,
+) -> Result<DeviceSolve, SolveError> {
+    dispatch_k!(artifact.k(), solve_k::<K>(artifact, task, config))
+}
+
+/// Runs the controller on the plant from every start cell, `episodes_per_start` times each.
+pub fn closed_loop(
+    artifact: &Artifact<'_>,
+    world: &GridWorld,
+    task: &[(u16, f32)],
+    goals: &[usize],
+    horizons: &[usize],
+    episodes_per_start: usize,
+    seed: u64,
+) -> Result<LoopStats, SolveError> {
+    dispatch_k!(
+        artifact.k(),
+        loop_k::<K>(
+            artifact,
+            world,
+            task,
+            goals,
+            horizons,
+            episodes_per_start,
+            seed
+        )
+    )
+}

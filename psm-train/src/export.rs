@@ -1,0 +1,189 @@
+//! Quantization and export: a host [`Basis`] becomes the device artifact (DESIGN.md §4).
+//!
+//! Scale granularity: one `f32` scale per row `(s, a, s⁺)`. Successor-measure rows span many
+//! orders of magnitude (a neighbour gets `≈ 1-γ`, a far cell `≈ 1e-8`), and the greedy action far
+//! from a goal depends on the *relative* differences of those tiny values. A per-row scale keeps
+//! the relative error of every row at `≤ 1/254` of its largest entry, where a per-column or
+//! global scale would round far rows to zero. `b` is stored as `f32` for the same reason
+//! (4 extra bytes per row).
+
+use crate::basis::Basis;
+use crate::env::maps::GridMap;
+use faer::Mat;
+use psm_core::artifact::f32s;
+use psm_core::{Artifact, ArtifactParts, DecodeError, EncodeError, QuantScheme};
+use std::fmt;
+
+/// Margin applied to the largest code-weight norm to obtain the ball radius `R`.
+pub const RADIUS_MARGIN: f64 = 1.2;
+
+/// Why an export failed.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ExportError {
+    /// A dimension does not fit the artifact's integer fields.
+    TooLarge(&'static str),
+    /// The basis and the map disagree on the number of states.
+    MapMismatch,
+    /// The core rejected the parts.
+    Encode(EncodeError),
+    /// The written blob does not decode (a bug, reported instead of shipped).
+    Verify(DecodeError),
+}
+
+impl fmt::Display for ExportError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ExportError::TooLarge(what) => write!(f, "{what} does not fit the artifact format"),
+            ExportError::MapMismatch => write!(f, "basis and map have different numbers of states"),
+            ExportError::Encode(e) => write!(f, "encoding failed: {e}"),
+            ExportError::Verify(e) => write!(f, "exported artifact does not decode: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for ExportError {}
+
+/// A basis quantized the way the artifact stores it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Quantized {
+    /// `i8` coefficients, `rows × k`, row-major.
+    pub q: Vec<i8>,
+    /// One scale per row.
+    pub scales: Vec<f32>,
+}
+
+/// Quantizes `phi` to symmetric int8 with one scale per row.
+pub fn quantize_rows(phi: &Mat<f64>) -> Quantized {
+    let (rows, k) = (phi.nrows(), phi.ncols());
+    let mut q = Vec::with_capacity(rows * k);
+    let mut scales = Vec::with_capacity(rows);
+    for i in 0..rows {
+        let max = (0..k).map(|j| phi[(i, j)].abs()).fold(0.0, f64::max);
+        let scale = (max / 127.0) as f32;
+        scales.push(scale);
+        for j in 0..k {
+            let v = if scale > 0.0 {
+                (phi[(i, j)] / scale as f64).round().clamp(-127.0, 127.0)
+            } else {
+                0.0
+            };
+            q.push(v as i8);
+        }
+    }
+    Quantized { q, scales }
+}
+
+fn le_bytes(values: impl IntoIterator<Item = f32>) -> Vec<u8> {
+    values.into_iter().flat_map(f32::to_le_bytes).collect()
+}
+
+/// `λ_max(AᵀA)` of a matrix, rounded up to an `f32` bound with a small safety margin.
+pub fn norm_bound(a: &Mat<f64>) -> f32 {
+    let gram = a.transpose() * a;
+    let lambda = gram
+        .self_adjoint_eigenvalues(faer::Side::Lower)
+        .map(|ev| ev.into_iter().fold(0.0, f64::max))
+        .unwrap_or_else(|_| (0..gram.nrows()).map(|i| gram[(i, i)]).sum());
+    (lambda * (1.0 + 1e-4)) as f32 + f32::MIN_POSITIVE
+}
+
+/// Writes the artifact of `basis` (learned on `map`) and checks that the core decodes it.
+///
+/// The basis should be orthonormalized first ([`Basis::orthonormalize`]) so that the device
+/// solver's steps are well scaled; the radius is [`RADIUS_MARGIN`] times the largest code norm.
+pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
+    let (ns, na, k) = (basis.n_states, basis.n_actions, basis.k);
+    if map.n_states() != ns {
+        return Err(ExportError::MapMismatch);
+    }
+    let n_states = u16::try_from(ns).map_err(|_| ExportError::TooLarge("n_states"))?;
+    let n_actions = u8::try_from(na).map_err(|_| ExportError::TooLarge("n_actions"))?;
+    let k16 = u16::try_from(k).map_err(|_| ExportError::TooLarge("k"))?;
+    let width = u16::try_from(map.width).map_err(|_| ExportError::TooLarge("width"))?;
+    let height = u16::try_from(map.height).map_err(|_| ExportError::TooLarge("height"))?;
+    let quantized = quantize_rows(&basis.phi);
+    let dequantized = Mat::from_fn(basis.n_rows(), k, |i, j| {
+        quantized.scales[i] as f64 * quantized.q[i * k + j] as f64
+    });
+    let phibar = {
+        let deq = Basis {
+            phi: dequantized.clone(),
+            w_codes: Mat::zeros(0, k),
+            ..basis.clone()
+        };
+        deq.phibar()
+    };
+    let cells: Vec<u8> = map
+        .cells
+        .iter()
+        .flat_map(|&(r, c)| {
+            let mut bytes = (r as u16).to_le_bytes().to_vec();
+            bytes.extend((c as u16).to_le_bytes());
+            bytes
+        })
+        .collect();
+    let phi_bytes: Vec<u8> = quantized.q.iter().map(|&q| q as u8).collect();
+    let scales = le_bytes(quantized.scales.iter().copied());
+    let b = le_bytes(basis.b.iter().map(|&b| b.max(0.0) as f32));
+    let phibar = le_bytes(
+        (0..ns)
+            .flat_map(|s| (0..k).map(move |j| (s, j)))
+            .map(|(s, j)| phibar[(s, j)] as f32),
+    );
+    let w_feasible = le_bytes(std::iter::repeat_n(0.0, k));
+    let parts = ArtifactParts {
+        n_states,
+        n_actions,
+        k: k16,
+        gamma: basis.gamma as f32,
+        radius: (RADIUS_MARGIN * basis.max_code_norm()) as f32,
+        norm_bound: norm_bound(&dequantized),
+        quant: QuantScheme::Int8PerRow,
+        env: &map.name,
+        width,
+        height,
+        cells: &cells,
+        phi_scales: &scales,
+        b: &b,
+        phibar: &phibar,
+        w_feasible: &w_feasible,
+        phi: &phi_bytes,
+    };
+    let mut out = vec![0u8; parts.max_encoded_len()];
+    let len = parts.encode_into(&mut out).map_err(ExportError::Encode)?;
+    out.truncate(len);
+    Artifact::decode(&out).map_err(ExportError::Verify)?;
+    Ok(out)
+}
+
+/// The basis exactly as the device sees it: dequantized `φ`, the stored `b`, no code weights.
+pub fn dequantize(artifact: &Artifact<'_>) -> Basis {
+    let (ns, na, k) = (artifact.n_states(), artifact.n_actions(), artifact.k());
+    let rows: Vec<_> = artifact.rows().collect();
+    let phi = Mat::from_fn(rows.len(), k, |i, j| {
+        rows[i].scale as f64 * rows[i].q[j] as i8 as f64
+    });
+    Basis {
+        n_states: ns,
+        n_actions: na,
+        k,
+        gamma: artifact.gamma() as f64,
+        phi,
+        b: rows.iter().map(|r| r.b as f64).collect(),
+        w_codes: Mat::zeros(0, k),
+    }
+}
+
+/// The artifact's stored `φ̄` as an `nS × k` matrix.
+pub fn stored_phibar(artifact: &Artifact<'_>) -> Mat<f64> {
+    let k = artifact.k();
+    let values: Vec<Vec<f32>> = (0..artifact.n_states())
+        .map(|s| artifact.phibar(s).collect())
+        .collect();
+    Mat::from_fn(artifact.n_states(), k, |s, j| values[s][j] as f64)
+}
+
+/// Reads the little-endian `f32` array of an artifact field (e.g. for inspection).
+pub fn read_f32s(bytes: &[u8]) -> Vec<f32> {
+    f32s(bytes).collect()
+}

@@ -1,0 +1,15 @@
+pub mod affine;
+pub mod basis;
+pub mod closed_form;
+pub mod codebook;
+pub mod dataset;
+pub mod demo;
+pub mod device;
+pub mod env;
+pub mod evaluate;
+pub mod export;
+pub mod inference;
+pub mod model;
+pub mod oracle;
+pub mod tasks;
+pub mod td;
