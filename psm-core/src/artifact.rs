@@ -517,3 +517,191 @@ impl<'a> Artifact<'a> {
         (0..self.n_states()).find(|&s| self.cell(s) == Some((row, col)))
     }
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// Owned byte arrays for a small artifact, so tests can build [`ArtifactParts`] from them.
+    pub(crate) struct Owned {
+        pub n_states: u16,
+        pub n_actions: u8,
+        pub k: u16,
+        pub cells: Vec<u8>,
+        pub scales: Vec<u8>,
+        pub b: Vec<u8>,
+        pub phibar: Vec<u8>,
+        pub w_feasible: Vec<u8>,
+        pub phi: Vec<u8>,
+    }
+
+    fn le(values: &[f32]) -> Vec<u8> {
+        values.iter().flat_map(|v| v.to_le_bytes()).collect()
+    }
+
+    impl Owned {
+        /// An artifact whose rows are `q / 127` with per-row scale `1/127`.
+        pub(crate) fn new(
+            n_states: u16,
+            n_actions: u8,
+            k: u16,
+            q: &[i8],
+            b: &[f32],
+            phibar: &[f32],
+        ) -> Owned {
+            let rows = n_states as usize * n_actions as usize * n_states as usize;
+            let cells = (0..n_states)
+                .flat_map(|s| [0u16, s].into_iter().flat_map(u16::to_le_bytes))
+                .collect();
+            Owned {
+                n_states,
+                n_actions,
+                k,
+                cells,
+                scales: le(&vec![1.0 / 127.0; rows]),
+                b: le(b),
+                phibar: le(phibar),
+                w_feasible: le(&vec![0.0; k as usize]),
+                phi: q.iter().map(|&x| x as u8).collect(),
+            }
+        }
+
+        pub(crate) fn parts(&self) -> ArtifactParts<'_> {
+            ArtifactParts {
+                n_states: self.n_states,
+                n_actions: self.n_actions,
+                k: self.k,
+                gamma: 0.9,
+                radius: 10.0,
+                norm_bound: 2.0,
+                quant: QuantScheme::Int8PerRow,
+                env: "test",
+                width: self.n_states,
+                height: 1,
+                cells: &self.cells,
+                phi_scales: &self.scales,
+                b: &self.b,
+                phibar: &self.phibar,
+                w_feasible: &self.w_feasible,
+                phi: &self.phi,
+            }
+        }
+
+        pub(crate) fn encode(&self) -> Vec<u8> {
+            let parts = self.parts();
+            let mut out = vec![0u8; parts.max_encoded_len()];
+            let len = parts.encode_into(&mut out).unwrap();
+            out.truncate(len);
+            out
+        }
+    }
+
+    /// Two states, one action, k = 2: rows bound `w` to the box `[-1, 1]²`.
+    pub(crate) fn box_artifact() -> Owned {
+        let q = [-127, 0, 0, -127, 0, 127, 127, 0];
+        Owned::new(2, 1, 2, &q, &[1.0; 4], &[1.0, 0.0, 0.0, 1.0])
+    }
+
+    #[test]
+    fn round_trips_every_field() {
+        let owned = box_artifact();
+        let bytes = owned.encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        assert_eq!(
+            (art.n_states(), art.n_actions(), art.k(), art.n_rows()),
+            (2, 1, 2, 4)
+        );
+        assert_eq!(art.env(), "test");
+        assert_eq!(art.gamma(), 0.9);
+        assert_eq!(art.cell(1), Some((0, 1)));
+        assert_eq!(art.state_at(0, 1), Some(1));
+        assert_eq!(art.state_at(1, 0), None);
+        let row = art.row(art.row_index(0, 0, 1).unwrap()).unwrap();
+        assert_eq!(row.value(&[0.5, -0.25]), 1.25);
+        assert_eq!(art.rows().count(), 4);
+        assert_eq!(art.phibar(1).collect::<Vec<_>>(), vec![0.0, 1.0]);
+        assert_eq!(art.row(4).map(|r| r.b), None);
+    }
+
+    #[test]
+    fn rejects_each_kind_of_damage_with_its_error() {
+        let bytes = box_artifact().encode();
+        assert_eq!(
+            Artifact::decode(&bytes[..5]).unwrap_err(),
+            DecodeError::TooShort
+        );
+        let mut bad = bytes.clone();
+        bad[0] = b'X';
+        assert_eq!(Artifact::decode(&bad).unwrap_err(), DecodeError::BadMagic);
+        let mut bad = bytes.clone();
+        bad[4] = 9;
+        assert_eq!(
+            Artifact::decode(&bad).unwrap_err(),
+            DecodeError::UnsupportedVersion(9)
+        );
+        let mut bad = bytes.clone();
+        let mid = bad.len() / 2;
+        bad[mid] ^= 0x40;
+        assert_eq!(Artifact::decode(&bad).unwrap_err(), DecodeError::BadCrc);
+        // Extra bytes inside the checksummed region are trailing bytes, not a bad CRC.
+        let mut body = bytes[..bytes.len() - 4].to_vec();
+        body.push(0);
+        let crc = crate::crc::crc32(&body);
+        body.extend(crc.to_le_bytes());
+        assert_eq!(
+            Artifact::decode(&body).unwrap_err(),
+            DecodeError::TrailingBytes
+        );
+    }
+
+    #[test]
+    fn validation_catches_dimension_and_value_errors() {
+        let owned = box_artifact();
+        let mut parts = owned.parts();
+        parts.phi = &owned.phi[..7];
+        assert_eq!(parts.validate(), Err(DecodeError::DimensionMismatch("phi")));
+        let nan = le(&[f32::NAN, 1.0, 1.0, 1.0]);
+        let mut parts = owned.parts();
+        parts.phi_scales = &nan;
+        assert_eq!(parts.validate(), Err(DecodeError::NonFinite("phi_scales")));
+        let mut parts = owned.parts();
+        parts.gamma = 1.0;
+        assert_eq!(parts.validate(), Err(DecodeError::OutOfRange("gamma")));
+        let mut parts = owned.parts();
+        parts.k = 0;
+        assert_eq!(parts.validate(), Err(DecodeError::OutOfRange("k")));
+        let mut out = [0u8; 16];
+        assert_eq!(
+            owned.parts().encode_into(&mut out),
+            Err(EncodeError::BufferTooSmall)
+        );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..256)) {
+            let _ = Artifact::decode(&bytes);
+        }
+
+        #[test]
+        fn any_single_byte_change_is_rejected(index in 0usize..1000, flip in 1u8..=255) {
+            let mut bytes = box_artifact().encode();
+            let i = index % bytes.len();
+            bytes[i] ^= flip;
+            proptest::prop_assert!(Artifact::decode(&bytes).is_err());
+        }
+
+        #[test]
+        fn any_truncation_or_extension_is_rejected(cut in 1usize..40, extra in proptest::collection::vec(proptest::num::u8::ANY, 1..8)) {
+            let bytes = box_artifact().encode();
+            let cut = cut.min(bytes.len());
+            proptest::prop_assert!(Artifact::decode(&bytes[..bytes.len() - cut]).is_err());
+            let mut longer = bytes.clone();
+            longer.extend(extra);
+            proptest::prop_assert!(Artifact::decode(&longer).is_err());
+        }
+    }
+}

@@ -38,9 +38,9 @@ pub struct SolverConfig {
 impl SolverConfig {
     /// The shipped configuration (tuned on `fourrooms`, `k = 32`: relative gap ≈ 1e-3).
     pub const DEFAULT: SolverConfig = SolverConfig {
-        stages: 4,
-        stage_passes: 200,
-        mu_start: 0.3,
+        stages: 5,
+        stage_passes: 300,
+        mu_start: 0.1,
         mu_growth: 10.0,
         violation_tol: 1.0e-5,
     };
@@ -366,7 +366,8 @@ impl<const K: usize> Solver<K> {
     }
 
     fn repair_pass(&mut self, artifact: &Artifact<'_>) {
-        let tol = self.config.violation_tol;
+        // Aim at half the tolerance so that f32 rounding cannot push a row past it.
+        let tol = 0.5 * self.config.violation_tol;
         let mut t = 1.0f32;
         for row in artifact.rows() {
             let v = row.value(&self.w);
@@ -406,5 +407,108 @@ impl<const K: usize> Solver<K> {
         self.last = Some(solution);
         self.warm = true;
         self.phase = Phase::Done;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::artifact::tests::box_artifact;
+    use crate::policy::{greedy_action, q_value};
+
+    const WORKSPACE_32: usize = 980;
+
+    #[test]
+    fn workspace_is_a_few_vectors_of_k() {
+        // Six [f32; K] vectors, the last solution (one more) and a few scalars.
+        assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
+        assert!(Solver::<32>::WORKSPACE_BYTES <= 2048);
+        assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES);
+        assert_eq!(SolverConfig::DEFAULT.total_passes(), 1502);
+    }
+
+    #[test]
+    fn finds_the_vertex_of_a_box() {
+        let owned = box_artifact();
+        let bytes = owned.encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        let mut solver = Solver::<2>::new();
+        // c = φ̄(0) + 0.5 φ̄(1) = (1, 0.5): the optimum is the corner (1, 1), objective 1.5.
+        let reward = [(0u16, 1.0f32), (1, 0.5)];
+        let solution = solver
+            .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
+            .unwrap();
+        assert!((solution.objective - 1.5).abs() < 1.5e-3, "{solution:?}");
+        assert!(
+            solution.max_violation <= SolverConfig::DEFAULT.violation_tol,
+            "{solution:?}"
+        );
+        assert_eq!(solution.passes, SolverConfig::DEFAULT.total_passes());
+        assert_eq!(solution.status, SolveStatus::Converged);
+        let q = q_value(&art, &solution.w, &Reward::Sparse(&reward), 0, 0).unwrap();
+        assert!(q > 0.0);
+        assert_eq!(
+            greedy_action(&art, &solution.w, &Reward::Sparse(&reward), 1),
+            Some(0)
+        );
+    }
+
+    #[test]
+    fn stepping_in_slices_gives_the_same_answer_as_solving() {
+        let owned = box_artifact();
+        let bytes = owned.encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        let reward = [(0u16, 1.0f32), (1, -0.3)];
+        let whole = Solver::<2>::new()
+            .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
+            .unwrap();
+        let mut solver = Solver::<2>::new();
+        solver
+            .start(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
+            .unwrap();
+        let mut ticks = 0;
+        let sliced = loop {
+            ticks += 1;
+            if let Progress::Done(s) = solver.step(&art, 7) {
+                break s;
+            }
+        };
+        assert_eq!(whole, sliced);
+        assert_eq!(ticks, SolverConfig::DEFAULT.total_passes().div_ceil(7));
+    }
+
+    #[test]
+    fn rejects_bad_input_with_typed_errors() {
+        let owned = box_artifact();
+        let bytes = owned.encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        let mut wrong_k = Solver::<3>::new();
+        assert_eq!(
+            wrong_k.start(&art, &Reward::Sparse(&[(0, 1.0)]), &SolverConfig::DEFAULT),
+            Err(SolveError::DimensionMismatch {
+                artifact_k: 2,
+                solver_k: 3
+            })
+        );
+        let mut solver = Solver::<2>::new();
+        assert_eq!(
+            solver.start(&art, &Reward::Sparse(&[(5, 1.0)]), &SolverConfig::DEFAULT),
+            Err(SolveError::Reward(crate::RewardError::CellOutOfRange {
+                cell: 5
+            }))
+        );
+        let bad = SolverConfig {
+            mu_start: f32::NAN,
+            ..SolverConfig::DEFAULT
+        };
+        assert_eq!(
+            solver.start(&art, &Reward::Sparse(&[(0, 1.0)]), &bad),
+            Err(SolveError::BadConfig)
+        );
+        let zero = solver
+            .solve(&art, &Reward::Dense(&[0.0, 0.0]), &SolverConfig::DEFAULT)
+            .unwrap();
+        assert_eq!(zero.status, SolveStatus::Trivial);
+        assert_eq!(zero.w, [0.0, 0.0]);
     }
 }

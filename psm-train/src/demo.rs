@@ -11,6 +11,7 @@ use crate::inference::WeightProblem;
 use crate::model::{Policy, TabularModel};
 use crate::oracle::successor_measure;
 use crate::tasks::{generate, SuiteSize};
+use crate::tasks::{Task, TaskKind};
 use crate::td::{self, TdConfig};
 use psm_core::{Artifact, SolverConfig};
 use serde::Serialize;
@@ -62,6 +63,51 @@ pub struct SolverStats {
     pub max_passes: u32,
 }
 
+/// One method's scores over the whole suite and per task kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MethodScores {
+    /// Mean normalized return over all tasks.
+    pub normalized_return: f64,
+    /// Mean success rate over all tasks.
+    pub success_rate: f64,
+    /// Single-goal tasks only.
+    pub goal: Scores,
+    /// Weighted multi-goal tasks only.
+    pub weighted_goals: Scores,
+    /// Goal-with-hazards tasks only.
+    pub goal_with_hazards: Scores,
+}
+
+#[derive(Default)]
+struct MethodSum {
+    all: ScoreSum,
+    goal: ScoreSum,
+    weighted: ScoreSum,
+    hazards: ScoreSum,
+}
+
+impl MethodSum {
+    fn add(&mut self, task: &Task, s: Scores) {
+        self.all.add(s);
+        match task.kind {
+            TaskKind::Goal => self.goal.add(s),
+            TaskKind::WeightedGoals => self.weighted.add(s),
+            TaskKind::GoalWithHazards => self.hazards.add(s),
+        }
+    }
+
+    fn mean(&self) -> MethodScores {
+        let all = self.all.mean();
+        MethodScores {
+            normalized_return: all.normalized_return,
+            success_rate: all.success_rate,
+            goal: self.goal.mean(),
+            weighted_goals: self.weighted.mean(),
+            goal_with_hazards: self.hazards.mean(),
+        }
+    }
+}
+
 /// The demo's report (`--report OUT.json`).
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoReport {
@@ -88,27 +134,39 @@ pub struct DemoReport {
     /// Number of tasks.
     pub n_tasks: usize,
     /// PSM, int8 artifact, solved by the device core.
-    pub psm_device: Scores,
+    pub psm_device: MethodScores,
     /// PSM, f64 basis, solved exactly on the host.
-    pub psm_host: Scores,
+    pub psm_host: MethodScores,
     /// Greedy on the uniform policy's successor measure (same data).
-    pub uniform_sr_greedy: Scores,
+    pub uniform_sr_greedy: MethodScores,
     /// The optimal policy (value iteration on the true model).
-    pub oracle: Scores,
+    pub oracle: MethodScores,
     /// Closed-loop episodes of the controller on the plant.
     pub controller: LoopStats,
     /// Final TD loss.
     pub final_td_loss: f64,
 }
 
-/// Runs the whole pipeline on `world`; `log` receives one line per stage.
-pub fn run(
+/// A trained, orthonormalized basis with its dataset and its exported artifact.
+#[derive(Clone, Debug)]
+pub struct Trained {
+    /// The transitions it was learned from.
+    pub dataset: Dataset,
+    /// The basis (orthonormal columns).
+    pub basis: Basis,
+    /// The exported artifact.
+    pub artifact: Vec<u8>,
+    /// The final TD loss.
+    pub final_loss: f64,
+}
+
+/// Collects the enumerated dataset of `world`, learns the basis by TD and exports it.
+pub fn train(
     world: &GridWorld,
     config: &DemoConfig,
     mut log: impl FnMut(&str),
-) -> Result<DemoReport, Box<dyn Error>> {
+) -> Result<Trained, Box<dyn Error>> {
     let (ns, na) = (world.n_states(), crate::env::grid::N_ACTIONS);
-    let gamma = config.td.gamma;
     let dataset = Dataset::enumerate(world);
     log(&format!(
         "dataset: {} enumerated transitions over {ns} cells",
@@ -128,17 +186,47 @@ pub fn run(
         td_config.steps
     ));
     basis.orthonormalize();
-    let bytes = export(&basis, &world.map)?;
-    let artifact = Artifact::decode(&bytes)?;
+    let artifact = export(&basis, &world.map)?;
     log(&format!(
         "export: {} bytes (int8 per-row scales)",
-        bytes.len()
+        artifact.len()
     ));
+    Ok(Trained {
+        dataset,
+        basis,
+        artifact,
+        final_loss,
+    })
+}
+
+/// Runs the whole pipeline on `world`; `log` receives one line per stage.
+pub fn run(
+    world: &GridWorld,
+    config: &DemoConfig,
+    mut log: impl FnMut(&str),
+) -> Result<DemoReport, Box<dyn Error>> {
+    let trained = train(world, config, &mut log)?;
+    evaluate(world, &trained, config, log)
+}
+
+/// Solves the task suite on the device and exactly on the host, scores every method against
+/// the oracle, and runs the controller loop.
+pub fn evaluate(
+    world: &GridWorld,
+    trained: &Trained,
+    config: &DemoConfig,
+    mut log: impl FnMut(&str),
+) -> Result<DemoReport, Box<dyn Error>> {
+    let (ns, na) = (world.n_states(), crate::env::grid::N_ACTIONS);
+    let (dataset, basis, bytes) = (&trained.dataset, &trained.basis, &trained.artifact);
+    let gamma = basis.gamma;
+    let final_loss = trained.final_loss;
+    let artifact = Artifact::decode(bytes)?;
     let device_basis = dequantize(&artifact);
     let radius = artifact.radius() as f64;
 
     let true_model = world.model();
-    let data_model = TabularModel::from_dataset(&dataset);
+    let data_model = TabularModel::from_dataset(dataset);
     let uniform_m = successor_measure(&data_model, &Policy::uniform(ns, na), gamma);
     let uniform_basis = Basis {
         phi: faer::Mat::zeros(basis.n_rows(), 1),
@@ -149,10 +237,10 @@ pub fn run(
     };
     let tasks = generate(world, config.suite, config.seed);
     let (mut dev, mut host, mut usr, mut orc) = (
-        ScoreSum::default(),
-        ScoreSum::default(),
-        ScoreSum::default(),
-        ScoreSum::default(),
+        MethodSum::default(),
+        MethodSum::default(),
+        MethodSum::default(),
+        MethodSum::default(),
     );
     let mut solver = SolverStats::default();
     let mut controller = LoopStats::default();
@@ -170,14 +258,14 @@ pub fn run(
         solver.mean_passes += solved.passes as f64 / tasks.len() as f64;
         solver.max_passes = solver.max_passes.max(solved.passes);
 
-        let host_w = WeightProblem::new(&basis, &reward, radius).solve_exact()?.w;
+        let host_w = WeightProblem::new(basis, &reward, radius).solve_exact()?.w;
         let optimal = optimal_policy(&true_model, task, gamma);
         let h = horizons(world, &optimal, task);
         let s = |p: &Policy| score(world, &true_model, p, task, gamma, &h);
-        dev.add(s(&solved.policy(na)));
-        host.add(s(&basis.greedy_policy(&host_w, &reward)));
-        usr.add(s(&uniform_basis.greedy_policy(&[0.0], &reward)));
-        orc.add(s(&optimal));
+        dev.add(task, s(&solved.policy(na)));
+        host.add(task, s(&basis.greedy_policy(&host_w, &reward)));
+        usr.add(task, s(&uniform_basis.greedy_policy(&[0.0], &reward)));
+        orc.add(task, s(&optimal));
         let stats = device::closed_loop(
             &artifact,
             world,

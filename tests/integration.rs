@@ -1,0 +1,5 @@
+//! Cross-crate integration tests, in one binary so that the trained fixtures are shared.
+
+mod controller;
+mod learning;
+mod pipeline;

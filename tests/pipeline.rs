@@ -1,0 +1,89 @@
+//! Host ↔ artifact ↔ core: the device solver against the exact reference, and the demo's
+//! acceptance figures on `fourrooms`.
+
+use psm_core::{Artifact, SolverConfig};
+use psm_integration::{fourrooms, fourrooms_slip};
+use psm_train::demo;
+use psm_train::device;
+use psm_train::export::dequantize;
+use psm_train::inference::WeightProblem;
+use psm_train::tasks::{generate, SuiteSize};
+
+#[test]
+fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
+    let fx = fourrooms();
+    let artifact = Artifact::decode(&fx.trained.artifact).unwrap();
+    let basis = dequantize(&artifact);
+    let size = SuiteSize {
+        goals: 8,
+        weighted: 6,
+        hazards: 6,
+    };
+    let tasks = generate(&fx.world, size, 12345);
+    let (mut max_gap, mut max_violation) = (0.0f64, f64::NEG_INFINITY);
+    for task in &tasks {
+        let problem = WeightProblem::new(
+            &basis,
+            &task.dense(basis.n_states),
+            artifact.radius() as f64,
+        );
+        let exact = problem.solve_exact().unwrap();
+        let solved =
+            device::solve(&artifact, &task.device_reward(), &SolverConfig::DEFAULT).unwrap();
+        let w: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();
+        max_gap = max_gap.max(problem.relative_gap(&exact, &w));
+        max_violation = max_violation.max(problem.max_violation(&w));
+        assert_eq!(solved.passes, SolverConfig::DEFAULT.total_passes());
+    }
+    eprintln!("fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e}, max violation {max_violation:.2e}");
+    assert!(max_gap <= 0.01, "max gap {max_gap}");
+    assert!(
+        max_violation <= SolverConfig::DEFAULT.violation_tol as f64 * 1.01,
+        "violation {max_violation}"
+    );
+}
+
+#[test]
+fn fourrooms_device_policies_reach_goals() {
+    let fx = fourrooms();
+    let report = demo::evaluate(&fx.world, &fx.trained, &fx.config, |_| {}).unwrap();
+    eprintln!("{}", demo::table(&report));
+    assert!(
+        report.psm_device.goal.success_rate >= 0.95,
+        "{:?}",
+        report.psm_device
+    );
+    assert!(report.solver_gap <= 0.01, "gap {}", report.solver_gap);
+    assert!((report.oracle.normalized_return - 1.0).abs() < 1e-9);
+    // The closed loop on the plant agrees with the exact success probability at slip 0.
+    let c = report.controller;
+    let loop_rate = c.reached as f64 / c.episodes as f64;
+    assert!(
+        (loop_rate - report.psm_device.success_rate).abs() < 1e-9,
+        "{loop_rate} vs {}",
+        report.psm_device.success_rate
+    );
+    let json = serde_json::to_value(&report).unwrap();
+    for key in ["env", "slip", "k", "seed", "artifact_bytes", "solver_gap"] {
+        assert!(json.get(key).is_some(), "report lacks {key}");
+    }
+    for method in ["psm_device", "psm_host", "uniform_sr_greedy", "oracle"] {
+        assert!(json[method]["normalized_return"].is_f64(), "{method}");
+        assert!(json[method]["success_rate"].is_f64(), "{method}");
+    }
+}
+
+#[test]
+fn int8_artifact_loses_at_most_two_points_of_return_with_slip() {
+    let fx = fourrooms_slip();
+    let report = demo::evaluate(&fx.world, &fx.trained, &fx.config, |_| {}).unwrap();
+    eprintln!("{}", demo::table(&report));
+    let loss = report.psm_host.normalized_return - report.psm_device.normalized_return;
+    assert!(
+        loss <= 0.02,
+        "host {} vs device {}",
+        report.psm_host.normalized_return,
+        report.psm_device.normalized_return
+    );
+    assert!(report.solver_gap <= 0.01, "gap {}", report.solver_gap);
+}
