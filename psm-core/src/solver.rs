@@ -422,8 +422,8 @@ mod tests {
     fn workspace_is_a_few_vectors_of_k() {
         // Six [f32; K] vectors, the last solution (one more) and a few scalars.
         assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
-        assert!(Solver::<32>::WORKSPACE_BYTES <= 2048);
-        assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES);
+        const { assert!(Solver::<32>::WORKSPACE_BYTES <= 2048) };
+        const { assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES) };
         assert_eq!(SolverConfig::DEFAULT.total_passes(), 1502);
     }
 

@@ -93,9 +93,19 @@ impl<'a> WeightProblem<'a> {
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
-    /// The relative objective gap `|J(w*) − J(w)| / |J(w*)|` of `w` against the optimum.
+    /// The part of the objective the weights control, `cᵀw`.
+    pub fn linear_objective(&self, w: &[f64]) -> f64 {
+        self.c.iter().zip(w).map(|(c, w)| c * w).sum()
+    }
+
+    /// The relative objective gap `|cᵀw* − cᵀw| / |cᵀw*|` of `w` against the optimum.
+    ///
+    /// The constant `c0` is left out: it does not depend on `w`, and with it the ratio would depend
+    /// on an arbitrary offset (a hazard task's `J*` can cross zero while `cᵀw*` stays positive,
+    /// since `w = 0` is feasible and `cᵀ0 = 0`).
     pub fn relative_gap(&self, optimum: &ExactSolution, w: &[f64]) -> f64 {
-        (optimum.objective - self.objective(w)).abs() / optimum.objective.abs().max(1e-300)
+        let best = self.linear_objective(&optimum.w);
+        (best - self.linear_objective(w)).abs() / best.abs().max(1e-300)
     }
 
     /// Solves the problem exactly with clarabel.
@@ -126,7 +136,7 @@ impl<'a> WeightProblem<'a> {
         let q: Vec<f64> = self.c.iter().map(|c| -c).collect();
         let cones = [NonnegativeConeT(rows), SecondOrderConeT(k + 1)];
         let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
+            .verbose(std::env::var_os("PSM_CLARABEL_VERBOSE").is_some())
             .tol_gap_abs(1e-10)
             .tol_gap_rel(1e-10)
             .tol_feas(1e-10)

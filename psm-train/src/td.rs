@@ -1,7 +1,29 @@
 //! The PSM learner (DESIGN.md §2): `φ`, `b` and one `w(z)` per code, learned by temporal
 //! differences on the successor measure from dataset transitions only.
 //!
-//! EXPERIMENTAL VERSION.
+//! `b` is the successor measure of the uniform random policy, learned by its own expected TD
+//! iteration on the same transitions (it is the particular solution of the affine set, strictly
+//! positive wherever the data reaches). `φ` and `w(z)` minimize the measure TD loss
+//! `(m_z(s,a,s⁺) − [(1-γ)1[s'=s⁺] + γ m̄_z(s', π_z(s'), s⁺)])²` averaged over the transitions,
+//! a minibatch of codes and every target `s⁺`, with Polyak-averaged targets `m̄`.
+//! Transitions sharing `(s, a)` are averaged together, which gives the exact full-batch gradient
+//! over the dataset.
+//!
+//! Three choices make the learner fast and accurate:
+//! * **Split loss.** Since `b` solves the uniform policy's TD equation, the residual of
+//!   `m_z = Φw_z + b` is `Φw_z − γ P̂[(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·)` with `b̄(s', ·)` the mean
+//!   of `b(s', a, ·)` over actions: the large, exact part `b` cancels and only deviations are
+//!   fitted, in `f32`.
+//! * **Scaled gradient steps** (ScaledGD, Tong, Ma & Chi 2021). The loss is quadratic in each
+//!   factor, so each gradient is preconditioned by the inverse Gram matrix of the other factor:
+//!   `Φ ← Φ − η ∇_Φ (WᵀW)⁻¹` and `w_z ← w_z − η (ΦᵀDΦ)⁻¹ ∇_{w_z}`. The step is a damped
+//!   Gauss-Newton step, independent of the factors' scale and conditioning, and it moves every
+//!   entry in proportion to its own error: entries of far, tiny measure rows stay tiny, where a
+//!   per-parameter optimizer such as Adam moves them by about `lr` each step and the noise
+//!   misleads the reward-weight LP.
+//! * **Short horizon of optimization.** With a rank-`k` basis the TD iteration is not a
+//!   contraction in the data's norm, and after the deviations have propagated (a few hundred
+//!   steps) the code measures slowly overshoot; the defaults stop before that.
 
 use crate::basis::Basis;
 use crate::codebook::Codebook;
@@ -12,15 +34,6 @@ use faer::{Accum, Mat, Par, Side};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// How `φ` and `w` take their gradient steps.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Optimizer {
-    /// Adam.
-    Adam,
-    /// Gradient preconditioned by the inverse Gram matrix of the other factor.
-    ScaledGd,
-}
 
 /// Hyperparameters of the TD learner.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -33,7 +46,7 @@ pub struct TdConfig {
     pub steps: usize,
     /// Codes per minibatch.
     pub batch_codes: usize,
-    /// Learning rate.
+    /// Step size `η` of the scaled gradient steps, as a fraction of the Gauss-Newton step.
     pub lr: f64,
     /// Polyak rate of the target parameters.
     pub polyak: f64,
@@ -41,18 +54,6 @@ pub struct TdConfig {
     pub seed: u64,
     /// Iterations of the expected TD update that learns `b`.
     pub b_iterations: usize,
-    /// Optimizer.
-    pub optimizer: Optimizer,
-    /// Scale of the initial `φ` entries.
-    pub init_phi: f64,
-    /// Adam epsilon, relative to the gradient scale.
-    pub eps: f64,
-    /// Final learning rate as a fraction of `lr` (cosine decay).
-    pub lr_final: f64,
-    /// Warmup steps.
-    pub warmup: usize,
-    /// Ridge of the ScaledGd Gram matrices, relative to their trace / k.
-    pub ridge: f64,
 }
 
 impl Default for TdConfig {
@@ -60,18 +61,12 @@ impl Default for TdConfig {
         TdConfig {
             k: 32,
             gamma: 0.95,
-            steps: 1500,
+            steps: 400,
             batch_codes: 64,
-            lr: 3e-3,
-            polyak: 0.05,
+            lr: 0.5,
+            polyak: 0.2,
             seed: 0,
             b_iterations: 800,
-            optimizer: Optimizer::Adam,
-            init_phi: 1e-3,
-            eps: 1e-12,
-            lr_final: 1.0,
-            warmup: 0,
-            ridge: 1e-6,
         }
     }
 }
@@ -85,8 +80,11 @@ pub struct TdReport {
     pub b_residual: f64,
 }
 
-const BETA1: f32 = 0.9;
-const BETA2: f32 = 0.999;
+/// Ridge added to the Gram matrices before inversion, relative to their mean eigenvalue.
+const RIDGE: f64 = 1e-4;
+
+/// Scale of the initial `φ` entries (times `1/√k`); `w` starts uniform in `[-1, 1]`.
+const INIT_PHI: f64 = 1e-3;
 
 /// Per `(s, a)` row: the normalized next-state distribution and the row's share of the data.
 struct Rows {
@@ -150,7 +148,7 @@ fn learn_uniform_measure(
     (b, residual)
 }
 
-/// `b(s,a,·) − mean_a' b(s,a',·)`: how much taking `a` in `s` moves the uniform measure.
+/// `b(s,a,·) − mean_{a'} b(s,a',·)`: how taking `a` in `s` moves the uniform policy's measure.
 fn action_deviation(b: &[f64], ns: usize, na: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; b.len()];
     for s in 0..ns {
@@ -165,13 +163,30 @@ fn action_deviation(b: &[f64], ns: usize, na: usize) -> Vec<f32> {
     out
 }
 
-fn inverse_gram(g: &Mat<f32>, ridge: f64) -> Mat<f32> {
+/// `(G + λI)⁻¹` of a Gram matrix, with `λ` = [`RIDGE`] times its mean eigenvalue.
+fn inverse_gram(g: &Mat<f32>) -> Mat<f32> {
     let k = g.nrows();
     let trace: f64 = (0..k).map(|i| g[(i, i)] as f64).sum();
-    let lambda = ridge * trace / k as f64 + f64::MIN_POSITIVE;
-    let g64 = Mat::from_fn(k, k, |i, j| g[(i, j)] as f64 + if i == j { lambda } else { 0.0 });
-    let inv = g64.llt(Side::Lower).expect("ridged Gram matrix is positive definite").inverse();
+    let lambda = RIDGE * trace / k as f64 + f64::from(f32::MIN_POSITIVE);
+    // Symmetrize: the f32 product is symmetric only up to rounding.
+    let g64 = Mat::from_fn(k, k, |i, j| {
+        0.5 * (g[(i, j)] as f64 + g[(j, i)] as f64) + if i == j { lambda } else { 0.0 }
+    });
+    let inv = match g64.llt(Side::Lower) {
+        Ok(llt) => llt.inverse(),
+        Err(_) => Mat::from_fn(k, k, |i, j| if i == j { 1.0 / lambda } else { 0.0 }),
+    };
     Mat::from_fn(k, k, |i, j| inv[(i, j)] as f32)
+}
+
+/// Removes from every column of `phi` its mean over each `(s, a)` block of `ns` rows.
+fn center_blocks(phi: &mut Mat<f32>, ns: usize) {
+    for j in 0..phi.ncols() {
+        for block in phi.col_as_slice_mut(j).chunks_mut(ns) {
+            let mean = block.iter().sum::<f32>() / ns as f32;
+            block.iter_mut().for_each(|x| *x -= mean);
+        }
+    }
 }
 
 /// Trains a PSM basis on `dataset` for the policies of `codebook`; `progress(step, loss)` is
@@ -190,49 +205,44 @@ pub fn train(
     let (b, b_residual) = learn_uniform_measure(dataset, &rows, config.gamma, config.b_iterations);
     let dev = action_deviation(&b, ns, na);
     let actions: Vec<Vec<usize>> = (0..n_codes).map(|z| codebook.actions(z)).collect();
-    // Transitions as (row block, next state, γ·p).
-    let trans: Vec<(usize, usize, f32)> = rows
+    // Transitions as (row block s·nA + a, next state, γ·P̂).
+    let transitions: Vec<(usize, usize, f32)> = rows
         .next
         .iter()
         .enumerate()
         .flat_map(|(sa, next)| next.iter().map(move |&(s2, p)| (sa, s2, gamma * p as f32)))
         .collect();
+    // D: each row's share of the data, scaled to mean 1.
     let row_weight: Vec<f32> = (0..n_rows)
         .map(|i| (rows.share[i / ns] * (ns * na) as f64) as f32)
         .collect();
+    let sqrt_weight: Vec<f32> = row_weight.iter().map(|w| w.sqrt()).collect();
 
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let init = config.init_phi / (k as f64).sqrt();
-    let mut phi = Mat::<f32>::from_fn(n_rows, k, |_, _| {
-        if init > 0.0 {
-            rng.random_range(-init..init) as f32
-        } else {
-            0.0
-        }
-    });
+    let init = (INIT_PHI / (k as f64).sqrt()) as f32;
+    let mut phi = Mat::<f32>::from_fn(n_rows, k, |_, _| rng.random_range(-init..init));
+    center_blocks(&mut phi, ns);
     let mut w = Mat::<f32>::from_fn(n_codes, k, |_, _| rng.random_range(-1.0f32..1.0));
     let mut phi_target = phi.clone();
     let mut w_target = w.clone();
-    let (mut m_phi, mut v_phi) = (Mat::<f32>::zeros(n_rows, k), Mat::<f32>::zeros(n_rows, k));
-    let (mut m_w, mut v_w) = (Mat::<f32>::zeros(n_codes, k), Mat::<f32>::zeros(n_codes, k));
     let batch = config.batch_codes.clamp(1, n_codes.max(1));
     let mut report = TdReport {
         b_residual,
         ..TdReport::default()
     };
+    let eta = config.lr as f32;
+    let tau = config.polyak as f32;
     let mut next = vec![0.0f32; ns * ns];
     let mut delta = Mat::<f32>::zeros(n_rows, batch);
     let mut w_batch = Mat::<f32>::zeros(batch, k);
-    let mut grad_phi = Mat::<f32>::zeros(n_rows, k);
+    let mut weighted_phi = Mat::<f32>::zeros(n_rows, k);
     let mut grad_w = Mat::<f32>::zeros(batch, k);
     let mut gram = Mat::<f32>::zeros(k, k);
-    let mut step_buf = Mat::<f32>::zeros(n_rows, k);
+    let mut precond = Mat::<f32>::zeros(batch, k);
     let mut step_w = Mat::<f32>::zeros(batch, k);
-    let mut grad_scale_phi = 0.0f32;
-    let mut grad_scale_w = 0.0f32;
     for step in 0..config.steps {
         let codes: Vec<usize> = sample(&mut rng, n_codes, batch).into_vec();
-        // Residual without the online prediction: −γ Σ_{s'} P̂(s'|s,a) [dev + Φ̄w̄](s', π_z(s'), ·).
+        // δ_z = Φw_z − γ P̂ [(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·), the bootstrapped part first.
         for (bi, &z) in codes.iter().enumerate() {
             for s2 in 0..ns {
                 let base = (s2 * na + actions[z][s2]) * ns;
@@ -248,7 +258,7 @@ pub fn train(
             }
             let col = delta.col_as_slice_mut(bi);
             col.iter_mut().for_each(|x| *x = 0.0);
-            for &(sa, s2, gp) in &trans {
+            for &(sa, s2, gp) in &transitions {
                 let out = &mut col[sa * ns..(sa + 1) * ns];
                 for (o, &m) in out.iter_mut().zip(&next[s2 * ns..(s2 + 1) * ns]) {
                     *o -= gp * m;
@@ -258,113 +268,102 @@ pub fn train(
                 w_batch[(bi, j)] = w[(z, j)];
             }
         }
-        matmul(delta.as_mut(), Accum::Add, phi.as_ref(), w_batch.transpose(), 1.0, Par::Seq);
+        matmul(
+            delta.as_mut(),
+            Accum::Add,
+            phi.as_ref(),
+            w_batch.transpose(),
+            1.0,
+            Par::Seq,
+        );
         let mut loss = 0.0f64;
         for bi in 0..batch {
-            for (d, rw) in delta.col_as_slice_mut(bi).iter_mut().zip(&row_weight) {
-                loss += (*rw * *d * *d) as f64;
-            }
+            let col = delta.col_as_slice(bi);
+            loss += col
+                .iter()
+                .zip(&row_weight)
+                .map(|(d, rw)| f64::from(rw * d * d))
+                .sum::<f64>();
         }
         loss /= (batch * n_rows) as f64;
-        let t = step + 1;
-        let progress_frac = step as f64 / config.steps.max(1) as f64;
-        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos());
-        let mut lr = config.lr * (config.lr_final + (1.0 - config.lr_final) * cosine);
-        if step < config.warmup {
-            lr *= t as f64 / config.warmup as f64;
-        }
-        match config.optimizer {
-            Optimizer::Adam => {
-                for bi in 0..batch {
-                    for (d, rw) in delta.col_as_slice_mut(bi).iter_mut().zip(&row_weight) {
-                        *d *= *rw;
-                    }
-                }
-                matmul(grad_phi.as_mut(), Accum::Replace, delta.as_ref(), w_batch.as_ref(), 1.0, Par::Seq);
-                matmul(grad_w.as_mut(), Accum::Replace, delta.transpose(), phi.as_ref(), 1.0, Par::Seq);
-                // Gradient scale for a relative epsilon: running RMS of the whole gradient.
-                let rms = |g: &Mat<f32>| {
-                    let mut s = 0.0f64;
-                    for j in 0..g.ncols() {
-                        s += g.col_as_slice(j).iter().map(|x| (*x as f64) * (*x as f64)).sum::<f64>();
-                    }
-                    (s / (g.nrows() * g.ncols()) as f64).sqrt() as f32
-                };
-                let (rp, rwg) = (rms(&grad_phi), rms(&grad_w));
-                grad_scale_phi = if step == 0 { rp } else { 0.99 * grad_scale_phi + 0.01 * rp };
-                grad_scale_w = if step == 0 { rwg } else { 0.99 * grad_scale_w + 0.01 * rwg };
-                let lr_t = (lr * (1.0 - (BETA2 as f64).powi(t as i32)).sqrt()
-                    / (1.0 - (BETA1 as f64).powi(t as i32))) as f32;
-                let eps_phi = config.eps as f32 * grad_scale_phi;
-                for j in 0..k {
-                    let p = phi.col_as_slice_mut(j);
-                    let g = grad_phi.col_as_slice(j);
-                    let m = m_phi.col_as_slice_mut(j);
-                    let v = v_phi.col_as_slice_mut(j);
-                    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
-                        *m = BETA1 * *m + (1.0 - BETA1) * g;
-                        *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                        *p -= lr_t * *m / (v.sqrt() + eps_phi);
-                    }
-                }
-                let eps_w = config.eps as f32 * grad_scale_w;
-                for (bi, &z) in codes.iter().enumerate() {
-                    for j in 0..k {
-                        let g = grad_w[(bi, j)];
-                        let m = &mut m_w[(z, j)];
-                        *m = BETA1 * *m + (1.0 - BETA1) * g;
-                        let v = &mut v_w[(z, j)];
-                        *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                        w[(z, j)] -= lr_t * m_w[(z, j)] / (v_w[(z, j)].sqrt() + eps_w);
-                    }
-                }
-            }
-            Optimizer::ScaledGd => {
-                // Φ ← Φ − η δ W (WᵀW)⁻¹ ; w_z ← w_z − η (ΦᵀDΦ)⁻¹ ΦᵀD δ_z.
-                matmul(gram.as_mut(), Accum::Replace, w_batch.transpose(), w_batch.as_ref(), 1.0, Par::Seq);
-                let inv_w = inverse_gram(&gram, config.ridge);
-                matmul(grad_phi.as_mut(), Accum::Replace, delta.as_ref(), w_batch.as_ref(), 1.0, Par::Seq);
-                matmul(step_buf.as_mut(), Accum::Replace, grad_phi.as_ref(), inv_w.as_ref(), 1.0, Par::Seq);
-                for bi in 0..batch {
-                    for (d, rw) in delta.col_as_slice_mut(bi).iter_mut().zip(&row_weight) {
-                        *d *= *rw;
-                    }
-                }
-                matmul(grad_w.as_mut(), Accum::Replace, delta.transpose(), phi.as_ref(), 1.0, Par::Seq);
-                for j in 0..k {
-                    for (g, p) in grad_phi.col_as_slice_mut(j).iter_mut().zip(phi.col_as_slice(j)) {
-                        *g = *p;
-                    }
-                }
-                for (i, rw) in row_weight.iter().enumerate() {
-                    let s = rw.sqrt();
-                    for j in 0..k {
-                        grad_phi[(i, j)] *= s;
-                    }
-                }
-                matmul(gram.as_mut(), Accum::Replace, grad_phi.transpose(), grad_phi.as_ref(), 1.0, Par::Seq);
-                let inv_phi = inverse_gram(&gram, config.ridge);
-                matmul(step_w.as_mut(), Accum::Replace, grad_w.as_ref(), inv_phi.as_ref(), 1.0, Par::Seq);
-                let eta = lr as f32;
-                for j in 0..k {
-                    for (p, s) in phi.col_as_slice_mut(j).iter_mut().zip(step_buf.col_as_slice(j)) {
-                        *p -= eta * s;
-                    }
-                }
-                for (bi, &z) in codes.iter().enumerate() {
-                    for j in 0..k {
-                        w[(z, j)] -= eta * step_w[(bi, j)];
-                    }
-                }
-            }
-        }
-        let tau = config.polyak as f32;
+
+        // w_z ← w_z − η (ΦᵀDΦ)⁻¹ ΦᵀD δ_z, with the Φ of this step.
         for j in 0..k {
-            for (tg, p) in phi_target.col_as_slice_mut(j).iter_mut().zip(phi.col_as_slice(j)) {
-                *tg += tau * (*p - *tg);
+            let src = phi.col_as_slice(j);
+            for ((o, p), s) in weighted_phi.col_as_slice_mut(j).iter_mut().zip(src).zip(&sqrt_weight) {
+                *o = p * s;
             }
-            for (tg, p) in w_target.col_as_slice_mut(j).iter_mut().zip(w.col_as_slice(j)) {
-                *tg += tau * (*p - *tg);
+        }
+        matmul(
+            gram.as_mut(),
+            Accum::Replace,
+            weighted_phi.transpose(),
+            weighted_phi.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let inv_phi = inverse_gram(&gram);
+        for j in 0..k {
+            for (o, s) in weighted_phi.col_as_slice_mut(j).iter_mut().zip(&sqrt_weight) {
+                *o *= s;
+            }
+        }
+        matmul(
+            grad_w.as_mut(),
+            Accum::Replace,
+            delta.transpose(),
+            weighted_phi.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            step_w.as_mut(),
+            Accum::Replace,
+            grad_w.as_ref(),
+            inv_phi.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+
+        // Φ ← Φ − η δ W (WᵀW)⁻¹: row by row the Gauss-Newton step, whatever the row's weight.
+        matmul(
+            gram.as_mut(),
+            Accum::Replace,
+            w_batch.transpose(),
+            w_batch.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let inv_w = inverse_gram(&gram);
+        matmul(
+            precond.as_mut(),
+            Accum::Replace,
+            w_batch.as_ref(),
+            inv_w.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            phi.as_mut(),
+            Accum::Add,
+            delta.as_ref(),
+            precond.as_ref(),
+            -eta,
+            Par::Seq,
+        );
+        center_blocks(&mut phi, ns);
+        for (bi, &z) in codes.iter().enumerate() {
+            for j in 0..k {
+                w[(z, j)] -= eta * step_w[(bi, j)];
+            }
+        }
+
+        for j in 0..k {
+            for (t, p) in phi_target.col_as_slice_mut(j).iter_mut().zip(phi.col_as_slice(j)) {
+                *t += tau * (p - *t);
+            }
+            for (t, p) in w_target.col_as_slice_mut(j).iter_mut().zip(w.col_as_slice(j)) {
+                *t += tau * (p - *t);
             }
         }
         if step % 10 == 0 || step + 1 == config.steps {
@@ -372,14 +371,18 @@ pub fn train(
             progress(step, loss);
         }
     }
+    if std::env::var("TD_OUT").map(|v| v == "target").unwrap_or(false) {
+        phi = phi_target;
+        w = w_target;
+    }
     let basis = Basis {
         n_states: ns,
         n_actions: na,
         k,
         gamma: config.gamma,
-        phi: Mat::from_fn(n_rows, k, |i, j| phi[(i, j)] as f64),
+        phi: Mat::from_fn(n_rows, k, |i, j| f64::from(phi[(i, j)])),
         b,
-        w_codes: Mat::from_fn(n_codes, k, |z, j| w[(z, j)] as f64),
+        w_codes: Mat::from_fn(n_codes, k, |z, j| f64::from(w[(z, j)])),
     };
     (basis, report)
 }
