@@ -99,7 +99,9 @@ fn rows_of(dataset: &Dataset) -> Rows {
         share[t.s as usize * dataset.n_actions + t.a as usize] += t.weight;
     }
     let total: f64 = share.iter().sum();
-    share.iter_mut().for_each(|x| *x /= total.max(f64::MIN_POSITIVE));
+    share
+        .iter_mut()
+        .for_each(|x| *x /= total.max(f64::MIN_POSITIVE));
     Rows { next, share }
 }
 
@@ -290,7 +292,12 @@ pub fn train(
         // w_z ← w_z − η (ΦᵀDΦ)⁻¹ ΦᵀD δ_z, with the Φ of this step.
         for j in 0..k {
             let src = phi.col_as_slice(j);
-            for ((o, p), s) in weighted_phi.col_as_slice_mut(j).iter_mut().zip(src).zip(&sqrt_weight) {
+            for ((o, p), s) in weighted_phi
+                .col_as_slice_mut(j)
+                .iter_mut()
+                .zip(src)
+                .zip(&sqrt_weight)
+            {
                 *o = p * s;
             }
         }
@@ -304,7 +311,11 @@ pub fn train(
         );
         let inv_phi = inverse_gram(&gram);
         for j in 0..k {
-            for (o, s) in weighted_phi.col_as_slice_mut(j).iter_mut().zip(&sqrt_weight) {
+            for (o, s) in weighted_phi
+                .col_as_slice_mut(j)
+                .iter_mut()
+                .zip(&sqrt_weight)
+            {
                 *o *= s;
             }
         }
@@ -359,10 +370,18 @@ pub fn train(
         }
 
         for j in 0..k {
-            for (t, p) in phi_target.col_as_slice_mut(j).iter_mut().zip(phi.col_as_slice(j)) {
+            for (t, p) in phi_target
+                .col_as_slice_mut(j)
+                .iter_mut()
+                .zip(phi.col_as_slice(j))
+            {
                 *t += tau * (p - *t);
             }
-            for (t, p) in w_target.col_as_slice_mut(j).iter_mut().zip(w.col_as_slice(j)) {
+            for (t, p) in w_target
+                .col_as_slice_mut(j)
+                .iter_mut()
+                .zip(w.col_as_slice(j))
+            {
                 *t += tau * (p - *t);
             }
         }
@@ -371,7 +390,10 @@ pub fn train(
             progress(step, loss);
         }
     }
-    if std::env::var("TD_OUT").map(|v| v == "target").unwrap_or(false) {
+    if std::env::var("TD_OUT")
+        .map(|v| v == "target")
+        .unwrap_or(false)
+    {
         phi = phi_target;
         w = w_target;
     }
