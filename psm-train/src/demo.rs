@@ -314,7 +314,8 @@ pub fn evaluate(
 /// The report as a short human-readable table.
 pub fn table(report: &DemoReport) -> String {
     let mut out = format!(
-        "env {} (slip {}, {} cells), k={}, seed {}, {} tasks, artifact {} bytes\n",
+        "env {} (slip {}, {} cells), k={}, seed {}, {} tasks, artifact {} bytes\n\
+         normalized return and success over all tasks | success per task kind\n",
         report.env,
         report.slip,
         report.n_states,
@@ -324,8 +325,8 @@ pub fn table(report: &DemoReport) -> String {
         report.artifact_bytes
     );
     out += &format!(
-        "{:<20} {:>18} {:>13}\n",
-        "method", "normalized return", "success rate"
+        "{:<20} {:>10} {:>10} | {:>10} {:>10} {:>10}\n",
+        "method", "return", "success", "goal", "weighted", "hazards"
     );
     for (name, s) in [
         ("psm_device (int8)", report.psm_device),
@@ -334,8 +335,12 @@ pub fn table(report: &DemoReport) -> String {
         ("oracle", report.oracle),
     ] {
         out += &format!(
-            "{name:<20} {:>18.4} {:>13.4}\n",
-            s.normalized_return, s.success_rate
+            "{name:<20} {:>10.4} {:>10.4} | {:>10.4} {:>10.4} {:>10.4}\n",
+            s.normalized_return,
+            s.success_rate,
+            s.goal.success_rate,
+            s.weighted_goals.success_rate,
+            s.goal_with_hazards.success_rate
         );
     }
     let c = &report.controller;

@@ -242,6 +242,29 @@ pub fn train(
     let mut gram = Mat::<f32>::zeros(k, k);
     let mut precond = Mat::<f32>::zeros(batch, k);
     let mut step_w = Mat::<f32>::zeros(batch, k);
+    let alpha: Option<f64> = std::env::var("WEIGHTED").ok().map(|v| v.parse().unwrap());
+    let n_sa = ns * na;
+    let code_weight: Vec<Vec<f32>> = (0..n_codes)
+        .map(|z| {
+            let g = config.gamma;
+            let mut nu = vec![1.0 / ns as f64; ns];
+            let mut d = vec![0.0; n_sa];
+            for _ in 0..400 {
+                d.iter_mut().for_each(|x| *x = (1.0 - g) / n_sa as f64);
+                for s in 0..ns {
+                    d[s * na + actions[z][s]] += g * nu[s];
+                }
+                nu.iter_mut().for_each(|x| *x = 0.0);
+                for (sa, next) in rows.next.iter().enumerate() {
+                    for &(s2, p) in next {
+                        nu[s2] += d[sa] * p;
+                    }
+                }
+            }
+            let a = alpha.unwrap_or(1.0);
+            d.iter().map(|x| ((a / n_sa as f64 + (1.0 - a) * x) * n_sa as f64) as f32).collect()
+        })
+        .collect();
     for step in 0..config.steps {
         let codes: Vec<usize> = sample(&mut rng, n_codes, batch).into_vec();
         // δ_z = Φw_z − γ P̂ [(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·), the bootstrapped part first.
@@ -289,6 +312,33 @@ pub fn train(
         }
         loss /= (batch * n_rows) as f64;
 
+        if alpha.is_some() {
+            matmul(gram.as_mut(), Accum::Replace, phi.transpose(), phi.as_ref(), 1.0, Par::Seq);
+            let inv_phi = inverse_gram(&gram);
+            for (bi, &z) in codes.iter().enumerate() {
+                let cw = &code_weight[z];
+                for (i, d) in delta.col_as_slice_mut(bi).iter_mut().enumerate() {
+                    *d *= cw[i / ns];
+                }
+            }
+            matmul(grad_w.as_mut(), Accum::Replace, delta.transpose(), phi.as_ref(), 1.0, Par::Seq);
+            matmul(step_w.as_mut(), Accum::Replace, grad_w.as_ref(), inv_phi.as_ref(), 1.0, Par::Seq);
+            matmul(weighted_phi.as_mut(), Accum::Replace, delta.as_ref(), w_batch.as_ref(), 1.0, Par::Seq);
+            let mut h = Mat::<f32>::zeros(k, k);
+            let mut wd = Mat::<f32>::zeros(batch, k);
+            for sa in 0..n_sa {
+                for (bi, &z) in codes.iter().enumerate() {
+                    let c = code_weight[z][sa];
+                    for j in 0..k {
+                        wd[(bi, j)] = c * w_batch[(bi, j)];
+                    }
+                }
+                matmul(h.as_mut(), Accum::Replace, wd.transpose(), w_batch.as_ref(), 1.0, Par::Seq);
+                let inv = inverse_gram(&h);
+                let g = weighted_phi.subrows(sa * ns, ns).to_owned();
+                matmul(phi.as_mut().subrows_mut(sa * ns, ns), Accum::Add, g.as_ref(), inv.as_ref(), -eta, Par::Seq);
+            }
+        } else {
         // w_z ← w_z − η (ΦᵀDΦ)⁻¹ ΦᵀD δ_z, with the Φ of this step.
         for j in 0..k {
             let src = phi.col_as_slice(j);
@@ -362,6 +412,7 @@ pub fn train(
             -eta,
             Par::Seq,
         );
+        }
         center_blocks(&mut phi, ns);
         for (bi, &z) in codes.iter().enumerate() {
             for j in 0..k {
