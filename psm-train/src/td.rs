@@ -4,33 +4,39 @@
 //! `b` is the successor measure of the uniform random policy, learned by its own expected TD
 //! iteration on the same transitions (it is the particular solution of the affine set, strictly
 //! positive wherever the data reaches). `φ` and `w(z)` minimize the measure TD loss
-//! `(m_z(s,a,s⁺) − [(1-γ)1[s'=s⁺] + γ m̄_z(s', π_z(s'), s⁺)])²` averaged over the transitions,
-//! a minibatch of codes and every target `s⁺`, with Polyak-averaged targets `m̄`.
-//! Transitions sharing `(s, a)` are averaged together, which gives the exact full-batch gradient
-//! over the dataset.
+//! `(m_z(s,a,s⁺) − [(1-γ)1[s'=s⁺] + γ m̄_z(s', π_z(s'), s⁺)])²` over the transitions, a
+//! minibatch of codes and every target `s⁺`, with Polyak-averaged targets `m̄`. Transitions
+//! sharing `(s, a)` are averaged together, which gives the exact full-batch gradient over the
+//! dataset.
 //!
-//! Three choices make the learner fast and accurate:
+//! Three choices make the learner accurate and fast:
+//! * **On-policy weighting.** Code `z`'s loss at `(s, a)` is weighted by `d_z(s,a)`, its
+//!   discounted state-action visitation when it starts from the data distribution `ρ`:
+//!   `d_z = (1-γ)ρ + γ (ν_z ∘ π_z)` with `ν_z(s') = Σ d_z(s,a) P̂(s'|s,a)`, computed once from
+//!   the transitions. Then `γ P̂ Π_z` is a `√γ`-contraction in the `d_z`-norm, so the rank-`k`
+//!   TD iteration converges; under the data weighting alone it is not a contraction, and the
+//!   learned measures drift away from the exact ones after a few hundred steps.
 //! * **Split loss.** Since `b` solves the uniform policy's TD equation, the residual of
 //!   `m_z = Φw_z + b` is `Φw_z − γ P̂[(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·)` with `b̄(s', ·)` the mean
 //!   of `b(s', a, ·)` over actions: the large, exact part `b` cancels and only deviations are
 //!   fitted, in `f32`.
 //! * **Scaled gradient steps** (ScaledGD, Tong, Ma & Chi 2021). The loss is quadratic in each
-//!   factor, so each gradient is preconditioned by the inverse Gram matrix of the other factor:
-//!   `Φ ← Φ − η ∇_Φ (WᵀW)⁻¹` and `w_z ← w_z − η (ΦᵀDΦ)⁻¹ ∇_{w_z}`. The step is a damped
-//!   Gauss-Newton step, independent of the factors' scale and conditioning, and it moves every
-//!   entry in proportion to its own error: entries of far, tiny measure rows stay tiny, where a
-//!   per-parameter optimizer such as Adam moves them by about `lr` each step and the noise
-//!   misleads the reward-weight LP.
-//! * **Short horizon of optimization.** With a rank-`k` basis the TD iteration is not a
-//!   contraction in the data's norm, and after the deviations have propagated (a few hundred
-//!   steps) the code measures slowly overshoot; the defaults stop before that.
+//!   factor, so each gradient is preconditioned by the inverse of its exact Hessian, the
+//!   weighted Gram matrix of the other factor: `w_z` by `ΦᵀD_zΦ`, each `(s, a)` block of `Φ` by
+//!   `Σ_z d_z(s,a) w_z w_zᵀ`. The step is a damped Gauss-Newton step, independent of scale and
+//!   conditioning, and it moves every entry in proportion to its own error: entries of far,
+//!   tiny measure rows stay tiny, where a per-parameter optimizer such as Adam moves them by
+//!   about its learning rate each step and the noise misleads the reward-weight LP.
+//!
+//! The returned basis holds the Polyak-averaged (target) parameters, which average out the
+//! minibatch noise of the last steps.
 
 use crate::basis::Basis;
 use crate::codebook::Codebook;
 use crate::dataset::Dataset;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::DenseSolveCore;
-use faer::{Accum, Mat, Par, Side};
+use faer::{Accum, Mat, MatMut, Par, Side};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,7 +52,7 @@ pub struct TdConfig {
     pub steps: usize,
     /// Codes per minibatch.
     pub batch_codes: usize,
-    /// Step size `η` of the scaled gradient steps, as a fraction of the Gauss-Newton step.
+    /// Step size of the scaled gradient steps, as a fraction of the Gauss-Newton step.
     pub lr: f64,
     /// Polyak rate of the target parameters.
     pub polyak: f64,
@@ -80,11 +86,14 @@ pub struct TdReport {
     pub b_residual: f64,
 }
 
-/// Ridge added to the Gram matrices before inversion, relative to their mean eigenvalue.
+/// Ridge added to the Hessians before inversion, relative to their mean eigenvalue.
 const RIDGE: f64 = 1e-4;
 
 /// Scale of the initial `φ` entries (times `1/√k`); `w` starts uniform in `[-1, 1]`.
 const INIT_PHI: f64 = 1e-3;
+
+/// Largest change of a visitation weight at which its fixed-point iteration stops.
+const VISITATION_TOL: f64 = 1e-9;
 
 /// Per `(s, a)` row: the normalized next-state distribution and the row's share of the data.
 struct Rows {
@@ -96,7 +105,11 @@ fn rows_of(dataset: &Dataset) -> Rows {
     let next = dataset.grouped();
     let mut share = vec![0.0; next.len()];
     for t in &dataset.transitions {
-        share[t.s as usize * dataset.n_actions + t.a as usize] += t.weight;
+        let (s, a, s2) = (t.s as usize, t.a as usize, t.s_next as usize);
+        let valid = s < dataset.n_states && a < dataset.n_actions && s2 < dataset.n_states;
+        if valid && t.weight.is_finite() && t.weight > 0.0 {
+            share[s * dataset.n_actions + a] += t.weight;
+        }
     }
     let total: f64 = share.iter().sum();
     share
@@ -165,30 +178,54 @@ fn action_deviation(b: &[f64], ns: usize, na: usize) -> Vec<f32> {
     out
 }
 
-/// `(G + λI)⁻¹` of a Gram matrix, with `λ` = [`RIDGE`] times its mean eigenvalue.
-fn inverse_gram(g: &Mat<f32>) -> Mat<f32> {
-    let k = g.nrows();
-    let trace: f64 = (0..k).map(|i| g[(i, i)] as f64).sum();
-    let lambda = RIDGE * trace / k as f64 + f64::from(f32::MIN_POSITIVE);
-    // Symmetrize: the f32 product is symmetric only up to rounding.
-    let g64 = Mat::from_fn(k, k, |i, j| {
-        0.5 * (g[(i, j)] as f64 + g[(j, i)] as f64) + if i == j { lambda } else { 0.0 }
+/// The loss weights `d(s,a)` of the deterministic policy `actions`, scaled to mean 1 over the
+/// `(s, a)` rows; rows without transitions get 0.
+fn visitation_weights(rows: &Rows, actions: &[usize], gamma: f64) -> Vec<f32> {
+    let (n_sa, ns) = (rows.next.len(), actions.len());
+    let na = n_sa / ns.max(1);
+    let mut nu = vec![0.0; ns];
+    let mut d = vec![0.0; n_sa];
+    for _ in 0..10_000 {
+        for (d, rho) in d.iter_mut().zip(&rows.share) {
+            *d = (1.0 - gamma) * rho;
+        }
+        for (s, &a) in actions.iter().enumerate() {
+            if !rows.next[s * na + a].is_empty() {
+                d[s * na + a] += gamma * nu[s];
+            }
+        }
+        let mut change = 0.0f64;
+        let mut next_nu = vec![0.0; ns];
+        for (sa, next) in rows.next.iter().enumerate() {
+            for &(s2, p) in next {
+                next_nu[s2] += d[sa] * p;
+            }
+        }
+        for (old, new) in nu.iter_mut().zip(next_nu) {
+            change = change.max((new - *old).abs());
+            *old = new;
+        }
+        if change < VISITATION_TOL / ns as f64 {
+            break;
+        }
+    }
+    d.iter().map(|x| (x * n_sa as f64) as f32).collect()
+}
+
+/// `(H + λI)⁻¹` of a symmetric positive semidefinite `k × k` matrix stored column-major in
+/// `h`, with `λ` = [`RIDGE`] times its mean eigenvalue.
+fn inverse_hessian(h: &[f32], k: usize) -> Mat<f32> {
+    let trace: f64 = (0..k).map(|i| f64::from(h[i * k + i])).sum();
+    let lambda = RIDGE * trace / k as f64 + 1e-30;
+    // Symmetrize: the f32 products are symmetric only up to rounding.
+    let h64 = Mat::from_fn(k, k, |i, j| {
+        0.5 * f64::from(h[j * k + i] + h[i * k + j]) + if i == j { lambda } else { 0.0 }
     });
-    let inv = match g64.llt(Side::Lower) {
+    let inv = match h64.llt(Side::Lower) {
         Ok(llt) => llt.inverse(),
         Err(_) => Mat::from_fn(k, k, |i, j| if i == j { 1.0 / lambda } else { 0.0 }),
     };
     Mat::from_fn(k, k, |i, j| inv[(i, j)] as f32)
-}
-
-/// Removes from every column of `phi` its mean over each `(s, a)` block of `ns` rows.
-fn center_blocks(phi: &mut Mat<f32>, ns: usize) {
-    for j in 0..phi.ncols() {
-        for block in phi.col_as_slice_mut(j).chunks_mut(ns) {
-            let mean = block.iter().sum::<f32>() / ns as f32;
-            block.iter_mut().for_each(|x| *x -= mean);
-        }
-    }
 }
 
 /// Trains a PSM basis on `dataset` for the policies of `codebook`; `progress(step, loss)` is
@@ -200,13 +237,18 @@ pub fn train(
     mut progress: impl FnMut(usize, f64),
 ) -> (Basis, TdReport) {
     let (ns, na, k) = (dataset.n_states, dataset.n_actions, config.k);
-    let n_rows = ns * na * ns;
+    let n_sa = ns * na;
+    let n_rows = n_sa * ns;
     let n_codes = codebook.len();
     let gamma = config.gamma as f32;
     let rows = rows_of(dataset);
     let (b, b_residual) = learn_uniform_measure(dataset, &rows, config.gamma, config.b_iterations);
     let dev = action_deviation(&b, ns, na);
     let actions: Vec<Vec<usize>> = (0..n_codes).map(|z| codebook.actions(z)).collect();
+    let weights: Vec<Vec<f32>> = actions
+        .iter()
+        .map(|a| visitation_weights(&rows, a, config.gamma))
+        .collect();
     // Transitions as (row block s·nA + a, next state, γ·P̂).
     let transitions: Vec<(usize, usize, f32)> = rows
         .next
@@ -214,16 +256,25 @@ pub fn train(
         .enumerate()
         .flat_map(|(sa, next)| next.iter().map(move |&(s2, p)| (sa, s2, gamma * p as f32)))
         .collect();
-    // D: each row's share of the data, scaled to mean 1.
-    let row_weight: Vec<f32> = (0..n_rows)
-        .map(|i| (rows.share[i / ns] * (ns * na) as f64) as f32)
-        .collect();
-    let sqrt_weight: Vec<f32> = row_weight.iter().map(|w| w.sqrt()).collect();
 
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    // Rows without data start (and stay) at 0; the others start small, with no mass in any
+    // (s, a) block, like every TD target.
     let init = (INIT_PHI / (k as f64).sqrt()) as f32;
-    let mut phi = Mat::<f32>::from_fn(n_rows, k, |_, _| rng.random_range(-init..init));
-    center_blocks(&mut phi, ns);
+    let mut phi = Mat::<f32>::from_fn(n_rows, k, |i, _| {
+        let v = rng.random_range(-init..init);
+        if rows.next[i / ns].is_empty() {
+            0.0
+        } else {
+            v
+        }
+    });
+    for j in 0..k {
+        for block in phi.col_as_slice_mut(j).chunks_mut(ns) {
+            let mean = block.iter().sum::<f32>() / ns as f32;
+            block.iter_mut().for_each(|x| *x -= mean);
+        }
+    }
     let mut w = Mat::<f32>::from_fn(n_codes, k, |_, _| rng.random_range(-1.0f32..1.0));
     let mut phi_target = phi.clone();
     let mut w_target = w.clone();
@@ -234,37 +285,18 @@ pub fn train(
     };
     let eta = config.lr as f32;
     let tau = config.polyak as f32;
+    let kk = k * k;
     let mut next = vec![0.0f32; ns * ns];
     let mut delta = Mat::<f32>::zeros(n_rows, batch);
     let mut w_batch = Mat::<f32>::zeros(batch, k);
-    let mut weighted_phi = Mat::<f32>::zeros(n_rows, k);
+    let mut weight_batch = Mat::<f32>::zeros(batch, n_sa);
+    let mut grad_phi = Mat::<f32>::zeros(n_rows, k);
     let mut grad_w = Mat::<f32>::zeros(batch, k);
-    let mut gram = Mat::<f32>::zeros(k, k);
-    let mut precond = Mat::<f32>::zeros(batch, k);
-    let mut step_w = Mat::<f32>::zeros(batch, k);
-    let alpha: Option<f64> = std::env::var("WEIGHTED").ok().map(|v| v.parse().unwrap());
-    let n_sa = ns * na;
-    let code_weight: Vec<Vec<f32>> = (0..n_codes)
-        .map(|z| {
-            let g = config.gamma;
-            let mut nu = vec![1.0 / ns as f64; ns];
-            let mut d = vec![0.0; n_sa];
-            for _ in 0..400 {
-                d.iter_mut().for_each(|x| *x = (1.0 - g) / n_sa as f64);
-                for s in 0..ns {
-                    d[s * na + actions[z][s]] += g * nu[s];
-                }
-                nu.iter_mut().for_each(|x| *x = 0.0);
-                for (sa, next) in rows.next.iter().enumerate() {
-                    for &(s2, p) in next {
-                        nu[s2] += d[sa] * p;
-                    }
-                }
-            }
-            let a = alpha.unwrap_or(1.0);
-            d.iter().map(|x| ((a / n_sa as f64 + (1.0 - a) * x) * n_sa as f64) as f32).collect()
-        })
-        .collect();
+    let mut block_grams = Mat::<f32>::zeros(kk, n_sa);
+    let mut outer_w = Mat::<f32>::zeros(kk, batch);
+    let mut hessians_w = Mat::<f32>::zeros(kk, batch);
+    let mut hessians_phi = Mat::<f32>::zeros(kk, n_sa);
+    let mut step_w = Mat::<f32>::zeros(1, k);
     for step in 0..config.steps {
         let codes: Vec<usize> = sample(&mut rng, n_codes, batch).into_vec();
         // δ_z = Φw_z − γ P̂ [(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·), the bootstrapped part first.
@@ -292,6 +324,9 @@ pub fn train(
             for j in 0..k {
                 w_batch[(bi, j)] = w[(z, j)];
             }
+            for sa in 0..n_sa {
+                weight_batch[(bi, sa)] = weights[z][sa];
+            }
         }
         matmul(
             delta.as_mut(),
@@ -301,138 +336,127 @@ pub fn train(
             1.0,
             Par::Seq,
         );
+        // Weighted loss, then δ ← D δ: the gradients of both factors use the weighted residual.
         let mut loss = 0.0f64;
-        for bi in 0..batch {
-            let col = delta.col_as_slice(bi);
-            loss += col
-                .iter()
-                .zip(&row_weight)
-                .map(|(d, rw)| f64::from(rw * d * d))
-                .sum::<f64>();
+        for (bi, &z) in codes.iter().enumerate() {
+            let col = delta.col_as_slice_mut(bi);
+            for (block, &d) in col.chunks_mut(ns).zip(&weights[z]) {
+                loss += f64::from(d * block.iter().map(|x| x * x).sum::<f32>());
+                block.iter_mut().for_each(|x| *x *= d);
+            }
         }
         loss /= (batch * n_rows) as f64;
-
-        if alpha.is_some() {
-            matmul(gram.as_mut(), Accum::Replace, phi.transpose(), phi.as_ref(), 1.0, Par::Seq);
-            let inv_phi = inverse_gram(&gram);
-            for (bi, &z) in codes.iter().enumerate() {
-                let cw = &code_weight[z];
-                for (i, d) in delta.col_as_slice_mut(bi).iter_mut().enumerate() {
-                    *d *= cw[i / ns];
-                }
-            }
-            matmul(grad_w.as_mut(), Accum::Replace, delta.transpose(), phi.as_ref(), 1.0, Par::Seq);
-            matmul(step_w.as_mut(), Accum::Replace, grad_w.as_ref(), inv_phi.as_ref(), 1.0, Par::Seq);
-            matmul(weighted_phi.as_mut(), Accum::Replace, delta.as_ref(), w_batch.as_ref(), 1.0, Par::Seq);
-            let mut h = Mat::<f32>::zeros(k, k);
-            let mut wd = Mat::<f32>::zeros(batch, k);
-            for sa in 0..n_sa {
-                for (bi, &z) in codes.iter().enumerate() {
-                    let c = code_weight[z][sa];
-                    for j in 0..k {
-                        wd[(bi, j)] = c * w_batch[(bi, j)];
-                    }
-                }
-                matmul(h.as_mut(), Accum::Replace, wd.transpose(), w_batch.as_ref(), 1.0, Par::Seq);
-                let inv = inverse_gram(&h);
-                let g = weighted_phi.subrows(sa * ns, ns).to_owned();
-                matmul(phi.as_mut().subrows_mut(sa * ns, ns), Accum::Add, g.as_ref(), inv.as_ref(), -eta, Par::Seq);
-            }
-        } else {
-        // w_z ← w_z − η (ΦᵀDΦ)⁻¹ ΦᵀD δ_z, with the Φ of this step.
-        for j in 0..k {
-            let src = phi.col_as_slice(j);
-            for ((o, p), s) in weighted_phi
-                .col_as_slice_mut(j)
-                .iter_mut()
-                .zip(src)
-                .zip(&sqrt_weight)
-            {
-                *o = p * s;
-            }
-        }
-        matmul(
-            gram.as_mut(),
-            Accum::Replace,
-            weighted_phi.transpose(),
-            weighted_phi.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let inv_phi = inverse_gram(&gram);
-        for j in 0..k {
-            for (o, s) in weighted_phi
-                .col_as_slice_mut(j)
-                .iter_mut()
-                .zip(&sqrt_weight)
-            {
-                *o *= s;
-            }
-        }
         matmul(
             grad_w.as_mut(),
             Accum::Replace,
             delta.transpose(),
-            weighted_phi.as_ref(),
+            phi.as_ref(),
             1.0,
             Par::Seq,
         );
         matmul(
-            step_w.as_mut(),
+            grad_phi.as_mut(),
             Accum::Replace,
-            grad_w.as_ref(),
-            inv_phi.as_ref(),
+            delta.as_ref(),
+            w_batch.as_ref(),
             1.0,
             Par::Seq,
         );
 
-        // Φ ← Φ − η δ W (WᵀW)⁻¹: row by row the Gauss-Newton step, whatever the row's weight.
-        matmul(
-            gram.as_mut(),
-            Accum::Replace,
-            w_batch.transpose(),
-            w_batch.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let inv_w = inverse_gram(&gram);
-        matmul(
-            precond.as_mut(),
-            Accum::Replace,
-            w_batch.as_ref(),
-            inv_w.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            phi.as_mut(),
-            Accum::Add,
-            delta.as_ref(),
-            precond.as_ref(),
-            -eta,
-            Par::Seq,
-        );
+        // Hessians: ΦᵀD_zΦ = Σ_sa d_z(sa) Φ_saᵀΦ_sa per code, Σ_z d_z(sa) w_z w_zᵀ per block.
+        for sa in 0..n_sa {
+            let block = phi.subrows(sa * ns, ns);
+            let gram = MatMut::from_column_major_slice_mut(block_grams.col_as_slice_mut(sa), k, k);
+            matmul(
+                gram,
+                Accum::Replace,
+                block.transpose(),
+                block,
+                1.0,
+                Par::Seq,
+            );
         }
-        center_blocks(&mut phi, ns);
-        for (bi, &z) in codes.iter().enumerate() {
+        for bi in 0..batch {
+            let dst = outer_w.col_as_slice_mut(bi);
             for j in 0..k {
-                w[(z, j)] -= eta * step_w[(bi, j)];
+                for i in 0..k {
+                    dst[j * k + i] = w_batch[(bi, i)] * w_batch[(bi, j)];
+                }
             }
+        }
+        matmul(
+            hessians_w.as_mut(),
+            Accum::Replace,
+            block_grams.as_ref(),
+            weight_batch.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            hessians_phi.as_mut(),
+            Accum::Replace,
+            outer_w.as_ref(),
+            weight_batch.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+
+        // w_z ← w_z − η (ΦᵀD_zΦ)⁻¹ ΦᵀD_z δ_z and Φ_sa ← Φ_sa − η (D δ W)_sa (Σ_z d_z(sa) w_z w_zᵀ)⁻¹.
+        for (bi, &z) in codes.iter().enumerate() {
+            let inv = inverse_hessian(hessians_w.col_as_slice(bi), k);
+            matmul(
+                step_w.as_mut(),
+                Accum::Replace,
+                grad_w.subrows(bi, 1),
+                inv.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            for j in 0..k {
+                w[(z, j)] -= eta * step_w[(0, j)];
+            }
+        }
+        if std::env::var("PHI_APPROX").is_ok() {
+            let mut g = Mat::<f32>::zeros(k, k);
+            matmul(g.as_mut(), Accum::Replace, w_batch.transpose(), w_batch.as_ref(), 1.0, Par::Seq);
+            let gs: Vec<f32> = (0..kk).map(|i| g[(i % k, i / k)]).collect();
+            let inv = inverse_hessian(&gs, k);
+            let mut pre = Mat::<f32>::zeros(n_rows, k);
+            matmul(pre.as_mut(), Accum::Replace, grad_phi.as_ref(), inv.as_ref(), 1.0, Par::Seq);
+            for sa in 0..n_sa {
+                let tot: f32 = (0..batch).map(|bi| weight_batch[(bi, sa)]).sum();
+                if tot <= 0.0 { continue; }
+                let sc = eta * batch as f32 / tot;
+                for j in 0..k {
+                    let p = &mut phi.col_as_slice_mut(j)[sa * ns..(sa + 1) * ns];
+                    let q = &pre.col_as_slice(j)[sa * ns..(sa + 1) * ns];
+                    for (p, q) in p.iter_mut().zip(q) { *p -= sc * q; }
+                }
+            }
+        } else {
+        for sa in 0..n_sa {
+            if rows.next[sa].is_empty() {
+                continue;
+            }
+            let inv = inverse_hessian(hessians_phi.col_as_slice(sa), k);
+            matmul(
+                phi.as_mut().subrows_mut(sa * ns, ns),
+                Accum::Add,
+                grad_phi.subrows(sa * ns, ns),
+                inv.as_ref(),
+                -eta,
+                Par::Seq,
+            );
+        }
         }
 
         for j in 0..k {
-            for (t, p) in phi_target
-                .col_as_slice_mut(j)
-                .iter_mut()
-                .zip(phi.col_as_slice(j))
-            {
+            let (target, online) = (phi_target.col_as_slice_mut(j), phi.col_as_slice(j));
+            for (t, p) in target.iter_mut().zip(online) {
                 *t += tau * (p - *t);
             }
-            for (t, p) in w_target
-                .col_as_slice_mut(j)
-                .iter_mut()
-                .zip(w.col_as_slice(j))
-            {
+            let (target, online) = (w_target.col_as_slice_mut(j), w.col_as_slice(j));
+            for (t, p) in target.iter_mut().zip(online) {
                 *t += tau * (p - *t);
             }
         }
@@ -441,21 +465,14 @@ pub fn train(
             progress(step, loss);
         }
     }
-    if std::env::var("TD_OUT")
-        .map(|v| v == "target")
-        .unwrap_or(false)
-    {
-        phi = phi_target;
-        w = w_target;
-    }
     let basis = Basis {
         n_states: ns,
         n_actions: na,
         k,
         gamma: config.gamma,
-        phi: Mat::from_fn(n_rows, k, |i, j| f64::from(phi[(i, j)])),
+        phi: Mat::from_fn(n_rows, k, |i, j| f64::from(phi_target[(i, j)])),
         b,
-        w_codes: Mat::from_fn(n_codes, k, |z, j| f64::from(w[(z, j)])),
+        w_codes: Mat::from_fn(n_codes, k, |z, j| f64::from(w_target[(z, j)])),
     };
     (basis, report)
 }
