@@ -35,8 +35,7 @@ use crate::basis::Basis;
 use crate::codebook::Codebook;
 use crate::dataset::Dataset;
 use faer::linalg::matmul::matmul;
-use faer::linalg::solvers::DenseSolveCore;
-use faer::{Accum, Mat, MatMut, Par, Side};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -91,6 +90,9 @@ const RIDGE: f64 = 1e-4;
 
 /// Scale of the initial `φ` entries (times `1/√k`); `w` starts uniform in `[-1, 1]`.
 const INIT_PHI: f64 = 1e-3;
+
+/// Steps between two recomputations of the Hessians that precondition the steps.
+const CURVATURE_REFRESH: usize = 10;
 
 /// Largest change of a visitation weight at which its fixed-point iteration stops.
 const VISITATION_TOL: f64 = 1e-9;
@@ -212,20 +214,53 @@ fn visitation_weights(rows: &Rows, actions: &[usize], gamma: f64) -> Vec<f32> {
     d.iter().map(|x| (x * n_sa as f64) as f32).collect()
 }
 
-/// `(H + λI)⁻¹` of a symmetric positive semidefinite `k × k` matrix stored column-major in
-/// `h`, with `λ` = [`RIDGE`] times its mean eigenvalue.
-fn inverse_hessian(h: &[f32], k: usize) -> Mat<f32> {
+/// Overwrites `h`, a symmetric positive semidefinite `k × k` matrix (column-major), with
+/// `(H + λI)⁻¹`, `λ` = [`RIDGE`] times its mean eigenvalue; `l` and `m` are `k²` of scratch.
+fn invert_hessian(h: &mut [f32], k: usize, l: &mut [f64], m: &mut [f64]) {
     let trace: f64 = (0..k).map(|i| f64::from(h[i * k + i])).sum();
     let lambda = RIDGE * trace / k as f64 + 1e-30;
-    // Symmetrize: the f32 products are symmetric only up to rounding.
-    let h64 = Mat::from_fn(k, k, |i, j| {
-        0.5 * f64::from(h[j * k + i] + h[i * k + j]) + if i == j { lambda } else { 0.0 }
-    });
-    let inv = match h64.llt(Side::Lower) {
-        Ok(llt) => llt.inverse(),
-        Err(_) => Mat::from_fn(k, k, |i, j| if i == j { 1.0 / lambda } else { 0.0 }),
-    };
-    Mat::from_fn(k, k, |i, j| inv[(i, j)] as f32)
+    // Cholesky factor H + λI = L Lᵀ, L stored by rows (l[i·k + p] = L[i][p], p ≤ i); the f32
+    // products are symmetric only up to rounding, so the mean of both triangles is factored.
+    for i in 0..k {
+        for p in 0..=i {
+            let mut x = 0.5 * f64::from(h[p * k + i] + h[i * k + p]);
+            if p == i {
+                x += lambda;
+            }
+            x -= dot(&l[i * k..i * k + p], &l[p * k..p * k + p]);
+            if p < i {
+                l[i * k + p] = x / l[p * k + p];
+            } else if x > 0.0 {
+                l[i * k + i] = x.sqrt();
+            } else {
+                // Breakdown (only from rounding): fall back to λ⁻¹ I.
+                h.iter_mut().for_each(|v| *v = 0.0);
+                (0..k).for_each(|d| h[d * k + d] = (1.0 / lambda) as f32);
+                return;
+            }
+        }
+    }
+    // M = L⁻¹ by columns (m[j·k + i] = M[i][j]), forward substitution of the unit vectors,
+    // then H⁻¹ = Mᵀ M, whose (a, b) entry is the dot of columns a and b below max(a, b).
+    for j in 0..k {
+        let col = &mut m[j * k..(j + 1) * k];
+        col[..j].iter_mut().for_each(|v| *v = 0.0);
+        for i in j..k {
+            let rhs = if i == j { 1.0 } else { 0.0 };
+            col[i] = (rhs - dot(&l[i * k + j..i * k + i], &col[j..i])) / l[i * k + i];
+        }
+    }
+    for a in 0..k {
+        for b in a..k {
+            let v = dot(&m[a * k + b..(a + 1) * k], &m[b * k + b..(b + 1) * k]) as f32;
+            h[a * k + b] = v;
+            h[b * k + a] = v;
+        }
+    }
+}
+
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    x.iter().zip(y).map(|(a, b)| a * b).sum()
 }
 
 /// Trains a PSM basis on `dataset` for the policies of `codebook`; `progress(step, loss)` is
@@ -289,14 +324,17 @@ pub fn train(
     let mut next = vec![0.0f32; ns * ns];
     let mut delta = Mat::<f32>::zeros(n_rows, batch);
     let mut w_batch = Mat::<f32>::zeros(batch, k);
-    let mut weight_batch = Mat::<f32>::zeros(batch, n_sa);
+    let weight_all = Mat::<f32>::from_fn(n_codes, n_sa, |z, sa| weights[z][sa]);
     let mut grad_phi = Mat::<f32>::zeros(n_rows, k);
     let mut grad_w = Mat::<f32>::zeros(batch, k);
     let mut block_grams = Mat::<f32>::zeros(kk, n_sa);
-    let mut outer_w = Mat::<f32>::zeros(kk, batch);
-    let mut hessians_w = Mat::<f32>::zeros(kk, batch);
-    let mut hessians_phi = Mat::<f32>::zeros(kk, n_sa);
+    let mut outer_w = Mat::<f32>::zeros(kk, n_codes);
+    let mut inv_w = Mat::<f32>::zeros(kk, n_codes);
+    let mut inv_phi = Mat::<f32>::zeros(kk, n_sa);
     let mut step_w = Mat::<f32>::zeros(1, k);
+    let (mut scratch_l, mut scratch_m) = (vec![0.0f64; kk], vec![0.0f64; kk]);
+    // The minibatch holds this share of the codes: its Φ Hessian is that share of the full one.
+    let batch_share = batch as f32 / n_codes as f32;
     for step in 0..config.steps {
         let codes: Vec<usize> = sample(&mut rng, n_codes, batch).into_vec();
         // δ_z = Φw_z − γ P̂ [(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·), the bootstrapped part first.
@@ -323,9 +361,6 @@ pub fn train(
             }
             for j in 0..k {
                 w_batch[(bi, j)] = w[(z, j)];
-            }
-            for sa in 0..n_sa {
-                weight_batch[(bi, sa)] = weights[z][sa];
             }
         }
         matmul(
@@ -363,52 +398,67 @@ pub fn train(
             Par::Seq,
         );
 
-        // Hessians: ΦᵀD_zΦ = Σ_sa d_z(sa) Φ_saᵀΦ_sa per code, Σ_z d_z(sa) w_z w_zᵀ per block.
-        for sa in 0..n_sa {
-            let block = phi.subrows(sa * ns, ns);
-            let gram = MatMut::from_column_major_slice_mut(block_grams.col_as_slice_mut(sa), k, k);
+        if step % CURVATURE_REFRESH == 0 {
+            // Hessians of all codes and blocks: ΦᵀD_zΦ = Σ_sa d_z(sa) Φ_saᵀΦ_sa per code and
+            // Σ_z d_z(sa) w_z w_zᵀ per block (times the batch share), then inverted in place.
+            for sa in 0..n_sa {
+                let block = phi.subrows(sa * ns, ns);
+                let gram =
+                    MatMut::from_column_major_slice_mut(block_grams.col_as_slice_mut(sa), k, k);
+                matmul(
+                    gram,
+                    Accum::Replace,
+                    block.transpose(),
+                    block,
+                    1.0,
+                    Par::Seq,
+                );
+            }
+            for z in 0..n_codes {
+                let dst = outer_w.col_as_slice_mut(z);
+                for j in 0..k {
+                    for i in 0..k {
+                        dst[j * k + i] = w[(z, i)] * w[(z, j)];
+                    }
+                }
+            }
             matmul(
-                gram,
+                inv_w.as_mut(),
                 Accum::Replace,
-                block.transpose(),
-                block,
+                block_grams.as_ref(),
+                weight_all.transpose(),
                 1.0,
                 Par::Seq,
             );
-        }
-        for bi in 0..batch {
-            let dst = outer_w.col_as_slice_mut(bi);
-            for j in 0..k {
-                for i in 0..k {
-                    dst[j * k + i] = w_batch[(bi, i)] * w_batch[(bi, j)];
-                }
+            matmul(
+                inv_phi.as_mut(),
+                Accum::Replace,
+                outer_w.as_ref(),
+                weight_all.as_ref(),
+                batch_share,
+                Par::Seq,
+            );
+            for z in 0..n_codes {
+                invert_hessian(inv_w.col_as_slice_mut(z), k, &mut scratch_l, &mut scratch_m);
+            }
+            for sa in 0..n_sa {
+                invert_hessian(
+                    inv_phi.col_as_slice_mut(sa),
+                    k,
+                    &mut scratch_l,
+                    &mut scratch_m,
+                );
             }
         }
-        matmul(
-            hessians_w.as_mut(),
-            Accum::Replace,
-            block_grams.as_ref(),
-            weight_batch.transpose(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            hessians_phi.as_mut(),
-            Accum::Replace,
-            outer_w.as_ref(),
-            weight_batch.as_ref(),
-            1.0,
-            Par::Seq,
-        );
 
         // w_z ← w_z − η (ΦᵀD_zΦ)⁻¹ ΦᵀD_z δ_z and Φ_sa ← Φ_sa − η (D δ W)_sa (Σ_z d_z(sa) w_z w_zᵀ)⁻¹.
         for (bi, &z) in codes.iter().enumerate() {
-            let inv = inverse_hessian(hessians_w.col_as_slice(bi), k);
+            let inv = inv_w.col_as_slice(z);
             matmul(
                 step_w.as_mut(),
                 Accum::Replace,
                 grad_w.subrows(bi, 1),
-                inv.as_ref(),
+                MatRef::from_column_major_slice(inv, k, k),
                 1.0,
                 Par::Seq,
             );
@@ -416,38 +466,19 @@ pub fn train(
                 w[(z, j)] -= eta * step_w[(0, j)];
             }
         }
-        if std::env::var("PHI_APPROX").is_ok() {
-            let mut g = Mat::<f32>::zeros(k, k);
-            matmul(g.as_mut(), Accum::Replace, w_batch.transpose(), w_batch.as_ref(), 1.0, Par::Seq);
-            let gs: Vec<f32> = (0..kk).map(|i| g[(i % k, i / k)]).collect();
-            let inv = inverse_hessian(&gs, k);
-            let mut pre = Mat::<f32>::zeros(n_rows, k);
-            matmul(pre.as_mut(), Accum::Replace, grad_phi.as_ref(), inv.as_ref(), 1.0, Par::Seq);
-            for sa in 0..n_sa {
-                let tot: f32 = (0..batch).map(|bi| weight_batch[(bi, sa)]).sum();
-                if tot <= 0.0 { continue; }
-                let sc = eta * batch as f32 / tot;
-                for j in 0..k {
-                    let p = &mut phi.col_as_slice_mut(j)[sa * ns..(sa + 1) * ns];
-                    let q = &pre.col_as_slice(j)[sa * ns..(sa + 1) * ns];
-                    for (p, q) in p.iter_mut().zip(q) { *p -= sc * q; }
-                }
-            }
-        } else {
         for sa in 0..n_sa {
             if rows.next[sa].is_empty() {
                 continue;
             }
-            let inv = inverse_hessian(hessians_phi.col_as_slice(sa), k);
+            let inv = inv_phi.col_as_slice(sa);
             matmul(
                 phi.as_mut().subrows_mut(sa * ns, ns),
                 Accum::Add,
                 grad_phi.subrows(sa * ns, ns),
-                inv.as_ref(),
+                MatRef::from_column_major_slice(inv, k, k),
                 -eta,
                 Par::Seq,
             );
-        }
         }
 
         for j in 0..k {
