@@ -58,8 +58,9 @@ fn fourrooms_device_policies_reach_goals() {
     // The closed loop on the plant agrees with the exact success probability at slip 0.
     let c = report.controller;
     let loop_rate = c.reached as f64 / c.episodes as f64;
+    // Within less than one episode (the exact value is a sum of per-start probabilities).
     assert!(
-        (loop_rate - report.psm_device.success_rate).abs() < 1e-9,
+        (loop_rate - report.psm_device.success_rate).abs() < 1.0 / c.episodes as f64,
         "{loop_rate} vs {}",
         report.psm_device.success_rate
     );

@@ -39,7 +39,7 @@ impl SolverConfig {
     /// The shipped configuration (tuned on `fourrooms`, `k = 32`: relative gap ≈ 1e-3).
     pub const DEFAULT: SolverConfig = SolverConfig {
         stages: 5,
-        stage_passes: 300,
+        stage_passes: 500,
         mu_start: 0.1,
         mu_growth: 10.0,
         violation_tol: 1.0e-5,
@@ -424,7 +424,7 @@ mod tests {
         assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
         const { assert!(Solver::<32>::WORKSPACE_BYTES <= 2048) };
         const { assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES) };
-        assert_eq!(SolverConfig::DEFAULT.total_passes(), 1502);
+        assert_eq!(SolverConfig::DEFAULT.total_passes(), 2502);
     }
 
     #[test]
