@@ -3,16 +3,41 @@
 //!
 //! `b` is the successor measure of the uniform random policy, learned by its own expected TD
 //! iteration on the same transitions (it is the particular solution of the affine set, strictly
-//! positive wherever the data reaches). `φ` and `w(z)` minimize, with Adam, the measure TD loss
-//! `(m_z(s,a,s⁺) − [(1-γ)1[s'=s⁺] + γ m̄_z(s', π_z(s'), s⁺)])²` averaged over the transitions,
-//! a minibatch of codes and every target `s⁺`, with Polyak-averaged targets `m̄`.
-//! Transitions sharing `(s, a)` are averaged together, which gives the exact full-batch gradient
-//! over the dataset.
+//! positive wherever the data reaches). `φ` and `w(z)` minimize the measure TD loss
+//! `(m_z(s,a,s⁺) − [(1-γ)1[s'=s⁺] + γ m̄_z(s', π_z(s'), s⁺)])²` over the transitions, a
+//! minibatch of codes and every target `s⁺`, with Polyak-averaged targets `m̄`. Transitions
+//! sharing `(s, a)` are averaged together, which gives the exact full-batch gradient over the
+//! dataset.
+//!
+//! Three choices make the learner accurate and fast:
+//! * **On-policy weighting.** Code `z`'s loss at `(s, a)` is weighted by `d_z(s,a)`, its
+//!   discounted state-action visitation when it starts from the data distribution `ρ`:
+//!   `d_z = (1-γ)ρ + γ (ν_z ∘ π_z)` with `ν_z(s') = Σ d_z(s,a) P̂(s'|s,a)`, computed once from
+//!   the transitions. Then `γ P̂ Π_z` is a `√γ`-contraction in the `d_z`-norm (the on-policy
+//!   condition of linear TD), so fitting the rank-`k` basis to the TD targets is stable. Under
+//!   the data weighting alone it is not a contraction: the learned measures then drift away
+//!   from the exact ones after a few hundred steps, and the span picks up directions that the
+//!   reward-weight LP exploits.
+//! * **Split loss.** Since `b` solves the uniform policy's TD equation, the residual of
+//!   `m_z = Φw_z + b` is `Φw_z − γ P̂[(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·)` with `b̄(s', ·)` the mean
+//!   of `b(s', a, ·)` over actions: the large, exact part `b` cancels and only deviations are
+//!   fitted, in `f32`.
+//! * **Scaled gradient steps** (ScaledGD, Tong, Ma & Chi 2021). The loss is quadratic in each
+//!   factor, so each gradient is preconditioned by the inverse of its exact Hessian, the
+//!   weighted Gram matrix of the other factor: `w_z` by `ΦᵀD_zΦ`, each `(s, a)` block of `Φ` by
+//!   `Σ_z d_z(s,a) w_z w_zᵀ`. The step is a damped Gauss-Newton step, independent of scale and
+//!   conditioning, and it moves every entry in proportion to its own error: entries of far,
+//!   tiny measure rows stay tiny, where a per-parameter optimizer such as Adam moves them by
+//!   about its learning rate each step and the noise misleads the reward-weight LP.
+//!
+//! The returned basis holds the Polyak-averaged (target) parameters, which average out the
+//! minibatch noise of the last steps.
 
 use crate::basis::Basis;
 use crate::codebook::Codebook;
 use crate::dataset::Dataset;
-use faer::Mat;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,7 +53,7 @@ pub struct TdConfig {
     pub steps: usize,
     /// Codes per minibatch.
     pub batch_codes: usize,
-    /// Adam learning rate.
+    /// Step size of the scaled gradient steps, as a fraction of the Gauss-Newton step.
     pub lr: f64,
     /// Polyak rate of the target parameters.
     pub polyak: f64,
@@ -43,10 +68,10 @@ impl Default for TdConfig {
         TdConfig {
             k: 32,
             gamma: 0.95,
-            steps: 1500,
+            steps: 200,
             batch_codes: 64,
-            lr: 3e-3,
-            polyak: 0.05,
+            lr: 0.7,
+            polyak: 0.3,
             seed: 0,
             b_iterations: 800,
         }
@@ -62,29 +87,14 @@ pub struct TdReport {
     pub b_residual: f64,
 }
 
-struct Adam {
-    m: Vec<f64>,
-    v: Vec<f64>,
-}
+/// Ridge added to the Hessians before inversion, relative to their mean eigenvalue.
+const RIDGE: f64 = 1e-4;
 
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
+/// Scale of the initial `φ` entries (times `1/√k`); `w` starts uniform in `[-1, 1]`.
+const INIT_PHI: f64 = 1e-3;
 
-impl Adam {
-    fn new(n: usize) -> Adam {
-        Adam {
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-        }
-    }
-}
-
-#[inline]
-fn adam_step(param: &mut f64, grad: f64, m: &mut f64, v: &mut f64, lr_t: f64) {
-    *m = BETA1 * *m + (1.0 - BETA1) * grad;
-    *v = BETA2 * *v + (1.0 - BETA2) * grad * grad;
-    *param -= lr_t * *m / (v.sqrt() + 1e-12);
-}
+/// Largest change of a visitation weight at which its fixed-point iteration stops.
+const VISITATION_TOL: f64 = 1e-9;
 
 /// Per `(s, a)` row: the normalized next-state distribution and the row's share of the data.
 struct Rows {
@@ -96,7 +106,11 @@ fn rows_of(dataset: &Dataset) -> Rows {
     let next = dataset.grouped();
     let mut share = vec![0.0; next.len()];
     for t in &dataset.transitions {
-        share[t.s as usize * dataset.n_actions + t.a as usize] += t.weight;
+        let (s, a, s2) = (t.s as usize, t.a as usize, t.s_next as usize);
+        let valid = s < dataset.n_states && a < dataset.n_actions && s2 < dataset.n_states;
+        if valid && t.weight.is_finite() && t.weight > 0.0 {
+            share[s * dataset.n_actions + a] += t.weight;
+        }
     }
     let total: f64 = share.iter().sum();
     share
@@ -150,6 +164,119 @@ fn learn_uniform_measure(
     (b, residual)
 }
 
+/// `b(s,a,·) − mean_{a'} b(s,a',·)`: how taking `a` in `s` moves the uniform policy's measure.
+fn action_deviation(b: &[f64], ns: usize, na: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; b.len()];
+    for s in 0..ns {
+        for sp in 0..ns {
+            let mean = (0..na).map(|a| b[(s * na + a) * ns + sp]).sum::<f64>() / na as f64;
+            for a in 0..na {
+                let i = (s * na + a) * ns + sp;
+                out[i] = (b[i] - mean) as f32;
+            }
+        }
+    }
+    out
+}
+
+/// The loss weights `d(s,a)` of the deterministic policy `actions`, scaled to mean 1 over the
+/// `(s, a)` rows; rows without transitions get 0.
+fn visitation_weights(rows: &Rows, actions: &[usize], gamma: f64) -> Vec<f32> {
+    let (n_sa, ns) = (rows.next.len(), actions.len());
+    let na = n_sa / ns.max(1);
+    let (mut nu, mut next_nu) = (vec![0.0; ns], vec![0.0; ns]);
+    let mut d = vec![0.0; n_sa];
+    for _ in 0..10_000 {
+        for (d, rho) in d.iter_mut().zip(&rows.share) {
+            *d = (1.0 - gamma) * rho;
+        }
+        for (s, &a) in actions.iter().enumerate() {
+            if !rows.next[s * na + a].is_empty() {
+                d[s * na + a] += gamma * nu[s];
+            }
+        }
+        let mut change = 0.0f64;
+        next_nu.iter_mut().for_each(|x| *x = 0.0);
+        for (sa, next) in rows.next.iter().enumerate() {
+            for &(s2, p) in next {
+                next_nu[s2] += d[sa] * p;
+            }
+        }
+        for (old, new) in nu.iter_mut().zip(&next_nu) {
+            change = change.max((new - *old).abs());
+            *old = *new;
+        }
+        if change < VISITATION_TOL / ns as f64 {
+            break;
+        }
+    }
+    d.iter().map(|x| (x * n_sa as f64) as f32).collect()
+}
+
+/// Overwrites `h`, a symmetric positive semidefinite `k × k` matrix (column-major), with
+/// `(H + λI)⁻¹`, `λ` = [`RIDGE`] times its mean eigenvalue; `l` and `m` are `k²` of scratch.
+fn invert_hessian(h: &mut [f32], k: usize, l: &mut [f64], m: &mut [f64]) {
+    let trace: f64 = (0..k).map(|i| f64::from(h[i * k + i])).sum();
+    let lambda = RIDGE * trace / k as f64 + 1e-30;
+    // Cholesky factor H + λI = L Lᵀ, L stored by rows (l[i·k + p] = L[i][p], p ≤ i); the f32
+    // products are symmetric only up to rounding, so the mean of both triangles is factored.
+    for i in 0..k {
+        for p in 0..=i {
+            let mut x = 0.5 * f64::from(h[p * k + i] + h[i * k + p]);
+            if p == i {
+                x += lambda;
+            }
+            x -= dot(&l[i * k..i * k + p], &l[p * k..p * k + p]);
+            if p < i {
+                l[i * k + p] = x / l[p * k + p];
+            } else if x > 0.0 {
+                l[i * k + i] = x.sqrt();
+            } else {
+                // Breakdown (only from rounding): fall back to λ⁻¹ I.
+                h.iter_mut().for_each(|v| *v = 0.0);
+                (0..k).for_each(|d| h[d * k + d] = (1.0 / lambda) as f32);
+                return;
+            }
+        }
+    }
+    // M = L⁻¹ by columns (m[j·k + i] = M[i][j]), forward substitution of the unit vectors,
+    // then H⁻¹ = Mᵀ M, whose (a, b) entry is the dot of columns a and b below max(a, b).
+    for j in 0..k {
+        let col = &mut m[j * k..(j + 1) * k];
+        col[..j].iter_mut().for_each(|v| *v = 0.0);
+        for i in j..k {
+            let rhs = if i == j { 1.0 } else { 0.0 };
+            col[i] = (rhs - dot(&l[i * k + j..i * k + i], &col[j..i])) / l[i * k + i];
+        }
+    }
+    for a in 0..k {
+        for b in a..k {
+            let v = dot(&m[a * k + b..(a + 1) * k], &m[b * k + b..(b + 1) * k]) as f32;
+            h[a * k + b] = v;
+            h[b * k + a] = v;
+        }
+    }
+}
+
+/// `xᵀy`, with eight partial sums so that the loop vectorizes.
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    let (xc, yc) = (x[..n].chunks_exact(8), y[..n].chunks_exact(8));
+    let tail: f64 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    let mut acc = [0.0f64; 8];
+    for (a, b) in xc.zip(yc) {
+        for i in 0..8 {
+            acc[i] += a[i] * b[i];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
 /// Trains a PSM basis on `dataset` for the policies of `codebook`; `progress(step, loss)` is
 /// called every few steps.
 pub fn train(
@@ -159,37 +286,77 @@ pub fn train(
     mut progress: impl FnMut(usize, f64),
 ) -> (Basis, TdReport) {
     let (ns, na, k) = (dataset.n_states, dataset.n_actions, config.k);
-    let n_rows = ns * na * ns;
+    let n_sa = ns * na;
+    let n_rows = n_sa * ns;
     let n_codes = codebook.len();
-    let gamma = config.gamma;
+    let gamma = config.gamma as f32;
     let rows = rows_of(dataset);
-    let (b, b_residual) = learn_uniform_measure(dataset, &rows, gamma, config.b_iterations);
+    let (b, b_residual) = learn_uniform_measure(dataset, &rows, config.gamma, config.b_iterations);
+    let dev = action_deviation(&b, ns, na);
     let actions: Vec<Vec<usize>> = (0..n_codes).map(|z| codebook.actions(z)).collect();
+    let weights: Vec<Vec<f32>> = actions
+        .iter()
+        .map(|a| visitation_weights(&rows, a, config.gamma))
+        .collect();
+    // Transitions as (row block s·nA + a, next state, γ·P̂).
+    let transitions: Vec<(usize, usize, f32)> = rows
+        .next
+        .iter()
+        .enumerate()
+        .flat_map(|(sa, next)| next.iter().map(move |&(s2, p)| (sa, s2, gamma * p as f32)))
+        .collect();
 
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let init_phi = 1e-3 / (k as f64).sqrt();
-    let mut phi = Mat::from_fn(n_rows, k, |_, _| rng.random_range(-init_phi..init_phi));
-    let mut w = Mat::from_fn(n_codes, k, |_, _| rng.random_range(-1.0..1.0));
+    // Rows without data start (and stay) at 0; the others start small, with no mass in any
+    // (s, a) block, like every TD target.
+    let init = (INIT_PHI / (k as f64).sqrt()) as f32;
+    let mut phi = Mat::<f32>::from_fn(n_rows, k, |i, _| {
+        let v = rng.random_range(-init..init);
+        if rows.next[i / ns].is_empty() {
+            0.0
+        } else {
+            v
+        }
+    });
+    for j in 0..k {
+        for block in phi.col_as_slice_mut(j).chunks_mut(ns) {
+            let mean = block.iter().sum::<f32>() / ns as f32;
+            block.iter_mut().for_each(|x| *x -= mean);
+        }
+    }
+    let mut w = Mat::<f32>::from_fn(n_codes, k, |_, _| rng.random_range(-1.0f32..1.0));
     let mut phi_target = phi.clone();
     let mut w_target = w.clone();
-    let mut adam_phi = Adam::new(n_rows * k);
-    let mut adam_w = Adam::new(n_codes * k);
     let batch = config.batch_codes.clamp(1, n_codes.max(1));
     let mut report = TdReport {
         b_residual,
         ..TdReport::default()
     };
-    let mut next_pred = vec![0.0; ns * ns];
-
-    let mut delta = Mat::<f64>::zeros(n_rows, batch);
-    for step in 0..config.steps {
+    let eta = config.lr as f32;
+    let tau = config.polyak as f32;
+    let kk = k * k;
+    let mut next = vec![0.0f32; ns * ns];
+    let mut delta = Mat::<f32>::zeros(n_rows, batch);
+    let mut w_batch = Mat::<f32>::zeros(batch, k);
+    let mut weight_batch = Mat::<f32>::zeros(batch, n_sa);
+    let mut grad_phi = Mat::<f32>::zeros(n_rows, k);
+    let mut grad_w = Mat::<f32>::zeros(batch, k);
+    let mut block_grams = Mat::<f32>::zeros(kk, n_sa);
+    let mut outer_w = Mat::<f32>::zeros(kk, batch);
+    let mut hessians_w = Mat::<f32>::zeros(kk, batch);
+    let mut hessians_phi = Mat::<f32>::zeros(kk, n_sa);
+    let mut step_w = Mat::<f32>::zeros(1, k);
+    let (mut scratch_l, mut scratch_m) = (vec![0.0f64; kk], vec![0.0f64; kk]);
+    // Without codes there is nothing to fit: φ stays at its initialization.
+    let steps = if n_codes == 0 { 0 } else { config.steps };
+    for step in 0..steps {
         let codes: Vec<usize> = sample(&mut rng, n_codes, batch).into_vec();
-        // Targets: (1-γ) P̂(s⁺|s,a) + γ Σ_{s'} P̂(s'|s,a) m̄_z(s', π_z(s'), s⁺), stored negated.
+        // δ_z = Φw_z − γ P̂ [(b − b̄) + Φ̄w̄_z](s', π_z(s'), ·), the bootstrapped part first.
         for (bi, &z) in codes.iter().enumerate() {
             for s2 in 0..ns {
                 let base = (s2 * na + actions[z][s2]) * ns;
-                let out = &mut next_pred[s2 * ns..(s2 + 1) * ns];
-                out.copy_from_slice(&b[base..base + ns]);
+                let out = &mut next[s2 * ns..(s2 + 1) * ns];
+                out.copy_from_slice(&dev[base..base + ns]);
                 for j in 0..k {
                     let wj = w_target[(z, j)];
                     let col = &phi_target.col_as_slice(j)[base..base + ns];
@@ -200,62 +367,135 @@ pub fn train(
             }
             let col = delta.col_as_slice_mut(bi);
             col.iter_mut().for_each(|x| *x = 0.0);
-            for (sa, next) in rows.next.iter().enumerate() {
+            for &(sa, s2, gp) in &transitions {
                 let out = &mut col[sa * ns..(sa + 1) * ns];
-                for &(s2, p) in next {
-                    let pred = &next_pred[s2 * ns..(s2 + 1) * ns];
-                    for (o, &m) in out.iter_mut().zip(pred) {
-                        *o -= p * gamma * m;
-                    }
-                    out[s2] -= p * (1.0 - gamma);
+                for (o, &m) in out.iter_mut().zip(&next[s2 * ns..(s2 + 1) * ns]) {
+                    *o -= gp * m;
+                }
+            }
+            for j in 0..k {
+                w_batch[(bi, j)] = w[(z, j)];
+            }
+            for sa in 0..n_sa {
+                weight_batch[(bi, sa)] = weights[z][sa];
+            }
+        }
+        matmul(
+            delta.as_mut(),
+            Accum::Add,
+            phi.as_ref(),
+            w_batch.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        // Weighted loss, then δ ← D δ: the gradients of both factors use the weighted residual.
+        let mut loss = 0.0f64;
+        for (bi, &z) in codes.iter().enumerate() {
+            let col = delta.col_as_slice_mut(bi);
+            for (block, &d) in col.chunks_mut(ns).zip(&weights[z]) {
+                loss += f64::from(d * block.iter().map(|x| x * x).sum::<f32>());
+                block.iter_mut().for_each(|x| *x *= d);
+            }
+        }
+        loss /= (batch * n_rows) as f64;
+        matmul(
+            grad_w.as_mut(),
+            Accum::Replace,
+            delta.transpose(),
+            phi.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            grad_phi.as_mut(),
+            Accum::Replace,
+            delta.as_ref(),
+            w_batch.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+
+        // Hessians: ΦᵀD_zΦ = Σ_sa d_z(sa) Φ_saᵀΦ_sa per code, Σ_z d_z(sa) w_z w_zᵀ per block.
+        for sa in 0..n_sa {
+            let block = phi.subrows(sa * ns, ns);
+            let gram = MatMut::from_column_major_slice_mut(block_grams.col_as_slice_mut(sa), k, k);
+            matmul(
+                gram,
+                Accum::Replace,
+                block.transpose(),
+                block,
+                1.0,
+                Par::Seq,
+            );
+        }
+        for bi in 0..batch {
+            let dst = outer_w.col_as_slice_mut(bi);
+            for j in 0..k {
+                for i in 0..k {
+                    dst[j * k + i] = w_batch[(bi, i)] * w_batch[(bi, j)];
                 }
             }
         }
-        let w_batch = Mat::from_fn(batch, k, |bi, j| w[(codes[bi], j)]);
-        delta += &phi * w_batch.transpose();
-        let mut loss = 0.0;
-        let norm = 1.0 / (batch * ns) as f64;
-        for bi in 0..batch {
-            let col = delta.col_as_slice_mut(bi);
-            for (i, (x, bv)) in col.iter_mut().zip(&b).enumerate() {
-                let d = *x + bv;
-                let weight = rows.share[i / ns] * norm;
-                loss += weight * d * d;
-                *x = 2.0 * weight * d;
-            }
-        }
-        let grad_phi = &delta * &w_batch;
-        let grad_w = delta.transpose() * &phi;
-        let t = (step + 1) as i32;
-        let lr_t = config.lr * (1.0 - BETA2.powi(t)).sqrt() / (1.0 - BETA1.powi(t));
-        let tau = config.polyak;
-        for j in 0..k {
-            let p = phi.col_as_slice_mut(j);
-            let g = grad_phi.col_as_slice(j);
-            let target = phi_target.col_as_slice_mut(j);
-            let (m, v) = (
-                &mut adam_phi.m[j * n_rows..(j + 1) * n_rows],
-                &mut adam_phi.v[j * n_rows..(j + 1) * n_rows],
-            );
-            for ((((p, g), m), v), tg) in p.iter_mut().zip(g).zip(m).zip(v).zip(target) {
-                adam_step(p, *g, m, v, lr_t);
-                *tg += tau * (*p - *tg);
-            }
-        }
+        matmul(
+            hessians_w.as_mut(),
+            Accum::Replace,
+            block_grams.as_ref(),
+            weight_batch.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            hessians_phi.as_mut(),
+            Accum::Replace,
+            outer_w.as_ref(),
+            weight_batch.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+
+        // w_z ← w_z − η (ΦᵀD_zΦ)⁻¹ ΦᵀD_z δ_z and Φ_sa ← Φ_sa − η (D δ W)_sa (Σ_z d_z(sa) w_z w_zᵀ)⁻¹.
         for (bi, &z) in codes.iter().enumerate() {
+            let inv = hessians_w.col_as_slice_mut(bi);
+            invert_hessian(inv, k, &mut scratch_l, &mut scratch_m);
+            matmul(
+                step_w.as_mut(),
+                Accum::Replace,
+                grad_w.subrows(bi, 1),
+                MatRef::from_column_major_slice(inv, k, k),
+                1.0,
+                Par::Seq,
+            );
             for j in 0..k {
-                let i = z * k + j;
-                adam_step(
-                    &mut w[(z, j)],
-                    grad_w[(bi, j)],
-                    &mut adam_w.m[i],
-                    &mut adam_w.v[i],
-                    lr_t,
-                );
+                w[(z, j)] -= eta * step_w[(0, j)];
             }
         }
-        w_target = &w_target * faer::Scale(1.0 - tau) + &w * faer::Scale(tau);
-        if step % 10 == 0 || step + 1 == config.steps {
+        for sa in 0..n_sa {
+            if rows.next[sa].is_empty() {
+                continue;
+            }
+            let inv = hessians_phi.col_as_slice_mut(sa);
+            invert_hessian(inv, k, &mut scratch_l, &mut scratch_m);
+            matmul(
+                phi.as_mut().subrows_mut(sa * ns, ns),
+                Accum::Add,
+                grad_phi.subrows(sa * ns, ns),
+                MatRef::from_column_major_slice(inv, k, k),
+                -eta,
+                Par::Seq,
+            );
+        }
+
+        for j in 0..k {
+            let (target, online) = (phi_target.col_as_slice_mut(j), phi.col_as_slice(j));
+            for (t, p) in target.iter_mut().zip(online) {
+                *t += tau * (p - *t);
+            }
+            let (target, online) = (w_target.col_as_slice_mut(j), w.col_as_slice(j));
+            for (t, p) in target.iter_mut().zip(online) {
+                *t += tau * (p - *t);
+            }
+        }
+        if step % 10 == 0 || step + 1 == steps {
             report.loss_curve.push((step, loss));
             progress(step, loss);
         }
@@ -264,10 +504,101 @@ pub fn train(
         n_states: ns,
         n_actions: na,
         k,
-        gamma,
-        phi,
+        gamma: config.gamma,
+        phi: Mat::from_fn(n_rows, k, |i, j| f64::from(phi_target[(i, j)])),
         b,
-        w_codes: w,
+        w_codes: Mat::from_fn(n_codes, k, |z, j| f64::from(w_target[(z, j)])),
     };
     (basis, report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::closed_form::{closed_form_basis, code_measures};
+    use crate::env::grid::GridWorld;
+    use crate::env::maps::GridMap;
+    use crate::model::{Policy, TabularModel};
+    use crate::oracle::successor_measure;
+
+    /// A ring of 8 cells around a wall, with slipping moves.
+    fn ring() -> (TabularModel, Dataset) {
+        let map = GridMap::parse("ring", "...\n.#.\n...").unwrap();
+        let world = GridWorld::new(map, 0.1).unwrap();
+        let dataset = Dataset::enumerate(&world);
+        (TabularModel::from_dataset(&dataset), dataset)
+    }
+
+    fn relative_distance(x: &[f64], y: &[f64]) -> f64 {
+        let d: f64 = x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum();
+        let n: f64 = y.iter().map(|b| b * b).sum();
+        (d / n).sqrt()
+    }
+
+    #[test]
+    fn learns_the_exact_measures_when_the_rank_suffices() {
+        let (model, dataset) = ring();
+        let book = Codebook::sample(8, model.n_states, model.n_actions, 3);
+        let config = TdConfig {
+            k: 8,
+            steps: 1000,
+            batch_codes: 8,
+            ..TdConfig::default()
+        };
+        let (basis, report) = train(&dataset, &book, &config, |_, _| {});
+        let uniform = successor_measure(&model, &Policy::uniform(8, 5), config.gamma);
+        assert!(report.b_residual < 1e-14, "{}", report.b_residual);
+        assert!(relative_distance(&basis.b, &uniform) < 1e-12);
+        let exact = code_measures(&model, &book, config.gamma);
+        for z in 0..book.len() {
+            let w: Vec<f64> = (0..config.k).map(|j| basis.w_codes[(z, j)]).collect();
+            let m_exact: Vec<f64> = (0..exact.nrows()).map(|i| exact[(i, z)]).collect();
+            let err = relative_distance(&basis.measure(&w), &m_exact);
+            assert!(err < 1e-3, "code {z}: relative error {err}");
+        }
+    }
+
+    #[test]
+    fn low_rank_basis_generalizes_like_the_closed_form() {
+        let (model, dataset) = ring();
+        let (book, held) = Codebook::sample(64, model.n_states, model.n_actions, 5).split(16);
+        let config = TdConfig {
+            k: 6,
+            steps: 300,
+            batch_codes: 16,
+            ..TdConfig::default()
+        };
+        let (learned, _) = train(&dataset, &book, &config, |_, _| {});
+        let reference = closed_form_basis(&model, &book, config.k, config.gamma).unwrap();
+        let held_m = code_measures(&model, &held, config.gamma);
+        let error = |basis: &Basis| {
+            let (mut e, mut n) = (0.0, 0.0);
+            for z in 0..held.len() {
+                let m: Vec<f64> = (0..held_m.nrows()).map(|i| held_m[(i, z)]).collect();
+                let norm: f64 = m.iter().map(|x| x * x).sum();
+                e += basis.relative_error(&m).powi(2) * norm;
+                n += norm;
+            }
+            (e / n).sqrt()
+        };
+        let (td, cf) = (error(&learned), error(&reference));
+        assert!(td < 1.2 * cf, "held-out error {td} vs closed form {cf}");
+    }
+
+    #[test]
+    fn inverts_a_regularized_hessian() {
+        let k = 5;
+        let a = Mat::<f32>::from_fn(k, 7, |i, j| ((i * 7 + j * 3) % 11) as f32 - 5.0);
+        let h = &a * a.transpose();
+        let mut inv: Vec<f32> = (0..k * k).map(|i| h[(i % k, i / k)]).collect();
+        let (mut l, mut m) = (vec![0.0; k * k], vec![0.0; k * k]);
+        invert_hessian(&mut inv, k, &mut l, &mut m);
+        let product = &h * MatRef::from_column_major_slice(&inv, k, k);
+        for i in 0..k {
+            for j in 0..k {
+                let identity = if i == j { 1.0 } else { 0.0 };
+                assert!((product[(i, j)] - identity).abs() < 1e-3, "{product:?}");
+            }
+        }
+    }
 }
