@@ -208,13 +208,53 @@ fn le4(c: &[u8]) -> [u8; 4] {
     <[u8; 4]>::try_from(c).unwrap_or_default()
 }
 
-fn le2(c: &[u8]) -> u16 {
-    u16::from_le_bytes(<[u8; 2]>::try_from(c).unwrap_or_default())
+/// Reads little-endian `f32` values from a byte slice (a trailing partial value is ignored).
+pub fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    Words(bytes).map(f32::from_le_bytes)
 }
 
-/// Reads little-endian `f32` values from a byte slice.
-pub fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
-    bytes.chunks_exact(4).map(|c| f32::from_le_bytes(le4(c)))
+/// The 4-byte words of a slice, without the runtime chunk size (and its division) of
+/// `chunks_exact`, so that no panicking branch reaches the device build.
+struct Words<'a>(&'a [u8]);
+
+impl Iterator for Words<'_> {
+    type Item = [u8; 4];
+
+    #[inline]
+    fn next(&mut self) -> Option<[u8; 4]> {
+        let (word, rest) = self.0.split_first_chunk::<4>()?;
+        self.0 = rest;
+        Some(*word)
+    }
+}
+
+/// The rows of an artifact, streamed: `k` quantized entries, a scale and an offset each.
+struct Rows<'a> {
+    phi: &'a [u8],
+    scales: Words<'a>,
+    b: Words<'a>,
+    k: usize,
+}
+
+impl<'a> Iterator for Rows<'a> {
+    type Item = Row<'a>;
+
+    #[inline]
+    fn next(&mut self) -> Option<Row<'a>> {
+        let (q, rest) = self.phi.split_at_checked(self.k)?;
+        let (scale, b) = (self.scales.next()?, self.b.next()?);
+        self.phi = rest;
+        Some(Row {
+            q,
+            scale: f32::from_le_bytes(scale),
+            b: f32::from_le_bytes(b),
+        })
+    }
+}
+
+/// `(row, col)` of a 4-byte cell entry.
+fn cell_of([r0, r1, c0, c1]: [u8; 4]) -> (u16, u16) {
+    (u16::from_le_bytes([r0, r1]), u16::from_le_bytes([c0, c1]))
 }
 
 fn f32_at(bytes: &[u8], index: usize) -> Option<f32> {
@@ -301,9 +341,8 @@ impl<'a> ArtifactParts<'a> {
         check_finite(self.b, "b")?;
         check_finite(self.phibar, "phibar")?;
         check_finite(self.w_feasible, "w_feasible")?;
-        let in_grid = self.cells.chunks_exact(4).all(|c| {
-            let (row, col) = c.split_at(2);
-            let (row, col) = (le2(row), le2(col));
+        let in_grid = Words(self.cells).all(|c| {
+            let (row, col) = cell_of(c);
             row < self.height && col < self.width
         });
         if !in_grid {
@@ -374,12 +413,10 @@ impl<'a> Artifact<'a> {
         if prefix.version != FORMAT_VERSION {
             return Err(DecodeError::UnsupportedVersion(prefix.version));
         }
-        let split = bytes.len() - 4;
-        let (body, crc_bytes) = bytes.split_at(split);
-        let stored = match crc_bytes {
-            &[a, b, c, d] => u32::from_le_bytes([a, b, c, d]),
-            _ => return Err(DecodeError::TooShort),
+        let Some((body, crc_bytes)) = bytes.split_last_chunk::<4>() else {
+            return Err(DecodeError::TooShort);
         };
+        let stored = u32::from_le_bytes(*crc_bytes);
         if crc32(body) != stored {
             return Err(DecodeError::BadCrc);
         }
@@ -480,13 +517,12 @@ impl<'a> Artifact<'a> {
 
     /// All rows in order, streamed from the blob.
     pub fn rows(&self) -> impl Iterator<Item = Row<'a>> + 'a {
-        let k = self.k();
-        self.parts
-            .phi
-            .chunks_exact(k.max(1))
-            .zip(f32s(self.parts.phi_scales))
-            .zip(f32s(self.parts.b))
-            .map(|((q, scale), b)| Row { q, scale, b })
+        Rows {
+            phi: self.parts.phi,
+            scales: Words(self.parts.phi_scales),
+            b: Words(self.parts.b),
+            k: self.k().max(1),
+        }
     }
 
     /// `φ̄(s⁺)` as `k` values, or an empty iterator when `s_plus` is out of range.
@@ -508,8 +544,7 @@ impl<'a> Artifact<'a> {
     pub fn cell(&self, s: usize) -> Option<(u16, u16)> {
         let start = s.checked_mul(4)?;
         let c = self.parts.cells.get(start..start.checked_add(4)?)?;
-        let (row, col) = c.split_at(2);
-        Some((le2(row), le2(col)))
+        Some(cell_of(le4(c)))
     }
 
     /// State at grid position `(row, col)`, or `None` for a wall or outside the grid.
@@ -622,7 +657,16 @@ pub(crate) mod tests {
         let row = art.row(art.row_index(0, 0, 1).unwrap()).unwrap();
         assert_eq!(row.value(&[0.5, -0.25]), 1.25);
         assert_eq!(art.rows().count(), 4);
+        for (i, streamed) in art.rows().enumerate() {
+            let indexed = art.row(i).unwrap();
+            assert_eq!(
+                (streamed.q, streamed.scale, streamed.b),
+                (indexed.q, indexed.scale, indexed.b)
+            );
+        }
         assert_eq!(art.phibar(1).collect::<Vec<_>>(), vec![0.0, 1.0]);
+        // A trailing partial word is not read.
+        assert_eq!(f32s(&[0, 0, 128, 63, 1, 2]).collect::<Vec<_>>(), vec![1.0]);
         assert_eq!(art.row(4).map(|r| r.b), None);
     }
 

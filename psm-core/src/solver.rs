@@ -36,11 +36,12 @@ pub struct SolverConfig {
 }
 
 impl SolverConfig {
-    /// The shipped configuration (tuned on `fourrooms`, `k = 32`: relative gap ≈ 1e-3).
+    /// The shipped configuration: 1002 passes. Tuned on 40 `fourrooms` tasks (`k = 32`), where
+    /// the largest relative gap to the exact optimum fell as about `1/passes`.
     pub const DEFAULT: SolverConfig = SolverConfig {
-        stages: 5,
-        stage_passes: 500,
-        mu_start: 0.1,
+        stages: 4,
+        stage_passes: 250,
+        mu_start: 1.0,
         mu_growth: 10.0,
         violation_tol: 1.0e-5,
     };
@@ -424,7 +425,7 @@ mod tests {
         assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
         const { assert!(Solver::<32>::WORKSPACE_BYTES <= 2048) };
         const { assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES) };
-        assert_eq!(SolverConfig::DEFAULT.total_passes(), 2502);
+        assert_eq!(SolverConfig::DEFAULT.total_passes(), 1002);
     }
 
     #[test]
