@@ -137,9 +137,12 @@ impl<'a> WeightProblem<'a> {
         let cones = [NonnegativeConeT(rows), SecondOrderConeT(k + 1)];
         let settings = DefaultSettingsBuilder::default()
             .verbose(std::env::var_os("PSM_CLARABEL_VERBOSE").is_some())
-            .tol_gap_abs(1e-10)
-            .tol_gap_rel(1e-10)
-            .tol_feas(1e-10)
+            .tol_gap_abs(1e-9)
+            .tol_gap_rel(1e-9)
+            .tol_feas(1e-9)
+            // Refinement costs a quarter of the solve time and changed no objective by more
+            // than 1e-12 (relative) on the fourrooms tasks.
+            .iterative_refinement_enable(false)
             .build()
             .map_err(|e| InferenceError::Setup(e.to_string()))?;
         let mut solver = DefaultSolver::new(&p, &q, &a, &h, &cones, settings)

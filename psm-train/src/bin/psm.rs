@@ -22,10 +22,13 @@ struct Cli {
 enum Command {
     /// Run dataset → train → export → device solve → controller loop and print a table.
     Demo(DemoArgs),
+    /// Train a basis and write its artifact to DIR/basis.psm.
+    Export(ExportArgs),
 }
 
+/// The world and training settings shared by the subcommands.
 #[derive(clap::Args)]
-struct DemoArgs {
+struct WorldArgs {
     /// Built-in environment (open8, fourrooms, maze).
     #[arg(long, default_value = "open8", conflicts_with = "map")]
     env: String,
@@ -44,33 +47,57 @@ struct DemoArgs {
     /// TD training steps.
     #[arg(long)]
     steps: Option<usize>,
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    world: WorldArgs,
     /// Write the report as JSON to this file.
     #[arg(long)]
     report: Option<PathBuf>,
 }
 
-fn demo(args: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
-    if !psm_train::device::SUPPORTED_K.contains(&args.k) {
-        return Err(format!(
-            "--k {} is not supported; use one of {:?}",
-            args.k,
-            psm_train::device::SUPPORTED_K
-        )
-        .into());
+#[derive(clap::Args)]
+struct ExportArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Directory that receives basis.psm (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+type Failure = Box<dyn std::error::Error>;
+
+impl WorldArgs {
+    fn load(&self) -> Result<(GridWorld, DemoConfig), Failure> {
+        if !psm_train::device::SUPPORTED_K.contains(&self.k) {
+            return Err(format!(
+                "--k {} is not supported; use one of {:?}",
+                self.k,
+                psm_train::device::SUPPORTED_K
+            )
+            .into());
+        }
+        let map = match &self.map {
+            Some(path) => GridMap::load(path)?,
+            None => GridMap::builtin(&self.env)?,
+        };
+        let world = GridWorld::new(map, self.slip)?;
+        let mut config = DemoConfig {
+            seed: self.seed,
+            ..DemoConfig::default()
+        };
+        config.td.k = self.k;
+        if let Some(steps) = self.steps {
+            config.td.steps = steps;
+        }
+        Ok((world, config))
     }
-    let map = match &args.map {
-        Some(path) => GridMap::load(path)?,
-        None => GridMap::builtin(&args.env)?,
-    };
-    let world = GridWorld::new(map, args.slip)?;
-    let mut config = DemoConfig {
-        seed: args.seed,
-        ..DemoConfig::default()
-    };
-    config.td.k = args.k;
-    if let Some(steps) = args.steps {
-        config.td.steps = steps;
-    }
+}
+
+fn demo(args: DemoArgs) -> Result<(), Failure> {
+    let (world, config) = args.world.load()?;
     let report = demo::run(&world, &config, |line| eprintln!("{line}"))?;
     print!("{}", demo::table(&report));
     if let Some(path) = &args.report {
@@ -80,10 +107,29 @@ fn demo(args: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
+fn export(args: ExportArgs) -> Result<(), Failure> {
+    let (world, config) = args.world.load()?;
+    let trained = demo::train(&world, &config, |line| eprintln!("{line}"))?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    let path = args.out.join("basis.psm");
+    std::fs::write(&path, &trained.artifact)
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    println!(
+        "wrote {} ({} bytes, {} cells, k = {})",
+        path.display(),
+        trained.artifact.len(),
+        world.n_states(),
+        trained.basis.k
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo(args),
+        Command::Export(args) => export(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
