@@ -1,5 +1,6 @@
 //! Cross-crate integration tests, in one binary so that the trained fixtures are shared.
 
 mod controller;
+mod device_reference;
 mod learning;
 mod pipeline;

@@ -1,10 +1,8 @@
 //! The simulated gridworld plant: walls, slip, and a position sensor.
 
+use crate::MOVES;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// Grid moves of the five actions (stay, up, down, left, right) as `(d_row, d_col)`.
-pub const MOVES: [(i32, i32); 5] = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)];
 
 /// A robot on a grid: with probability `slip` an action is replaced by a uniformly random one;
 /// a move into a wall or off the grid leaves it in place.

@@ -1,0 +1,513 @@
+//! The device tests: decode, solve and act on the reference artifact, checked against the
+//! host's results in [`firmware_sim::reference`].
+//!
+//! On `thumbv7em-none-eabihf` this is a Cortex-M4 firmware image for QEMU's `mps2-an386`
+//! board (`cargo run --release -p firmware-sim --bin device-tests --target
+//! thumbv7em-none-eabihf`, runner in `.cargo/config.toml`): it prints through semihosting,
+//! counts instructions with SysTick under `-icount`, measures the stack high-water mark by
+//! painting, and exits with status 0 only if every test passed. On the host it runs the same
+//! table (without instruction counts), which is how `cargo run -p firmware-sim --bin
+//! device-tests` checks the table itself.
+#![cfg_attr(target_os = "none", no_std, no_main)]
+
+use core::fmt::{self, Write};
+use firmware_sim::controller::Controller;
+use firmware_sim::reference::{Case, ARTIFACT, CASES, K};
+use firmware_sim::MOVES;
+use psm_core::{
+    greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError, SolveStatus, Solver,
+    SolverConfig,
+};
+
+/// Largest relative objective gap to the exact optimum a device solve may have.
+const MAX_GAP: f64 = 0.01;
+
+/// Passes per control tick in the closed-loop tests (as in the host's demo).
+const PASSES_PER_TICK: u32 = 50;
+
+/// What the tests need from the machine they run on.
+trait Platform {
+    /// Writes formatted output.
+    fn print(&mut self, args: fmt::Arguments<'_>);
+    /// Instructions retired so far, where the machine can count them.
+    fn instructions(&self) -> Option<u64>;
+}
+
+/// Counts passed and failed tests and prints one line per test.
+struct Runner<'p, P: Platform> {
+    platform: &'p mut P,
+    passed: u32,
+    failed: u32,
+    max_solve_instructions: u64,
+    max_tick_instructions: u64,
+}
+
+/// A bounded line buffer, so that test details need no heap.
+struct Line {
+    buf: [u8; 160],
+    len: usize,
+}
+
+impl Line {
+    fn new() -> Self {
+        Line {
+            buf: [0; 160],
+            len: 0,
+        }
+    }
+
+    fn as_str(&self) -> &str {
+        let bytes = self.buf.get(..self.len).unwrap_or(&[]);
+        core::str::from_utf8(bytes).unwrap_or("<non-UTF-8 detail>")
+    }
+}
+
+impl Write for Line {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        for &byte in s.as_bytes() {
+            // Truncate silently at a character boundary: details are informative only.
+            if self.len == self.buf.len() {
+                break;
+            }
+            if let Some(slot) = self.buf.get_mut(self.len) {
+                *slot = byte;
+                self.len += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<'p, P: Platform> Runner<'p, P> {
+    fn check(&mut self, name: &str, result: Result<Line, Line>) {
+        let (tag, detail) = match &result {
+            Ok(detail) => {
+                self.passed += 1;
+                ("ok  ", detail)
+            }
+            Err(detail) => {
+                self.failed += 1;
+                ("FAIL", detail)
+            }
+        };
+        self.platform
+            .print(format_args!("{tag} {name}: {}\n", detail.as_str()));
+    }
+
+    fn measure<T>(&mut self, f: impl FnOnce() -> T) -> (T, Option<u64>) {
+        let before = self.platform.instructions();
+        let value = f();
+        let after = self.platform.instructions();
+        (value, before.zip(after).map(|(b, a)| a.saturating_sub(b)))
+    }
+}
+
+macro_rules! line {
+    ($($arg:tt)*) => {{
+        let mut line = Line::new();
+        let _ = write!(line, $($arg)*);
+        line
+    }};
+}
+
+fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'static>> {
+    let (decoded, instructions) = runner.measure(|| Artifact::decode(ARTIFACT));
+    let artifact = match decoded {
+        Ok(a) if a.k() == K && a.env() == "fourrooms" => {
+            runner.check(
+                "decode",
+                Ok(line!(
+                    "{} bytes, {} cells, k {}, {} rows, {} instructions",
+                    ARTIFACT.len(),
+                    a.n_states(),
+                    a.k(),
+                    a.n_rows(),
+                    Count(instructions)
+                )),
+            );
+            Some(a)
+        }
+        Ok(a) => {
+            runner.check("decode", Err(line!("env {}, k {}", a.env(), a.k())));
+            None
+        }
+        Err(e) => {
+            runner.check("decode", Err(line!("{e}")));
+            None
+        }
+    };
+    let truncated = ARTIFACT
+        .get(..ARTIFACT.len().saturating_sub(1))
+        .unwrap_or(&[]);
+    runner.check(
+        "decode rejects a truncated artifact",
+        match Artifact::decode(truncated) {
+            Err(e) => Ok(line!("{e}")),
+            Ok(_) => Err(line!("accepted")),
+        },
+    );
+    // A header with one flipped bit, in RAM: the magic or the CRC catches it.
+    let mut header = [0u8; 64];
+    for (dst, src) in header.iter_mut().zip(ARTIFACT) {
+        *dst = *src;
+    }
+    if let Some(byte) = header.get_mut(1) {
+        *byte ^= 0x10;
+    }
+    runner.check(
+        "decode rejects a corrupted header",
+        match Artifact::decode(&header) {
+            Err(DecodeError::BadMagic) | Err(DecodeError::TooShort) => Ok(line!("rejected")),
+            Err(e) => Ok(line!("{e}")),
+            Ok(_) => Err(line!("accepted")),
+        },
+    );
+    artifact
+}
+
+fn reward_tests<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
+    let mut solver = Solver::<K>::new();
+    let cases: [(&str, &[(u16, f32)]); 3] = [
+        ("a NaN reward is rejected", &[(3, f32::NAN)]),
+        ("a cell out of range is rejected", &[(u16::MAX, 1.0)]),
+        ("a huge reward is rejected", &[(3, 1e9)]),
+    ];
+    for (name, rewards) in cases {
+        let result = solver.start(artifact, &Reward::Sparse(rewards), &SolverConfig::DEFAULT);
+        runner.check(
+            name,
+            match result {
+                Err(SolveError::Reward(
+                    e @ (RewardError::NonFinite
+                    | RewardError::CellOutOfRange { .. }
+                    | RewardError::TooLarge),
+                )) => Ok(line!("{e}")),
+                Err(e) => Err(line!("unexpected error {e}")),
+                Ok(()) => Err(line!("accepted")),
+            },
+        );
+    }
+}
+
+fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, case: &Case) {
+    let mut solver = Solver::<K>::new();
+    let reward = Reward::Sparse(case.rewards);
+    let (solved, instructions) =
+        runner.measure(|| solver.solve(artifact, &reward, &SolverConfig::DEFAULT));
+    let result = match solved {
+        Err(e) => Err(line!("{e}")),
+        Ok(solution) => {
+            if let Some(n) = instructions {
+                runner.max_solve_instructions = runner.max_solve_instructions.max(n);
+            }
+            let gap = (case.exact_objective - f64::from(solution.objective)).abs()
+                / case.exact_objective.abs().max(f64::MIN_POSITIVE);
+            let identical = solution
+                .w
+                .iter()
+                .zip(&case.w)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            let mut agree = 0;
+            for (s, &expected) in case.actions.iter().enumerate() {
+                if greedy_action(artifact, &solution.w, &reward, s) == Some(usize::from(expected)) {
+                    agree += 1;
+                }
+            }
+            let tol = SolverConfig::DEFAULT.violation_tol;
+            let ok_status = matches!(
+                solution.status,
+                SolveStatus::Converged | SolveStatus::Repaired
+            );
+            let detail = line!(
+                "gap {gap:.2e}, violation {:.1e}, w {}, actions {agree}/{}, {} passes, {} instructions",
+                solution.max_violation,
+                if identical { "bit-identical" } else { "DIFFERS" },
+                case.actions.len(),
+                solution.passes,
+                Count(instructions)
+            );
+            if gap <= MAX_GAP
+                && solution.max_violation <= tol
+                && identical
+                && agree == case.actions.len()
+                && ok_status
+            {
+                Ok(detail)
+            } else {
+                Err(detail)
+            }
+        }
+    };
+    runner.check(case.name, result);
+}
+
+/// The cell reached from `s` by `action` in the slip-free grid of `artifact`.
+fn step(artifact: &Artifact<'_>, s: usize, action: usize) -> usize {
+    let (Some((row, col)), Some(&(dr, dc))) = (artifact.cell(s), MOVES.get(action)) else {
+        return s;
+    };
+    let (r, c) = (i32::from(row) + dr, i32::from(col) + dc);
+    match (u16::try_from(r), u16::try_from(c)) {
+        (Ok(r), Ok(c)) => artifact.state_at(r, c).unwrap_or(s),
+        _ => s,
+    }
+}
+
+fn loop_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'static>, case: &Case) {
+    let name = line!("loop {}", case.name);
+    let mut controller = Controller::<K>::new(*artifact, SolverConfig::DEFAULT, PASSES_PER_TICK);
+    if let Err(e) = controller.set_task(case.rewards) {
+        runner.check(name.as_str(), Err(line!("{e}")));
+        return;
+    }
+    let goal = |s: usize| {
+        case.rewards
+            .iter()
+            .any(|&(cell, r)| usize::from(cell) == s && r > 0.0)
+    };
+    // Solve in bounded slices while standing in cell 0, as the controller does before it moves.
+    let (mut solve_ticks, mut max_passes, mut max_tick) = (0u32, 0u32, 0u64);
+    let home = artifact.cell(0).unwrap_or((0, 0));
+    while !controller.is_solved() && solve_ticks < 10_000 {
+        let (tick, instructions) = runner.measure(|| controller.tick(home));
+        solve_ticks += 1;
+        max_passes = max_passes.max(tick.passes);
+        max_tick = max_tick.max(instructions.unwrap_or(0));
+    }
+    // Then one episode from every start cell, acting one step per tick.
+    let mut reached = 0u16;
+    for (start, &horizon) in case.horizons.iter().enumerate() {
+        let mut s = start;
+        for _ in 0..horizon {
+            let Some(cell) = artifact.cell(s).filter(|_| !goal(s)) else {
+                break;
+            };
+            let (tick, instructions) = runner.measure(|| controller.tick(cell));
+            max_passes = max_passes.max(tick.passes);
+            max_tick = max_tick.max(instructions.unwrap_or(0));
+            s = step(artifact, s, tick.action);
+        }
+        if goal(s) {
+            reached += 1;
+        }
+    }
+    runner.max_tick_instructions = runner.max_tick_instructions.max(max_tick);
+    let identical = controller.weights().is_some_and(|w| {
+        w.iter()
+            .zip(&case.w)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    });
+    let counted = runner.platform.instructions().is_some();
+    let detail = line!(
+        "solved in {solve_ticks} ticks, w {}, goal from {reached}/{} starts (host {}), max {max_passes} passes and {} instructions per tick",
+        if identical { "bit-identical" } else { "DIFFERS" },
+        case.horizons.len(),
+        case.reached,
+        Count(Some(max_tick).filter(|_| counted))
+    );
+    let ok = identical && reached == case.reached && max_passes <= PASSES_PER_TICK;
+    runner.check(name.as_str(), if ok { Ok(detail) } else { Err(detail) });
+}
+
+/// An optional count, printed as `n/a` where the machine cannot count.
+struct Count(Option<u64>);
+
+impl fmt::Display for Count {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(n) => write!(f, "{n}"),
+            None => f.write_str("n/a"),
+        }
+    }
+}
+
+/// Runs every test; returns whether all passed.
+fn run<P: Platform>(platform: &mut P, stack_high_water: impl FnOnce() -> Option<usize>) -> bool {
+    platform.print(format_args!(
+        "device-tests: psm-core on {} (solver workspace {} bytes for k = {K})\n",
+        if cfg!(target_os = "none") {
+            "Cortex-M4F"
+        } else {
+            "the host"
+        },
+        Solver::<K>::WORKSPACE_BYTES
+    ));
+    let mut runner = Runner {
+        platform,
+        passed: 0,
+        failed: 0,
+        max_solve_instructions: 0,
+        max_tick_instructions: 0,
+    };
+    if let Some(artifact) = decode_tests(&mut runner) {
+        reward_tests(&mut runner, &artifact);
+        // Every solve takes seconds of device time: the first case is solved by the controller
+        // in bounded ticks, the others by the solver directly.
+        if let Some((first, rest)) = CASES.split_first() {
+            loop_test(&mut runner, &artifact, first);
+            for case in rest {
+                solve_test(&mut runner, &artifact, case);
+            }
+        }
+    }
+    if CASES.is_empty() {
+        runner.check(
+            "reference cases",
+            Err(line!("none: regenerate expected.rs")),
+        );
+    }
+    let (passed, failed) = (runner.passed, runner.failed);
+    let (solve, tick) = (runner.max_solve_instructions, runner.max_tick_instructions);
+    if runner.platform.instructions().is_some() {
+        runner
+            .platform
+            .print(format_args!("budget instructions_per_solve {solve}\n"));
+        runner
+            .platform
+            .print(format_args!("budget instructions_per_tick {tick}\n"));
+    }
+    if let Some(bytes) = stack_high_water() {
+        runner
+            .platform
+            .print(format_args!("budget stack_high_water {bytes}\n"));
+    }
+    runner
+        .platform
+        .print(format_args!("{passed} passed, {failed} failed\n"));
+    failed == 0
+}
+
+#[cfg(not(target_os = "none"))]
+fn main() -> std::process::ExitCode {
+    struct Host;
+    impl Platform for Host {
+        fn print(&mut self, args: fmt::Arguments<'_>) {
+            print!("{args}");
+        }
+        fn instructions(&self) -> Option<u64> {
+            None
+        }
+    }
+    if run(&mut Host, || None) {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::FAILURE
+    }
+}
+
+#[cfg(target_os = "none")]
+mod device {
+    //! The Cortex-M4 side: reset entry, SysTick instruction counter, stack painting,
+    //! semihosting output and exit.
+
+    use super::{run, Platform};
+    use core::fmt::{self, Write};
+    use core::sync::atomic::{AtomicU32, Ordering};
+    use cortex_m::peripheral::syst::SystClkSource;
+    use cortex_m_rt::{entry, exception};
+    use cortex_m_semihosting::{debug, hio};
+
+    /// SysTick reload value (the counter is 24 bits wide).
+    const RELOAD: u32 = 0x00FF_FFFF;
+    /// Instructions per SysTick tick: 1 ns per instruction (`-icount shift=0`), 25 MHz clock.
+    const INSTRUCTIONS_PER_TICK: u64 = 40;
+    /// The word painted over the free stack.
+    const PAINT: u32 = 0xDEAD_BEEF;
+    /// Bytes below the current stack pointer left unpainted at entry.
+    const PAINT_GUARD: usize = 256;
+
+    static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+    #[exception]
+    fn SysTick() {
+        WRAPS.fetch_add(1, Ordering::Relaxed);
+    }
+
+    extern "C" {
+        static _stack_start: u32;
+        static __sheap: u32;
+    }
+
+    struct Qemu {
+        out: Option<hio::HostStream>,
+    }
+
+    impl Platform for Qemu {
+        fn print(&mut self, args: fmt::Arguments<'_>) {
+            if let Some(out) = self.out.as_mut() {
+                let _ = out.write_fmt(args);
+            }
+        }
+
+        fn instructions(&self) -> Option<u64> {
+            loop {
+                let before = WRAPS.load(Ordering::Relaxed);
+                let current = cortex_m::peripheral::SYST::get_current();
+                if WRAPS.load(Ordering::Relaxed) == before {
+                    let ticks =
+                        u64::from(before) * (u64::from(RELOAD) + 1) + u64::from(RELOAD - current);
+                    return Some(ticks * INSTRUCTIONS_PER_TICK);
+                }
+            }
+        }
+    }
+
+    /// Paints the free stack below the current frame; returns the painted range.
+    fn paint_stack() -> (usize, usize) {
+        let bottom = core::ptr::addr_of!(__sheap) as usize;
+        let sp = cortex_m::register::msp::read() as usize;
+        let top = sp.saturating_sub(PAINT_GUARD) & !3;
+        let mut p = bottom;
+        while p < top {
+            // SAFETY: [__sheap, sp - guard) is RAM that nothing uses yet (no heap, stack above).
+            unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+            p += 4;
+        }
+        (bottom, top)
+    }
+
+    /// Bytes of stack ever used: from the stack's top down to the lowest overwritten word.
+    fn high_water((bottom, top): (usize, usize)) -> usize {
+        let mut p = bottom;
+        // SAFETY: reads of the range painted above.
+        while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+            p += 4;
+        }
+        (core::ptr::addr_of!(_stack_start) as usize).saturating_sub(p)
+    }
+
+    #[entry]
+    fn main() -> ! {
+        let painted = paint_stack();
+        if let Some(mut p) = cortex_m::Peripherals::take() {
+            p.SYST.set_clock_source(SystClkSource::Core);
+            p.SYST.set_reload(RELOAD);
+            p.SYST.clear_current();
+            p.SYST.enable_interrupt();
+            p.SYST.enable_counter();
+        }
+        let mut qemu = Qemu {
+            out: hio::hstdout().ok(),
+        };
+        let ok = run(&mut qemu, || Some(high_water(painted)));
+        debug::exit(if ok {
+            debug::EXIT_SUCCESS
+        } else {
+            debug::EXIT_FAILURE
+        });
+        loop {
+            cortex_m::asm::wfi();
+        }
+    }
+
+    #[panic_handler]
+    fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+        if let Ok(mut out) = hio::hstdout() {
+            let _ = writeln!(out, "panic: {info}");
+        }
+        debug::exit(debug::EXIT_FAILURE);
+        loop {
+            cortex_m::asm::wfi();
+        }
+    }
+}
