@@ -20,7 +20,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         hazards: 6,
     };
     let tasks = generate(&fx.world, size, 12345);
-    let (mut max_gap, mut max_violation) = (0.0f64, f64::NEG_INFINITY);
+    let (mut max_gap, mut max_violation, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
     for task in &tasks {
         let problem = WeightProblem::new(
             &basis,
@@ -34,8 +34,20 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         max_gap = max_gap.max(problem.relative_gap(&exact, &w));
         max_violation = max_violation.max(problem.max_violation(&w));
         assert_eq!(solved.passes, SolverConfig::DEFAULT.total_passes());
+        // The device's dual bound is a valid upper bound on the exact optimum (up to f32
+        // rounding). It is loose (about 15 times the true gap on these tasks) but certified.
+        let optimum = problem.linear_objective(&exact.w);
+        let bound = solved.objective_bound as f64;
+        assert!(
+            bound >= optimum * (1.0 - 1e-5),
+            "bound {bound} below the optimum {optimum}"
+        );
+        max_bound_gap = max_bound_gap.max((bound - solved.objective as f64) / optimum);
     }
-    eprintln!("fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e}, max violation {max_violation:.2e}");
+    eprintln!(
+        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), max violation {max_violation:.2e}"
+    );
+    assert!(max_bound_gap <= 0.1, "certified gap bound {max_bound_gap}");
     assert!(max_gap <= 0.01, "max gap {max_gap}");
     assert!(
         max_violation <= SolverConfig::DEFAULT.violation_tol as f64 * 1.01,

@@ -96,6 +96,22 @@ pub struct Solution<const K: usize> {
     pub max_violation: f32,
     /// Fraction `t` of the step from the anchor kept by the repair (`1` = no repair).
     pub repair_scale: f32,
+    /// A certified upper bound on the exact optimum `cᵀw*` of the device's LP (up to `f32`
+    /// rounding): the Lagrangian dual bound `R‖c + Φᵀλ‖ + λᵀb` at the penalty's multipliers
+    /// `λᵢ = μ·max(0, −(φᵢᵀw + bᵢ))/‖φᵢ‖²`, the smallest over all descent passes.
+    pub objective_bound: f32,
+}
+
+impl<const K: usize> Solution<K> {
+    /// `(objective_bound − objective)/objective`: an upper bound on the relative gap to the
+    /// exact optimum (infinite when the objective is not positive).
+    pub fn relative_gap_bound(&self) -> f32 {
+        if self.objective > 0.0 {
+            ((self.objective_bound - self.objective) / self.objective).max(0.0)
+        } else {
+            f32::INFINITY
+        }
+    }
 }
 
 /// Where a solve stands after [`Solver::step`].
@@ -135,6 +151,7 @@ pub struct Solver<const K: usize> {
     radius: f32,
     norm_bound: f32,
     repair_scale: f32,
+    dual_bound: f32,
     passes: u32,
     stage: u32,
     stage_pass: u32,
@@ -187,6 +204,7 @@ impl<const K: usize> Solver<K> {
             radius: 0.0,
             norm_bound: 1.0,
             repair_scale: 1.0,
+            dual_bound: f32::INFINITY,
             passes: 0,
             stage: 0,
             stage_pass: 0,
@@ -255,6 +273,7 @@ impl<const K: usize> Solver<K> {
         self.stage_pass = 0;
         self.passes = 0;
         self.repair_scale = 1.0;
+        self.dual_bound = f32::INFINITY;
         self.status = SolveStatus::Converged;
         self.phase = if self.c_norm > f32::MIN_POSITIVE {
             let inv = 1.0 / self.c_norm;
@@ -263,6 +282,7 @@ impl<const K: usize> Solver<K> {
         } else {
             self.w = self.anchor;
             self.status = SolveStatus::Trivial;
+            self.dual_bound = 0.0;
             Phase::Check
         };
         Ok(())
@@ -304,19 +324,29 @@ impl<const K: usize> Solver<K> {
     }
 
     /// `g = −ĉ + μ Σᵢ min(0, φᵢᵀw + bᵢ) φᵢ / ‖φᵢ‖²`, one streaming pass.
+    ///
+    /// With `λᵢ = −μ min(0, φᵢᵀw + bᵢ)/‖φᵢ‖² ≥ 0` this is `g = −(ĉ + Φᵀλ)`, so the same pass
+    /// yields the dual bound `max_{‖w‖≤R} ĉᵀw + λᵀ(Φw + b) = R‖g‖ + λᵀb ≥ ĉᵀw*`.
     fn gradient(&mut self, artifact: &Artifact<'_>) {
         let mu = self.mu;
         for (g, c) in self.g.iter_mut().zip(&self.c) {
             *g = -c;
         }
+        let mut lambda_b = 0.0f32;
         for row in artifact.rows() {
             let v = row.value(&self.w);
             if v < 0.0 {
                 let norm2 = row.norm_squared();
                 if norm2 > 0.0 {
-                    row.add_scaled_to(mu * v / norm2, &mut self.g);
+                    let lambda = -mu * v / norm2;
+                    row.add_scaled_to(-lambda, &mut self.g);
+                    lambda_b += lambda * row.b;
                 }
             }
+        }
+        let bound = self.radius * norm(&self.g) + lambda_b;
+        if bound < self.dual_bound {
+            self.dual_bound = bound;
         }
     }
 
@@ -404,6 +434,7 @@ impl<const K: usize> Solver<K> {
             objective: dot(&self.c, &self.w) * self.c_norm,
             max_violation,
             repair_scale: self.repair_scale,
+            objective_bound: self.dual_bound * self.c_norm,
         };
         self.last = Some(solution);
         self.warm = true;
@@ -417,7 +448,7 @@ mod tests {
     use crate::artifact::tests::box_artifact;
     use crate::policy::{greedy_action, q_value};
 
-    const WORKSPACE_32: usize = 980;
+    const WORKSPACE_32: usize = 988;
 
     #[test]
     fn workspace_is_a_few_vectors_of_k() {
@@ -440,6 +471,12 @@ mod tests {
             .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
             .unwrap();
         assert!((solution.objective - 1.5).abs() < 1.5e-3, "{solution:?}");
+        // The dual bound certifies the optimum from above, and closely.
+        assert!(
+            solution.objective_bound >= 1.5 * (1.0 - 1e-6),
+            "{solution:?}"
+        );
+        assert!(solution.relative_gap_bound() < 2e-3, "{solution:?}");
         assert!(
             solution.max_violation <= SolverConfig::DEFAULT.violation_tol,
             "{solution:?}"

@@ -25,6 +25,10 @@ pub struct DeviceSolve {
     pub status: SolveStatus,
     /// Largest constraint violation of the returned `w`.
     pub max_violation: f32,
+    /// `cᵀw` of the returned `w`, as the device computes it.
+    pub objective: f32,
+    /// The device's certified upper bound on the exact optimum `cᵀw*`.
+    pub objective_bound: f32,
     /// The core's greedy action in every cell.
     pub actions: Vec<usize>,
 }
@@ -69,6 +73,8 @@ fn solve_k<const K: usize>(
         passes: solution.passes,
         status: solution.status,
         max_violation: solution.max_violation,
+        objective: solution.objective,
+        objective_bound: solution.objective_bound,
         actions,
     })
 }

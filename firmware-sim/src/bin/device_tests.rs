@@ -44,14 +44,14 @@ struct Runner<'p, P: Platform> {
 
 /// A bounded line buffer, so that test details need no heap.
 struct Line {
-    buf: [u8; 160],
+    buf: [u8; 200],
     len: usize,
 }
 
 impl Line {
     fn new() -> Self {
         Line {
-            buf: [0; 160],
+            buf: [0; 200],
             len: 0,
         }
     }
@@ -219,14 +219,18 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
                 SolveStatus::Converged | SolveStatus::Repaired
             );
             let detail = line!(
-                "gap {gap:.2e}, violation {:.1e}, w {}, actions {agree}/{}, {} passes, {} instructions",
+                "gap {gap:.1e} (certified {:.1e}), violation {:.1e}, w {}, actions {agree}/{}, {} passes, {} instructions",
+                solution.relative_gap_bound(),
                 solution.max_violation,
                 if identical { "bit-identical" } else { "DIFFERS" },
                 case.actions.len(),
                 solution.passes,
                 Count(instructions)
             );
+            // The certificate must cover the true gap (up to f32 rounding of the objective).
+            let certified = f64::from(solution.relative_gap_bound()) >= gap - 1e-5;
             if gap <= MAX_GAP
+                && certified
                 && solution.max_violation <= tol
                 && identical
                 && agree == case.actions.len()
