@@ -6,7 +6,7 @@ use psm_integration::{fourrooms, fourrooms_slip};
 use psm_train::demo;
 use psm_train::device;
 use psm_train::export::dequantize;
-use psm_train::inference::WeightProblem;
+use psm_train::inference::{WeightProblem, ROW_TOLERANCE};
 use psm_train::tasks::{generate, SuiteSize};
 
 #[test]
@@ -21,13 +21,25 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
     };
     let tasks = generate(&fx.world, size, 12345);
     let (mut max_gap, mut max_violation, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
-    for task in &tasks {
+    for (i, task) in tasks.iter().enumerate() {
         let problem = WeightProblem::new(
             &basis,
             &task.dense(basis.n_states),
             artifact.radius() as f64,
         );
         let exact = problem.solve_exact().unwrap();
+        assert!(problem.max_violation(&exact.w) <= ROW_TOLERANCE);
+        if i == 0 {
+            // Constraint generation finds the optimum of clarabel on every row at once.
+            let all_rows = problem.solve_exact_all_rows().unwrap();
+            let gap = problem.relative_gap(&all_rows, &exact.w);
+            eprintln!(
+                "constraint generation: {} of {} rows, relative gap {gap:.1e} to all rows",
+                exact.rows_used, all_rows.rows_used
+            );
+            assert!(gap <= 1e-7, "constraint generation gap {gap}");
+            assert!(exact.rows_used * 10 < all_rows.rows_used);
+        }
         let solved =
             device::solve(&artifact, &task.device_reward(), &SolverConfig::DEFAULT).unwrap();
         let w: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();

@@ -1,7 +1,11 @@
 //! The reward-weight problem (DESIGN.md §3) on the host, solved exactly with `clarabel`:
 //! maximize `cᵀw` subject to `Φw + b ≥ 0` (nonnegative cone) and `‖w‖₂ ≤ R` (second-order cone).
 //!
-//! It is the reference the device's projected-gradient solver is measured against.
+//! It is the reference the device's projected-gradient solver is measured against. Only a few
+//! hundred of the `nS·nA·nS` rows are active at the optimum, so [`WeightProblem::solve_exact`]
+//! generates constraints: it solves on a growing set of rows until `w` satisfies all of them,
+//! which is the optimum of the whole problem. [`WeightProblem::solve_exact_all_rows`] hands every
+//! row to clarabel at once, as a check and as the benchmark's reference.
 
 use crate::basis::Basis;
 use clarabel::algebra::CscMatrix;
@@ -34,9 +38,23 @@ pub struct ExactSolution {
     pub w: Vec<f64>,
     /// Optimal objective `cᵀw + c0`.
     pub objective: f64,
-    /// Interior-point iterations.
+    /// Interior-point iterations, summed over the constraint-generation rounds.
     pub iterations: u32,
+    /// Constraint rows in the last interior-point solve.
+    pub rows_used: usize,
 }
+
+/// Violation above which a row joins the constraint set; the final `w` violates no row by more.
+pub const ROW_TOLERANCE: f64 = 1e-9;
+
+/// Rows in the first constraint-generation round: those first hit along the objective direction.
+const FIRST_ROWS: usize = 256;
+
+/// Most violated rows added per round.
+const ROWS_PER_ROUND: usize = 512;
+
+/// Rounds before constraint generation falls back to solving on every row.
+const MAX_ROUNDS: usize = 40;
 
 /// Why the exact solver failed.
 #[derive(Clone, Debug, PartialEq)]
@@ -86,10 +104,9 @@ impl<'a> WeightProblem<'a> {
 
     /// The largest constraint violation `max_i −(Φ_i w + b_i)` (negative when strictly feasible).
     pub fn max_violation(&self, w: &[f64]) -> f64 {
-        let wv = Mat::from_fn(w.len(), 1, |j, _| w[j]);
-        let m = self.phi * &wv;
-        (0..self.b.len())
-            .map(|i| -(m[(i, 0)] + self.b[i]))
+        self.slacks(w)
+            .into_iter()
+            .map(|s| -s)
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
@@ -108,19 +125,83 @@ impl<'a> WeightProblem<'a> {
         (best - self.linear_objective(w)).abs() / best.abs().max(1e-300)
     }
 
-    /// Solves the problem exactly with clarabel.
+    /// The slacks `Φw + b` of every row.
+    fn slacks(&self, w: &[f64]) -> Vec<f64> {
+        let wv = Mat::from_fn(w.len(), 1, |j, _| w[j]);
+        let m = self.phi * &wv;
+        (0..self.b.len()).map(|i| m[(i, 0)] + self.b[i]).collect()
+    }
+
+    /// Solves the problem exactly by constraint generation with clarabel.
+    ///
+    /// The first round takes the rows hit first when moving from `w = 0` along `c`; each next
+    /// round adds the most violated rows, until no row is violated by more than
+    /// [`ROW_TOLERANCE`]. A solution feasible for every row and optimal for a subset of them is
+    /// optimal for all of them. Should a round fail, it solves on every row instead.
     pub fn solve_exact(&self) -> Result<ExactSolution, InferenceError> {
-        let (rows, k) = (self.phi.nrows(), self.phi.ncols());
+        let rows = self.phi.nrows();
+        let norm = self.c.iter().map(|c| c * c).sum::<f64>().sqrt();
+        if rows <= FIRST_ROWS + ROWS_PER_ROUND || norm == 0.0 {
+            return self.solve_exact_all_rows();
+        }
+        let cv = Mat::from_fn(self.c.len(), 1, |j, _| self.c[j] / norm);
+        let along = self.phi * &cv;
+        // Step to the boundary of row i along ĉ from w = 0 (b ≥ 0): b_i / −(φ_i·ĉ).
+        let mut hit: Vec<(f64, usize)> = (0..rows)
+            .filter(|&i| along[(i, 0)] < 0.0)
+            .map(|i| (self.b[i] / -along[(i, 0)], i))
+            .collect();
+        hit.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut in_set = vec![false; rows];
+        let mut set: Vec<usize> = hit.iter().take(FIRST_ROWS).map(|&(_, i)| i).collect();
+        for &i in &set {
+            in_set[i] = true;
+        }
+        let mut iterations = 0;
+        for _ in 0..MAX_ROUNDS {
+            let Ok(solution) = self.solve_rows(&set) else {
+                break;
+            };
+            iterations += solution.iterations;
+            let slack = self.slacks(&solution.w);
+            let mut violated: Vec<(f64, usize)> = (0..rows)
+                .filter(|&i| !in_set[i] && slack[i] < -ROW_TOLERANCE)
+                .map(|i| (slack[i], i))
+                .collect();
+            if violated.is_empty() {
+                return Ok(ExactSolution {
+                    iterations,
+                    ..solution
+                });
+            }
+            violated.sort_by(|x, y| x.0.total_cmp(&y.0));
+            for &(_, i) in violated.iter().take(ROWS_PER_ROUND) {
+                in_set[i] = true;
+                set.push(i);
+            }
+        }
+        self.solve_exact_all_rows()
+    }
+
+    /// Solves the problem exactly with clarabel on every row at once.
+    pub fn solve_exact_all_rows(&self) -> Result<ExactSolution, InferenceError> {
+        let all: Vec<usize> = (0..self.phi.nrows()).collect();
+        self.solve_rows(&all)
+    }
+
+    /// Solves the problem restricted to the constraint rows `set` with clarabel.
+    fn solve_rows(&self, set: &[usize]) -> Result<ExactSolution, InferenceError> {
+        let (rows, k) = (set.len(), self.phi.ncols());
         // Constraints A x + s = h: s = Φw + b ≥ 0 and s = (R, w) in the second-order cone.
         let mut colptr = Vec::with_capacity(k + 1);
         let mut rowval = Vec::new();
         let mut nzval = Vec::new();
         colptr.push(0);
         for j in 0..k {
-            for i in 0..rows {
+            for (r, &i) in set.iter().enumerate() {
                 let v = self.phi[(i, j)];
                 if v != 0.0 {
-                    rowval.push(i);
+                    rowval.push(r);
                     nzval.push(-v);
                 }
             }
@@ -129,7 +210,7 @@ impl<'a> WeightProblem<'a> {
             colptr.push(rowval.len());
         }
         let a = CscMatrix::new(rows + 1 + k, k, colptr, rowval, nzval);
-        let mut h = self.b.to_vec();
+        let mut h: Vec<f64> = set.iter().map(|&i| self.b[i]).collect();
         h.push(self.radius);
         h.extend(std::iter::repeat_n(0.0, k));
         let p = CscMatrix::zeros((k, k));
@@ -140,9 +221,10 @@ impl<'a> WeightProblem<'a> {
             .tol_gap_abs(1e-9)
             .tol_gap_rel(1e-9)
             .tol_feas(1e-9)
-            // Refinement costs a quarter of the solve time and changed no objective by more
-            // than 1e-12 (relative) on the fourrooms tasks.
-            .iterative_refinement_enable(false)
+            // On every row, refinement costs a quarter of the solve time and changed no
+            // objective by more than 1e-12 (relative) on the fourrooms tasks; the small
+            // constraint-generation solves need it to reach 1e-9 on some hazard tasks.
+            .iterative_refinement_enable(rows < self.phi.nrows())
             .build()
             .map_err(|e| InferenceError::Setup(e.to_string()))?;
         let mut solver = DefaultSolver::new(&p, &q, &a, &h, &cones, settings)
@@ -154,8 +236,49 @@ impl<'a> WeightProblem<'a> {
                 objective: self.objective(&sol.x),
                 w: sol.x.clone(),
                 iterations: sol.iterations,
+                rows_used: rows,
             }),
             other => Err(InferenceError::NotSolved(format!("{other:?}"))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A random instance with `rows` constraints in `k` dimensions; `w = 0` is strictly feasible.
+    fn instance(rows: usize, k: usize, seed: u64) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let phi = Mat::from_fn(rows, k, |_, _| rng.random_range(-1.0..1.0));
+        let b = (0..rows).map(|_| rng.random_range(0.05..1.0)).collect();
+        let c = (0..k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        (phi, b, c)
+    }
+
+    #[test]
+    fn constraint_generation_reaches_the_optimum_of_all_rows() {
+        for seed in 0..4 {
+            let (phi, b, c) = instance(3000, 8, seed);
+            let problem = WeightProblem {
+                phi: &phi,
+                b: &b,
+                c,
+                c0: 0.5,
+                radius: 10.0,
+            };
+            let full = problem.solve_exact_all_rows().unwrap();
+            let generated = problem.solve_exact().unwrap();
+            assert_eq!(full.rows_used, 3000);
+            assert!(generated.rows_used < 3000, "{}", generated.rows_used);
+            assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
+            let gap = problem.relative_gap(&full, &generated.w);
+            assert!(gap < 1e-7, "seed {seed}: gap {gap}");
+            // The ball is not the binding constraint: rows are.
+            let norm = generated.w.iter().map(|w| w * w).sum::<f64>().sqrt();
+            assert!(norm < 9.9, "seed {seed}: ‖w‖ = {norm}");
         }
     }
 }
