@@ -66,22 +66,12 @@ struct Prefix {
     version: u16,
 }
 
+/// The artifact on the wire: the header, then the arrays (postcard lays nested structs out
+/// inline, so the header is also a prefix of the bytes).
 #[derive(Serialize, Deserialize)]
 struct Wire<'a> {
-    magic: [u8; 4],
-    version: u16,
-    schema: u32,
-    n_states: u16,
-    n_actions: u8,
-    k: u16,
-    gamma: f32,
-    radius: f32,
-    norm_bound: f32,
-    quant: u8,
     #[serde(borrow)]
-    env: &'a str,
-    width: u16,
-    height: u16,
+    header: Header<'a>,
     #[serde(borrow)]
     cells: &'a [u8],
     #[serde(borrow)]
@@ -94,6 +84,58 @@ struct Wire<'a> {
     w_feasible: &'a [u8],
     #[serde(borrow)]
     phi: &'a [u8],
+}
+
+/// The scalar fields that open an artifact, read without checking the CRC or the arrays.
+///
+/// For host tools that describe damaged files; a device uses [`Artifact::decode`], which
+/// verifies everything.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header<'a> {
+    /// Magic bytes, [`MAGIC`].
+    pub magic: [u8; 4],
+    /// Format version.
+    pub version: u16,
+    /// Schema hash; [`SCHEMA_HASH`] for artifacts this core reads.
+    pub schema: u32,
+    /// Number of states (free cells).
+    pub n_states: u16,
+    /// Number of actions.
+    pub n_actions: u8,
+    /// Basis dimension.
+    pub k: u16,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Radius `R` of the weight ball.
+    pub radius: f32,
+    /// Bound on the matrix norm of the dequantized basis.
+    pub norm_bound: f32,
+    /// Quantization scheme code (see [`QuantScheme::code`]).
+    pub quant: u8,
+    /// Environment name.
+    #[serde(borrow)]
+    pub env: &'a str,
+    /// Map width in cells.
+    pub width: u16,
+    /// Map height in cells.
+    pub height: u16,
+}
+
+impl<'a> Header<'a> {
+    /// Reads the header of `bytes`: magic, version (this core's) and the scalar fields.
+    pub fn read(bytes: &'a [u8]) -> Result<Self, DecodeError> {
+        if bytes.get(..4) != Some(&MAGIC[..]) {
+            return Err(DecodeError::BadMagic);
+        }
+        let (prefix, _): (Prefix, _) =
+            postcard::take_from_bytes(bytes).map_err(|_| DecodeError::TooShort)?;
+        if prefix.version != FORMAT_VERSION {
+            return Err(DecodeError::UnsupportedVersion(prefix.version));
+        }
+        let (header, _): (Header<'a>, _) =
+            postcard::take_from_bytes(bytes).map_err(|_| DecodeError::TooShort)?;
+        Ok(header)
+    }
 }
 
 /// Everything an artifact holds, as borrowed slices; the input of [`ArtifactParts::encode_into`].
@@ -355,19 +397,21 @@ impl<'a> ArtifactParts<'a> {
     pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
         self.validate().map_err(EncodeError::Invalid)?;
         let wire = Wire {
-            magic: MAGIC,
-            version: FORMAT_VERSION,
-            schema: SCHEMA_HASH,
-            n_states: self.n_states,
-            n_actions: self.n_actions,
-            k: self.k,
-            gamma: self.gamma,
-            radius: self.radius,
-            norm_bound: self.norm_bound,
-            quant: self.quant.code(),
-            env: self.env,
-            width: self.width,
-            height: self.height,
+            header: Header {
+                magic: MAGIC,
+                version: FORMAT_VERSION,
+                schema: SCHEMA_HASH,
+                n_states: self.n_states,
+                n_actions: self.n_actions,
+                k: self.k,
+                gamma: self.gamma,
+                radius: self.radius,
+                norm_bound: self.norm_bound,
+                quant: self.quant.code(),
+                env: self.env,
+                width: self.width,
+                height: self.height,
+            },
             cells: self.cells,
             phi_scales: self.phi_scales,
             b: self.b,
@@ -425,20 +469,21 @@ impl<'a> Artifact<'a> {
         if !rest.is_empty() {
             return Err(DecodeError::TrailingBytes);
         }
-        if wire.schema != SCHEMA_HASH {
+        let header = wire.header;
+        if header.schema != SCHEMA_HASH {
             return Err(DecodeError::SchemaMismatch);
         }
         let parts = ArtifactParts {
-            n_states: wire.n_states,
-            n_actions: wire.n_actions,
-            k: wire.k,
-            gamma: wire.gamma,
-            radius: wire.radius,
-            norm_bound: wire.norm_bound,
-            quant: QuantScheme::from_code(wire.quant)?,
-            env: wire.env,
-            width: wire.width,
-            height: wire.height,
+            n_states: header.n_states,
+            n_actions: header.n_actions,
+            k: header.k,
+            gamma: header.gamma,
+            radius: header.radius,
+            norm_bound: header.norm_bound,
+            quant: QuantScheme::from_code(header.quant)?,
+            env: header.env,
+            width: header.width,
+            height: header.height,
             cells: wire.cells,
             phi_scales: wire.phi_scales,
             b: wire.b,
@@ -638,6 +683,30 @@ pub(crate) mod tests {
     pub(crate) fn box_artifact() -> Owned {
         let q = [-127, 0, 0, -127, 0, 127, 127, 0];
         Owned::new(2, 1, 2, &q, &[1.0; 4], &[1.0, 0.0, 0.0, 1.0])
+    }
+
+    #[test]
+    fn header_reads_past_a_bad_crc_but_decode_does_not() {
+        let owned = box_artifact();
+        let good = owned.encode();
+        let art = Artifact::decode(&good).unwrap();
+        let header = Header::read(&good).unwrap();
+        assert_eq!(
+            (header.n_states, header.n_actions, header.k),
+            (art.n_states() as u16, art.n_actions() as u8, art.k() as u16)
+        );
+        assert_eq!((header.gamma, header.radius), (art.gamma(), art.radius()));
+        assert_eq!((header.schema, header.env), (SCHEMA_HASH, art.env()));
+        let mut bytes = good.clone();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0x01;
+        assert_eq!(Artifact::decode(&bytes).err(), Some(DecodeError::BadCrc));
+        assert_eq!(Header::read(&bytes), Ok(header));
+        assert_eq!(
+            Header::read(&bytes[..12]).err(),
+            Some(DecodeError::TooShort)
+        );
+        assert_eq!(Header::read(b"PSMX1234").err(), Some(DecodeError::BadMagic));
     }
 
     #[test]

@@ -29,7 +29,9 @@ pub mod policy;
 pub mod reward;
 pub mod solver;
 
-pub use artifact::{Artifact, ArtifactParts, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH};
+pub use artifact::{
+    Artifact, ArtifactParts, Header, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH,
+};
 pub use error::{DecodeError, EncodeError, RewardError, SolveError};
 pub use policy::{greedy_action, q_value};
 pub use reward::{Reward, MAX_ABS_REWARD, MAX_SPARSE_REWARDS};

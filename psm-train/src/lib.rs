@@ -10,6 +10,7 @@ pub mod evaluate;
 pub mod export;
 pub mod inference;
 pub mod model;
+pub mod npy;
 pub mod oracle;
 pub mod tasks;
 pub mod td;
