@@ -6,7 +6,7 @@ use psm_core::{Artifact, DecodeError, Header, QuantScheme, FORMAT_VERSION, SCHEM
 use psm_train::demo::{self, DemoConfig};
 use psm_train::env::grid::GridWorld;
 use psm_train::env::maps::GridMap;
-use psm_train::export::{dequantize, stored_phibar};
+use psm_train::export::stored_phibar;
 use psm_train::npy;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -170,8 +170,8 @@ fn write_npy(dir: &Path, blob: &[u8]) -> Result<(), Failure> {
         .rows()
         .flat_map(|row| row.q.iter().map(move |&q| q as i8 as f32 * row.scale))
         .collect();
-    // `b` and `φ̄` are stored as f32, so their f64 copies convert back exactly.
-    let b: Vec<f32> = dequantize(&artifact).b.iter().map(|&x| x as f32).collect();
+    let b: Vec<f32> = artifact.rows().map(|row| row.b).collect();
+    // `φ̄` is stored as f32, so its f64 copy converts back exactly.
     let phibar_mat = stored_phibar(&artifact);
     let phibar: Vec<f32> = (0..ns)
         .flat_map(|s| (0..k).map(move |j| (s, j)))
