@@ -446,6 +446,18 @@ impl<'a> ArtifactParts<'a> {
 impl<'a> Artifact<'a> {
     /// Decodes and validates an artifact, borrowing its arrays from `bytes`.
     pub fn decode(bytes: &'a [u8]) -> Result<Self, DecodeError> {
+        Self::decode_inner(bytes, true)
+    }
+
+    /// Decodes like [`Artifact::decode`] but trusts the closing CRC-32, for bytes the caller has
+    /// already checked (e.g. piecewise with [`crate::crc::Crc32`]) and not changed since.
+    ///
+    /// Every structural check still runs, so arbitrary bytes give an error, never a panic.
+    pub fn decode_trusting_crc(bytes: &'a [u8]) -> Result<Self, DecodeError> {
+        Self::decode_inner(bytes, false)
+    }
+
+    fn decode_inner(bytes: &'a [u8], check_crc: bool) -> Result<Self, DecodeError> {
         if bytes.len() < 4 + 1 + 4 {
             return Err(DecodeError::TooShort);
         }
@@ -461,7 +473,7 @@ impl<'a> Artifact<'a> {
             return Err(DecodeError::TooShort);
         };
         let stored = u32::from_le_bytes(*crc_bytes);
-        if crc32(body) != stored {
+        if check_crc && crc32(body) != stored {
             return Err(DecodeError::BadCrc);
         }
         let (wire, rest): (Wire<'a>, _) =
@@ -701,6 +713,8 @@ pub(crate) mod tests {
         let last = bytes.len() - 1;
         bytes[last] ^= 0x01;
         assert_eq!(Artifact::decode(&bytes).err(), Some(DecodeError::BadCrc));
+        let trusted = Artifact::decode_trusting_crc(&bytes).unwrap();
+        assert_eq!(trusted.parts().phi, art.parts().phi);
         assert_eq!(Header::read(&bytes), Ok(header));
         assert_eq!(
             Header::read(&bytes[..12]).err(),
@@ -797,6 +811,7 @@ pub(crate) mod tests {
         #[test]
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..256)) {
             let _ = Artifact::decode(&bytes);
+            let _ = Artifact::decode_trusting_crc(&bytes);
         }
 
         #[test]

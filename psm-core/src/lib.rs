@@ -32,6 +32,7 @@ pub mod solver;
 pub use artifact::{
     Artifact, ArtifactParts, Header, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH,
 };
+pub use crc::{crc32, Crc32};
 pub use error::{DecodeError, EncodeError, RewardError, SolveError};
 pub use policy::{greedy_action, q_value};
 pub use reward::{Reward, MAX_ABS_REWARD, MAX_SPARSE_REWARDS};
