@@ -1,8 +1,20 @@
-/* QEMU mps2-an386 (Cortex-M4F): code in ZBT SSRAM1 at 0x0 (4 MiB, "flash" here), data in
-   SSRAM2 at 0x20000000. RAM is limited to 64 KiB, the size of a small Cortex-M4 part, so
-   the device tests prove that the core fits it; the machine itself has 4 MiB. */
+/* QEMU mps2-an386 (Cortex-M4F): code in ZBT SSRAM1 at 0x0 (4 MiB). Its first 2 MiB are the
+   "flash" the image runs from; the upper 2 MiB are the two 1 MiB basis slots the application
+   writes with NOR semantics (enforced in software: QEMU's SSRAM accepts any write). Data in
+   SSRAM2 at 0x20000000, limited to 64 KiB, the size of a small Cortex-M4 part, so the device
+   tests prove that the core fits it; the machine itself has 4 MiB. */
 MEMORY
 {
-  FLASH : ORIGIN = 0x00000000, LENGTH = 4M
+  FLASH : ORIGIN = 0x00000000, LENGTH = 2M
+  SLOTS : ORIGIN = 0x00200000, LENGTH = 2M
   RAM   : ORIGIN = 0x20000000, LENGTH = 64K
 }
+
+/* Before .bss, not after: cortex-m-rt zeroes up to the location that follows .bss. */
+SECTIONS
+{
+  .slots (NOLOAD) : ALIGN(4096)
+  {
+    KEEP(*(.slots .slots.*));
+  } > SLOTS
+} INSERT BEFORE .bss;

@@ -11,14 +11,7 @@ use psm_train::env::maps::GridMap;
 fn plant_moves_like_the_world_model() {
     let world = GridWorld::new(GridMap::builtin("fourrooms").unwrap(), 0.2).unwrap();
     let map = &world.map;
-    let mut plant = GridPlant::new(
-        map.width,
-        map.height,
-        map.walls.clone(),
-        0.2,
-        map.cells[0],
-        7,
-    );
+    let mut plant = GridPlant::new(map.width, map.height, &map.walls, 0.2, map.cells[0], 7);
     let n = 20_000;
     for s in [0usize, 5, 17, 40] {
         for a in 0..5 {
@@ -44,11 +37,11 @@ fn plant_moves_like_the_world_model() {
 fn a_bad_task_is_rejected_and_the_old_policy_stays() {
     let fx = fourrooms();
     let artifact = Artifact::decode(&fx.trained.artifact).unwrap();
-    let mut controller = Controller::<32>::new(artifact, SolverConfig::DEFAULT, 50);
-    controller.set_task(&[(3, 1.0)]).unwrap();
+    let mut controller = Controller::<32>::new(SolverConfig::DEFAULT, 50);
+    controller.set_task(&artifact, &[(3, 1.0)]).unwrap();
     let mut ticks = 0;
     while !controller.is_solved() {
-        let tick = controller.tick((1, 1));
+        let tick = controller.tick(&artifact, (1, 1));
         assert!(tick.passes <= 50);
         ticks += 1;
     }
@@ -59,15 +52,15 @@ fn a_bad_task_is_rejected_and_the_old_policy_stays() {
     let before = *controller.weights().unwrap();
     let n = artifact.n_states() as u16;
     assert_eq!(
-        controller.set_task(&[(n, 1.0)]),
+        controller.set_task(&artifact, &[(n, 1.0)]),
         Err(SolveError::Reward(RewardError::CellOutOfRange { cell: n }))
     );
     assert_eq!(
-        controller.set_task(&[(2, f32::NAN)]),
+        controller.set_task(&artifact, &[(2, f32::NAN)]),
         Err(SolveError::Reward(RewardError::NonFinite))
     );
     let too_many: Vec<(u16, f32)> = (0..70).map(|c| (c, 0.1)).collect();
-    assert!(controller.set_task(&too_many).is_err());
+    assert!(controller.set_task(&artifact, &too_many).is_err());
     assert!(controller.is_solved());
     assert_eq!(controller.weights(), Some(&before));
 }

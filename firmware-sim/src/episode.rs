@@ -2,6 +2,7 @@
 
 use crate::controller::Controller;
 use crate::plant::GridPlant;
+use psm_core::Artifact;
 
 /// Most ticks an episode waits for a first solution before it gives up.
 pub const MAX_SOLVE_TICKS: usize = 100_000;
@@ -22,8 +23,9 @@ pub struct Episode {
 /// Ticks spent solving before the first solution count toward the horizon only when
 /// `count_solve_ticks` is set; otherwise the episode clock starts once the policy is ready.
 pub fn run<const K: usize>(
-    controller: &mut Controller<'_, K>,
-    plant: &mut GridPlant,
+    artifact: &Artifact<'_>,
+    controller: &mut Controller<K>,
+    plant: &mut GridPlant<'_>,
     goals: &[(u16, u16)],
     horizon: usize,
     count_solve_ticks: bool,
@@ -47,7 +49,7 @@ pub fn run<const K: usize>(
                 max_passes_per_tick: max_passes,
             };
         }
-        let tick = controller.tick(plant.sense());
+        let tick = controller.tick(artifact, plant.sense());
         max_passes = max_passes.max(tick.passes);
         plant.apply(tick.action);
         if tick.solved || count_solve_ticks {

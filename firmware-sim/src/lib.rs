@@ -1,20 +1,45 @@
-//! The PSM device in a simulated controller loop.
+//! The PSM device as a user would deploy it, and the simulators that test it.
 //!
-//! A [`controller::Controller`] holds the artifact (in "flash"), receives a task, solves the
-//! reward-weight problem a bounded number of passes per tick, and then emits one greedy action
-//! per tick. On the host, a [`plant::GridPlant`] plays the physical world: it applies actions
-//! with slip and reports the robot's grid position as its sensor reading. On bare metal
-//! (`target_os = "none"`) the crate is `no_std` and the `device-tests` binary runs the
-//! [`reference`] cases on a Cortex-M4.
+//! The data flow on the device: bytes from the host's serial [`hal::Link`] become
+//! [`frame`]s (COBS, CRC-32) holding [`protocol`] messages; a basis upload goes into the spare
+//! slot of the A/B [`storage`] on NOR [`flash`] and is activated only once it verifies; a task
+//! goes to the [`controller`], which solves the reward-weight problem a bounded number of
+//! passes per tick and acts greedily. [`app::App`] ties these together into one loop that is
+//! generic over the hardware traits of [`hal`] and never blocks.
+//!
+//! On the host, [`plant::GridPlant`] plays the physical world (walls, slip), [`link::Wire`]
+//! the serial line (with seeded corruption), [`flash::SimFlash`] the flash (with power cuts),
+//! and [`rig::Rig`] the host's end of the protocol. On bare metal (`target_os = "none"`) the
+//! crate is `no_std` and the `device-tests` binary runs the same application, and the
+//! [`reference`] cases, on a Cortex-M4.
 #![cfg_attr(target_os = "none", no_std)]
 #![deny(missing_docs)]
+// The device code has no panicking paths on any input, as in psm-core.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::indexing_slicing,
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic
+    )
+)]
 
+pub mod app;
 pub mod controller;
 #[cfg(not(target_os = "none"))]
 pub mod episode;
-#[cfg(not(target_os = "none"))]
+pub mod flash;
+pub mod frame;
+pub mod hal;
+pub mod link;
 pub mod plant;
+pub mod protocol;
 pub mod reference;
+pub mod rig;
+pub mod storage;
+#[cfg(not(target_os = "none"))]
+pub mod testkit;
 
 /// Grid moves of the five actions (stay, up, down, left, right) as `(d_row, d_col)`.
 pub const MOVES: [(i32, i32); 5] = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)];

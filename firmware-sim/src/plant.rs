@@ -1,5 +1,9 @@
 //! The simulated gridworld plant: walls, slip, and a position sensor.
+//!
+//! It is `no_std` (walls are borrowed, the noise is a seeded ChaCha8 stream), so the QEMU
+//! binary drives the same plant as the host tests.
 
+use crate::hal::{Actuator, Sensor};
 use crate::MOVES;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -7,21 +11,22 @@ use rand_chacha::ChaCha8Rng;
 /// A robot on a grid: with probability `slip` an action is replaced by a uniformly random one;
 /// a move into a wall or off the grid leaves it in place.
 #[derive(Clone, Debug)]
-pub struct GridPlant {
+pub struct GridPlant<'w> {
     width: usize,
     height: usize,
-    walls: Vec<bool>,
+    walls: &'w [bool],
     slip: f64,
     position: (usize, usize),
     rng: ChaCha8Rng,
 }
 
-impl GridPlant {
-    /// A plant over a row-major wall grid, starting at `start`, with its own seeded noise.
+impl<'w> GridPlant<'w> {
+    /// A plant over a row-major wall grid (`true` = wall), starting at `start`, with its own
+    /// seeded noise. Cells beyond the end of `walls` count as walls.
     pub fn new(
         width: usize,
         height: usize,
-        walls: Vec<bool>,
+        walls: &'w [bool],
         slip: f64,
         start: (usize, usize),
         seed: u64,
@@ -51,7 +56,7 @@ impl GridPlant {
             && col >= 0
             && (row as usize) < self.height
             && (col as usize) < self.width
-            && !self.walls[row as usize * self.width + col as usize]
+            && self.walls.get(row as usize * self.width + col as usize) == Some(&false)
     }
 
     /// Applies `action` for one tick (an out-of-range action is treated as stay).
@@ -60,10 +65,22 @@ impl GridPlant {
         if self.slip > 0.0 && self.rng.random::<f64>() < self.slip {
             action = self.rng.random_range(0..MOVES.len());
         }
-        let (dr, dc) = MOVES[action];
+        let (dr, dc) = MOVES.get(action).copied().unwrap_or((0, 0));
         let (row, col) = (self.position.0 as i32 + dr, self.position.1 as i32 + dc);
         if self.free(row, col) {
             self.position = (row as usize, col as usize);
         }
+    }
+}
+
+impl Sensor for GridPlant<'_> {
+    fn cell(&mut self) -> Option<(u16, u16)> {
+        Some(self.sense())
+    }
+}
+
+impl Actuator for GridPlant<'_> {
+    fn apply(&mut self, action: usize) {
+        GridPlant::apply(self, action);
     }
 }

@@ -335,6 +335,24 @@ impl<'a> ArtifactParts<'a> {
 
     /// Checks dimensions, ranges and finiteness: everything decoding checks after the CRC.
     pub fn validate(&self) -> Result<(), DecodeError> {
+        self.validate_shape()?;
+        check_finite(self.phi_scales, "phi_scales")?;
+        check_finite(self.b, "b")?;
+        check_finite(self.phibar, "phibar")?;
+        check_finite(self.w_feasible, "w_feasible")?;
+        let in_grid = Words(self.cells).all(|c| {
+            let (row, col) = cell_of(c);
+            row < self.height && col < self.width
+        });
+        if !in_grid {
+            return Err(DecodeError::OutOfRange("cells"));
+        }
+        Ok(())
+    }
+
+    /// The checks of [`ArtifactParts::validate`] that take constant time: dimensions, scalar
+    /// fields and array lengths, but not the values stored in the arrays.
+    fn validate_shape(&self) -> Result<(), DecodeError> {
         let n_states = self.n_states as usize;
         let k = self.k as usize;
         if n_states == 0 {
@@ -379,17 +397,6 @@ impl<'a> ArtifactParts<'a> {
         )?;
         check_len(self.w_feasible.len(), k.checked_mul(4), "w_feasible")?;
         check_len(self.phi.len(), rows.and_then(|r| r.checked_mul(k)), "phi")?;
-        check_finite(self.phi_scales, "phi_scales")?;
-        check_finite(self.b, "b")?;
-        check_finite(self.phibar, "phibar")?;
-        check_finite(self.w_feasible, "w_feasible")?;
-        let in_grid = Words(self.cells).all(|c| {
-            let (row, col) = cell_of(c);
-            row < self.height && col < self.width
-        });
-        if !in_grid {
-            return Err(DecodeError::OutOfRange("cells"));
-        }
         Ok(())
     }
 
@@ -443,10 +450,18 @@ impl<'a> ArtifactParts<'a> {
     }
 }
 
+/// How much [`Artifact`] decoding checks.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Checks {
+    All,
+    AllButCrc,
+    Shape,
+}
+
 impl<'a> Artifact<'a> {
     /// Decodes and validates an artifact, borrowing its arrays from `bytes`.
     pub fn decode(bytes: &'a [u8]) -> Result<Self, DecodeError> {
-        Self::decode_inner(bytes, true)
+        Self::decode_inner(bytes, Checks::All)
     }
 
     /// Decodes like [`Artifact::decode`] but trusts the closing CRC-32, for bytes the caller has
@@ -454,10 +469,22 @@ impl<'a> Artifact<'a> {
     ///
     /// Every structural check still runs, so arbitrary bytes give an error, never a panic.
     pub fn decode_trusting_crc(bytes: &'a [u8]) -> Result<Self, DecodeError> {
-        Self::decode_inner(bytes, false)
+        Self::decode_inner(bytes, Checks::AllButCrc)
     }
 
-    fn decode_inner(bytes: &'a [u8], check_crc: bool) -> Result<Self, DecodeError> {
+    /// Decodes bytes that already passed [`Artifact::decode`] (or
+    /// [`Artifact::decode_trusting_crc`]) and have not changed since, in constant time: for a
+    /// device that re-opens its active flash slot every control tick.
+    ///
+    /// It checks the structure (dimensions, scalar fields, array lengths) but neither the CRC
+    /// nor the values stored in the arrays; on other bytes it still returns an error or an
+    /// artifact whose use cannot panic, but whose results are meaningless.
+    pub fn reopen(bytes: &'a [u8]) -> Result<Self, DecodeError> {
+        Self::decode_inner(bytes, Checks::Shape)
+    }
+
+    fn decode_inner(bytes: &'a [u8], checks: Checks) -> Result<Self, DecodeError> {
+        let check_crc = checks == Checks::All;
         if bytes.len() < 4 + 1 + 4 {
             return Err(DecodeError::TooShort);
         }
@@ -503,7 +530,11 @@ impl<'a> Artifact<'a> {
             w_feasible: wire.w_feasible,
             phi: wire.phi,
         };
-        parts.validate()?;
+        if checks == Checks::Shape {
+            parts.validate_shape()?;
+        } else {
+            parts.validate()?;
+        }
         Ok(Artifact { parts })
     }
 
@@ -715,6 +746,10 @@ pub(crate) mod tests {
         assert_eq!(Artifact::decode(&bytes).err(), Some(DecodeError::BadCrc));
         let trusted = Artifact::decode_trusting_crc(&bytes).unwrap();
         assert_eq!(trusted.parts().phi, art.parts().phi);
+        assert_eq!(
+            Artifact::reopen(&bytes).unwrap().parts().phi,
+            art.parts().phi
+        );
         assert_eq!(Header::read(&bytes), Ok(header));
         assert_eq!(
             Header::read(&bytes[..12]).err(),
@@ -812,6 +847,7 @@ pub(crate) mod tests {
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..256)) {
             let _ = Artifact::decode(&bytes);
             let _ = Artifact::decode_trusting_crc(&bytes);
+            let _ = Artifact::reopen(&bytes);
         }
 
         #[test]

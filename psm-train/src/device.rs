@@ -97,16 +97,16 @@ fn loop_k<const K: usize>(
     let mut plant = GridPlant::new(
         map.width,
         map.height,
-        map.walls.clone(),
+        &map.walls,
         world.slip,
         map.cells[0],
         seed,
     );
-    let mut controller = Controller::<K>::new(*artifact, SolverConfig::DEFAULT, PASSES_PER_TICK);
-    controller.set_task(task)?;
+    let mut controller = Controller::<K>::new(SolverConfig::DEFAULT, PASSES_PER_TICK);
+    controller.set_task(artifact, task)?;
     // The solve runs in bounded slices of ticks while the robot holds still.
     while !controller.is_solved() {
-        let tick = controller.tick(plant.sense());
+        let tick = controller.tick(artifact, plant.sense());
         stats.max_passes_per_tick = stats.max_passes_per_tick.max(tick.passes);
         stats.solve_ticks += 1;
     }
@@ -114,6 +114,7 @@ fn loop_k<const K: usize>(
         for _ in 0..episodes_per_start {
             plant.reset(cell);
             let e = episode::run(
+                artifact,
                 &mut controller,
                 &mut plant,
                 &goal_cells,

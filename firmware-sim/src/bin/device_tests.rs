@@ -11,9 +11,12 @@
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
 use core::fmt::{self, Write};
-use firmware_sim::controller::Controller;
+use firmware_sim::app::{App, Budget};
+use firmware_sim::flash::MemFlash;
+use firmware_sim::link::Wire;
+use firmware_sim::plant::GridPlant;
 use firmware_sim::reference::{Case, ARTIFACT, CASES, K};
-use firmware_sim::MOVES;
+use firmware_sim::rig::Rig;
 use psm_core::{
     greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError, SolveStatus, Solver,
     SolverConfig,
@@ -22,8 +25,11 @@ use psm_core::{
 /// Largest relative objective gap to the exact optimum a device solve may have.
 const MAX_GAP: f64 = 0.01;
 
-/// Passes per control tick in the closed-loop tests (as in the host's demo).
-const PASSES_PER_TICK: u32 = 50;
+/// Bytes per page of the device's basis flash (two slots of 1 MiB).
+const SLOT_PAGE_BYTES: usize = 4096;
+
+/// Bytes of the device's basis flash: two 1 MiB slots.
+const SLOTS_BYTES: usize = 2 << 20;
 
 /// What the tests need from the machine they run on.
 trait Platform {
@@ -245,71 +251,105 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
     runner.check(case.name, result);
 }
 
-/// The cell reached from `s` by `action` in the slip-free grid of `artifact`.
-fn step(artifact: &Artifact<'_>, s: usize, action: usize) -> usize {
-    let (Some((row, col)), Some(&(dr, dc))) = (artifact.cell(s), MOVES.get(action)) else {
-        return s;
-    };
-    let (r, c) = (i32::from(row) + dr, i32::from(col) + dc);
-    match (u16::try_from(r), u16::try_from(c)) {
-        (Ok(r), Ok(c)) => artifact.state_at(r, c).unwrap_or(s),
-        _ => s,
-    }
-}
+/// Largest map (`width · height`) the device-side plant is built for.
+const MAX_GRID: usize = 1024;
 
-fn loop_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'static>, case: &Case) {
-    let name = line!("loop {}", case.name);
-    let mut controller = Controller::<K>::new(*artifact, SolverConfig::DEFAULT, PASSES_PER_TICK);
-    if let Err(e) = controller.set_task(case.rewards) {
-        runner.check(name.as_str(), Err(line!("{e}")));
-        return;
-    }
-    let goal = |s: usize| {
-        case.rewards
-            .iter()
-            .any(|&(cell, r)| usize::from(cell) == s && r > 0.0)
+/// Bytes the scripted line buffers each way.
+const WIRE_BYTES: usize = 1024;
+
+/// The whole application on the device: the reference basis is uploaded over the scripted
+/// link into the flash slots, the first case is sent as a task message and solved in bounded
+/// ticks, and the robot (a slip-free plant over the basis's own map) is driven from every cell.
+fn app_loop_test<P: Platform>(
+    runner: &mut Runner<'_, P>,
+    artifact: &Artifact<'static>,
+    case: &Case,
+    slots: &mut [u8],
+) {
+    let name = line!("app loop {}", case.name);
+    let flash = match MemFlash::new(slots, SLOT_PAGE_BYTES) {
+        Ok(flash) => flash,
+        Err(e) => return runner.check(name.as_str(), Err(line!("flash: {e}"))),
     };
-    // Solve in bounded slices while standing in cell 0, as the controller does before it moves.
-    let (mut solve_ticks, mut max_passes, mut max_tick) = (0u32, 0u32, 0u64);
+    let parts = artifact.parts();
+    let (width, height) = (usize::from(parts.width), usize::from(parts.height));
+    let mut walls = [true; MAX_GRID];
+    for s in 0..artifact.n_states() {
+        if let Some((r, c)) = artifact.cell(s) {
+            if let Some(w) = walls.get_mut(usize::from(r) * width + usize::from(c)) {
+                *w = false;
+            }
+        }
+    }
     let home = artifact.cell(0).unwrap_or((0, 0));
-    while !controller.is_solved() && solve_ticks < 10_000 {
-        let (tick, instructions) = runner.measure(|| controller.tick(home));
+    let plant = GridPlant::new(
+        width,
+        height,
+        walls.get(..width * height).unwrap_or(&[]),
+        0.0,
+        (usize::from(home.0), usize::from(home.1)),
+        1,
+    );
+    let app = App::<_, K>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
+    let mut rig = Rig::<_, _, K, WIRE_BYTES>::new(app, Wire::new(), plant);
+    let (uploaded, upload_instructions) = runner.measure(|| rig.upload(1, ARTIFACT));
+    let upload_ticks = rig.stats().ticks;
+    let stored = rig.app.storage().active_bytes() == Some(ARTIFACT);
+    if let Err(e) = uploaded {
+        return runner.check(name.as_str(), Err(line!("upload: {e:?}")));
+    }
+    if let Err(e) = rig.set_task(1, case.rewards) {
+        return runner.check(name.as_str(), Err(line!("set task: {e:?}")));
+    }
+    // Solve in bounded ticks while standing in cell 0, as the controller does before it moves.
+    let (mut solve_ticks, mut max_passes, mut max_tick) = (0u32, 0u32, 0u64);
+    while !rig.app.controller().is_solved() && solve_ticks < 10_000 {
+        let (tick, instructions) = runner.measure(|| rig.tick());
         solve_ticks += 1;
         max_passes = max_passes.max(tick.passes);
         max_tick = max_tick.max(instructions.unwrap_or(0));
     }
     // Then one episode from every start cell, acting one step per tick.
+    let goal = |cell: (u16, u16)| {
+        case.rewards
+            .iter()
+            .any(|&(s, r)| r > 0.0 && artifact.cell(usize::from(s)) == Some(cell))
+    };
     let mut reached = 0u16;
     for (start, &horizon) in case.horizons.iter().enumerate() {
-        let mut s = start;
+        let Some((r, c)) = artifact.cell(start) else {
+            continue;
+        };
+        rig.plant.reset((usize::from(r), usize::from(c)));
         for _ in 0..horizon {
-            let Some(cell) = artifact.cell(s).filter(|_| !goal(s)) else {
+            if goal(rig.plant.sense()) {
                 break;
-            };
-            let (tick, instructions) = runner.measure(|| controller.tick(cell));
+            }
+            let (tick, instructions) = runner.measure(|| rig.tick());
             max_passes = max_passes.max(tick.passes);
             max_tick = max_tick.max(instructions.unwrap_or(0));
-            s = step(artifact, s, tick.action);
         }
-        if goal(s) {
+        if goal(rig.plant.sense()) {
             reached += 1;
         }
     }
     runner.max_tick_instructions = runner.max_tick_instructions.max(max_tick);
-    let identical = controller.weights().is_some_and(|w| {
+    let identical = rig.app.controller().weights().is_some_and(|w| {
         w.iter()
             .zip(&case.w)
             .all(|(a, b)| a.to_bits() == b.to_bits())
     });
     let counted = runner.platform.instructions().is_some();
     let detail = line!(
-        "solved in {solve_ticks} ticks, w {}, goal from {reached}/{} starts (host {}), max {max_passes} passes and {} instructions per tick",
+        "upload {} B in {upload_ticks} ticks ({} instructions), solved in {solve_ticks} ticks, w {}, goal from {reached}/{} starts (host {}), max {max_passes} passes and {} instructions per tick",
+        ARTIFACT.len(),
+        Count(upload_instructions.filter(|_| counted)),
         if identical { "bit-identical" } else { "DIFFERS" },
         case.horizons.len(),
         case.reached,
         Count(Some(max_tick).filter(|_| counted))
     );
-    let ok = identical && reached == case.reached && max_passes <= PASSES_PER_TICK;
+    let ok = stored && identical && reached == case.reached && max_passes <= Budget::DEFAULT.passes;
     runner.check(name.as_str(), if ok { Ok(detail) } else { Err(detail) });
 }
 
@@ -326,7 +366,11 @@ impl fmt::Display for Count {
 }
 
 /// Runs every test; returns whether all passed.
-fn run<P: Platform>(platform: &mut P, stack_high_water: impl FnOnce() -> Option<usize>) -> bool {
+fn run<P: Platform>(
+    platform: &mut P,
+    slots: &mut [u8],
+    stack_high_water: impl FnOnce() -> Option<usize>,
+) -> bool {
     platform.print(format_args!(
         "device-tests: psm-core on {} (solver workspace {} bytes for k = {K})\n",
         if cfg!(target_os = "none") {
@@ -345,10 +389,10 @@ fn run<P: Platform>(platform: &mut P, stack_high_water: impl FnOnce() -> Option<
     };
     if let Some(artifact) = decode_tests(&mut runner) {
         reward_tests(&mut runner, &artifact);
-        // Every solve takes seconds of device time: the first case is solved by the controller
-        // in bounded ticks, the others by the solver directly.
+        // Every solve takes seconds of device time: the first case is solved by the whole
+        // application (uploaded basis, task message, bounded ticks), the others by the solver.
         if let Some((first, rest)) = CASES.split_first() {
-            loop_test(&mut runner, &artifact, first);
+            app_loop_test(&mut runner, &artifact, first, slots);
             for case in rest {
                 solve_test(&mut runner, &artifact, case);
             }
@@ -392,7 +436,8 @@ fn main() -> std::process::ExitCode {
             None
         }
     }
-    if run(&mut Host, || None) {
+    let mut slots = vec![0u8; SLOTS_BYTES];
+    if run(&mut Host, &mut slots, || None) {
         std::process::ExitCode::SUCCESS
     } else {
         std::process::ExitCode::FAILURE
@@ -404,7 +449,7 @@ mod device {
     //! The Cortex-M4 side: reset entry, SysTick instruction counter, stack painting,
     //! semihosting output and exit.
 
-    use super::{run, Platform};
+    use super::{run, Platform, SLOTS_BYTES};
     use core::fmt::{self, Write};
     use core::sync::atomic::{AtomicU32, Ordering};
     use cortex_m::peripheral::syst::SystClkSource;
@@ -421,6 +466,11 @@ mod device {
     const PAINT_GUARD: usize = 256;
 
     static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+    /// The basis flash: the upper 2 MiB of SSRAM1 (`.slots` in memory.x), never initialized,
+    /// so the device boots with whatever it holds and must find no valid slot in it.
+    #[link_section = ".slots"]
+    static mut SLOTS: [u8; SLOTS_BYTES] = [0; SLOTS_BYTES];
 
     #[exception]
     fn SysTick() {
@@ -493,7 +543,9 @@ mod device {
         let mut qemu = Qemu {
             out: hio::hstdout().ok(),
         };
-        let ok = run(&mut qemu, || Some(high_water(painted)));
+        // SAFETY: the only reference ever made to SLOTS, taken once here at reset.
+        let slots = unsafe { &mut *core::ptr::addr_of_mut!(SLOTS) };
+        let ok = run(&mut qemu, slots, || Some(high_water(painted)));
         debug::exit(if ok {
             debug::EXIT_SUCCESS
         } else {

@@ -1,0 +1,34 @@
+//! The device's view of its hardware: small traits the application loop is generic over.
+//!
+//! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::host`]);
+//! the QEMU binary implements them over semihosting and memory. Flash is
+//! [`crate::flash::Flash`].
+
+/// Where the robot is: a sensor reading already mapped to a grid cell `(row, col)`.
+///
+/// A continuous plant implements this by discretizing its state into the map's cells.
+pub trait Sensor {
+    /// The current cell, or `None` when the reading is unusable (the controller then emits
+    /// its safe action).
+    fn cell(&mut self) -> Option<(u16, u16)>;
+}
+
+/// What moves the robot.
+pub trait Actuator {
+    /// Applies one action (stay, up, down, left, right) for one tick.
+    fn apply(&mut self, action: usize);
+}
+
+/// A byte-oriented serial link to the host; neither call may block.
+pub trait Link {
+    /// The next received byte, if one is waiting.
+    fn read_byte(&mut self) -> Option<u8>;
+    /// Queues `bytes` for sending (a link that cannot keep up drops them; the host retries).
+    fn write(&mut self, bytes: &[u8]);
+}
+
+/// A monotonic tick counter.
+pub trait Clock {
+    /// Ticks since boot (wrapping).
+    fn now(&self) -> u32;
+}

@@ -1,0 +1,474 @@
+//! The messages of the serial link: host → device [`Request`]s and device → host [`Reply`]s.
+//!
+//! Every message is an owned, fixed-capacity `postcard` value (no heap) and travels in one
+//! [`crate::frame`] (COBS, CRC-32, `0x00` delimiter). The host numbers its requests with `seq`
+//! and retransmits a request, with the same `seq`, when no reply arrives; the device answers
+//! every frame it receives with exactly one reply carrying that `seq` (or `None` when the frame
+//! could not be read at all). A basis upload is `BeginUpload`, then `Chunk`s at consecutive
+//! offsets, then `Commit`, which verifies the artifact before it is used.
+//!
+//! The worst-case encoded sizes are fixed at compile time: [`MAX_REQUEST_BYTES`],
+//! [`MAX_REPLY_BYTES`] and [`MAX_FRAME_BYTES`], the receive buffer a [`crate::frame::Deframer`]
+//! needs on either side.
+use heapless::Vec as HVec;
+use psm_core::MAX_SPARSE_REWARDS;
+use serde::{Deserialize, Serialize};
+
+use crate::frame::{max_frame_len, FrameError};
+
+/// Basis bytes carried by one upload [`RequestBody::Chunk`] at most.
+pub const CHUNK_BYTES: usize = 128;
+
+/// A host → device message: the host's sequence number and what it asks for.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct Request {
+    /// The host's sequence number; a retransmission reuses it, so the device can recognize it.
+    pub seq: u16,
+    /// What the host asks for.
+    pub body: RequestBody,
+}
+
+/// What a [`Request`] asks the device to do.
+// No heap to box into: a request is decoded into one fixed slot (about 530 bytes) at a time.
+#[allow(clippy::large_enum_variant)]
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub enum RequestBody {
+    /// Replace the current task with a sparse reward over cells and start solving it.
+    SetTask {
+        /// The host's name for the task, reported back in [`DeviceStatus::task_id`].
+        task_id: u32,
+        /// `(cell index, reward)` pairs; cells not listed have reward 0.
+        rewards: HVec<(u16, f32), MAX_SPARSE_REWARDS>,
+    },
+    /// Start uploading a new basis artifact of `len` bytes into the spare flash slot.
+    BeginUpload {
+        /// The host's name for the basis, reported back in [`DeviceStatus::basis_id`].
+        basis_id: u32,
+        /// Length of the whole artifact in bytes.
+        len: u32,
+        /// CRC-32 ([`psm_core::crc32`]) of the whole artifact's bytes.
+        crc: u32,
+    },
+    /// The artifact bytes starting at `offset`; chunks must arrive in order, without gaps.
+    Chunk {
+        /// Byte offset of `data` within the artifact.
+        offset: u32,
+        /// At most [`CHUNK_BYTES`] artifact bytes.
+        data: HVec<u8, CHUNK_BYTES>,
+    },
+    /// Finish the upload: verify the received artifact and switch to it if it is valid.
+    Commit,
+    /// Report the device's state without changing it.
+    Status,
+}
+
+/// A device → host message: the sequence number it answers and the outcome.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct Reply {
+    /// The `seq` of the request answered, or `None` when the request could not be read at all.
+    pub seq: Option<u16>,
+    /// The outcome.
+    pub body: ReplyBody,
+}
+
+/// The outcome of a [`Request`].
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub enum ReplyBody {
+    /// The request was carried out (or had already been, for a retransmission).
+    Ack,
+    /// The request was refused, for the given reason; the device state is unchanged.
+    Nack(NackReason),
+    /// The answer to [`RequestBody::Status`].
+    Status(DeviceStatus),
+}
+
+/// Why the device refused a request.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NackReason {
+    /// The frame failed its COBS decoding or CRC check, or overflowed the receive buffer.
+    Corrupt,
+    /// The frame was intact but did not hold a valid request.
+    Malformed,
+    /// The task's reward failed validation (cell out of range, non-finite or too large, empty).
+    BadTask,
+    /// A `Chunk` or `Commit` arrived with no upload in progress.
+    NoUpload,
+    /// A `Chunk` did not start where the previous one ended.
+    OutOfOrder {
+        /// The offset the device expects next.
+        expected: u32,
+    },
+    /// The artifact does not fit the flash slot, or a chunk runs past the announced length.
+    TooLarge,
+    /// The uploaded artifact's CRC or decoding check failed at `Commit`.
+    VerifyFailed,
+    /// The uploaded artifact's dimensions do not match what the device was built for.
+    WrongDimension,
+    /// A flash erase or write failed.
+    Flash,
+    /// The device cannot take the request now (for example, an erase is still running); retry.
+    Busy,
+    /// A task arrived while the device has no valid basis to solve it on.
+    NoBasis,
+}
+
+impl From<FrameError> for NackReason {
+    /// A frame that failed COBS, CRC or length checks is `Corrupt`; one that was intact but did
+    /// not decode to a message is `Malformed`.
+    fn from(e: FrameError) -> Self {
+        match e {
+            FrameError::Malformed | FrameError::TrailingBytes => NackReason::Malformed,
+            FrameError::BufferTooSmall
+            | FrameError::Overflow
+            | FrameError::Cobs
+            | FrameError::Crc => NackReason::Corrupt,
+        }
+    }
+}
+
+/// The device's state as reported to the host.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct DeviceStatus {
+    /// The id of the basis in use, or `None` when the device has no valid basis.
+    pub basis_id: Option<u32>,
+    /// The id of the current task, or `None` when no task has been set.
+    pub task_id: Option<u32>,
+    /// Where the solve of the current task stands.
+    pub solve: SolveState,
+    /// The next offset an upload in progress expects, or `None` when no upload is in progress.
+    pub upload_offset: Option<u32>,
+}
+
+/// Where the solve of the current task stands.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolveState {
+    /// No task is being solved.
+    Idle,
+    /// The current task is being solved.
+    Solving {
+        /// Solver passes run so far.
+        passes: u32,
+    },
+    /// The current task's solution is in use.
+    Solved {
+        /// Solver passes the solve took.
+        passes: u32,
+        /// Whether the solver met its tolerance (rather than stopping at its pass limit).
+        converged: bool,
+    },
+}
+
+// Worst-case postcard sizes: unsigned integers are LEB128 varints (7 bits a byte), an enum
+// variant index and a sequence length are varints, `f32` is 4 bytes, `bool` and the `Option`
+// tag are 1 byte.
+const fn varint_max(bits: usize) -> usize {
+    bits.div_ceil(7)
+}
+const U16: usize = varint_max(16);
+const U32: usize = varint_max(32);
+const F32: usize = 4;
+const BOOL: usize = 1;
+const TAG: usize = 1; // variant indices and `Option` tags, all < 128
+const fn seq_len(n: usize) -> usize {
+    // A length is a `usize` varint; the count of 7-bit groups needed for `n` (at least one).
+    let mut bytes = 1;
+    let mut rest = n >> 7;
+    while rest != 0 {
+        bytes += 1;
+        rest >>= 7;
+    }
+    bytes
+}
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+const SET_TASK: usize = TAG + U32 + seq_len(MAX_SPARSE_REWARDS) + MAX_SPARSE_REWARDS * (U16 + F32);
+const BEGIN_UPLOAD: usize = TAG + 3 * U32;
+const CHUNK: usize = TAG + U32 + seq_len(CHUNK_BYTES) + CHUNK_BYTES;
+
+/// The largest postcard encoding of a [`Request`] (a `SetTask` with a full reward list).
+pub const MAX_REQUEST_BYTES: usize = U16 + max(SET_TASK, max(BEGIN_UPLOAD, CHUNK));
+
+const NACK: usize = TAG + TAG + U32; // `Nack(OutOfOrder { expected })`
+const STATUS: usize = TAG + (TAG + U32) * 3 + TAG + U32 + BOOL; // `Status(..Solved..)`
+
+/// The largest postcard encoding of a [`Reply`] (a full `Status`).
+pub const MAX_REPLY_BYTES: usize = TAG + U16 + max(NACK, STATUS);
+
+/// An upper bound of any encoded frame of a [`Request`] or [`Reply`]: payload, CRC, COBS
+/// overhead and delimiter. A [`crate::frame::Deframer`] of this size receives every message.
+pub const MAX_FRAME_BYTES: usize = max_frame_len(max(MAX_REQUEST_BYTES, MAX_REPLY_BYTES));
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::frame::{decode, encode, Deframer};
+
+    fn full_set_task() -> Request {
+        let mut rewards = HVec::new();
+        for i in 0..MAX_SPARSE_REWARDS {
+            // Rewards whose bytes are all nonzero, so COBS adds its worst-case overhead.
+            let r = f32::from_bits(0x3F11_1111 + i as u32);
+            rewards.push((u16::MAX - i as u16, r)).unwrap();
+        }
+        Request {
+            seq: u16::MAX,
+            body: RequestBody::SetTask {
+                task_id: u32::MAX,
+                rewards,
+            },
+        }
+    }
+
+    fn full_chunk() -> Request {
+        Request {
+            seq: u16::MAX,
+            body: RequestBody::Chunk {
+                offset: u32::MAX,
+                data: HVec::from_slice(&[0xA5; CHUNK_BYTES]).unwrap(),
+            },
+        }
+    }
+
+    fn full_status() -> Reply {
+        Reply {
+            seq: Some(u16::MAX),
+            body: ReplyBody::Status(DeviceStatus {
+                basis_id: Some(u32::MAX),
+                task_id: Some(u32::MAX),
+                solve: SolveState::Solved {
+                    passes: u32::MAX,
+                    converged: true,
+                },
+                upload_offset: Some(u32::MAX),
+            }),
+        }
+    }
+
+    /// One of every request variant.
+    pub(crate) fn all_requests() -> [Request; 7] {
+        [
+            Request {
+                seq: 0,
+                body: RequestBody::SetTask {
+                    task_id: 7,
+                    rewards: HVec::from_slice(&[(3, 1.0), (40, 0.5), (17, -1.0)]).unwrap(),
+                },
+            },
+            full_set_task(),
+            Request {
+                seq: 1,
+                body: RequestBody::BeginUpload {
+                    basis_id: 0xB0A5,
+                    len: 70_000,
+                    crc: 0xDEAD_BEEF,
+                },
+            },
+            Request {
+                seq: 2,
+                body: RequestBody::Chunk {
+                    offset: 256,
+                    data: HVec::from_slice(&[0, 1, 2, 0, 0, 255]).unwrap(),
+                },
+            },
+            full_chunk(),
+            Request {
+                seq: 3,
+                body: RequestBody::Commit,
+            },
+            Request {
+                seq: 300,
+                body: RequestBody::Status,
+            },
+        ]
+    }
+
+    /// One of every reply variant (every `NackReason`, every `SolveState`).
+    pub(crate) fn all_replies() -> [Reply; 17] {
+        use NackReason::*;
+        let nack = |seq, reason| Reply {
+            seq,
+            body: ReplyBody::Nack(reason),
+        };
+        let status = |solve, basis_id, upload_offset| Reply {
+            seq: Some(9),
+            body: ReplyBody::Status(DeviceStatus {
+                basis_id,
+                task_id: Some(7),
+                solve,
+                upload_offset,
+            }),
+        };
+        [
+            Reply {
+                seq: Some(0),
+                body: ReplyBody::Ack,
+            },
+            nack(None, Corrupt),
+            nack(Some(1), Malformed),
+            nack(Some(2), BadTask),
+            nack(Some(3), NoUpload),
+            nack(Some(4), OutOfOrder { expected: 1024 }),
+            nack(Some(5), TooLarge),
+            nack(Some(6), VerifyFailed),
+            nack(Some(7), WrongDimension),
+            nack(Some(8), Flash),
+            nack(Some(u16::MAX), Busy),
+            nack(Some(10), NoBasis),
+            status(SolveState::Idle, None, None),
+            status(SolveState::Solving { passes: 12 }, Some(1), Some(128)),
+            status(
+                SolveState::Solved {
+                    passes: 400,
+                    converged: false,
+                },
+                Some(2),
+                None,
+            ),
+            full_status(),
+            Reply {
+                seq: None,
+                body: ReplyBody::Status(DeviceStatus {
+                    basis_id: None,
+                    task_id: None,
+                    solve: SolveState::Idle,
+                    upload_offset: None,
+                }),
+            },
+        ]
+    }
+
+    /// Encodes `msg`, pushes the frame through a fresh deframer, and decodes it.
+    fn through_the_link<T>(msg: &T) -> (T, usize)
+    where
+        T: Serialize + for<'de> Deserialize<'de>,
+    {
+        let mut wire = [0u8; MAX_FRAME_BYTES];
+        let n = encode(msg, &mut wire).unwrap();
+        let mut rx = Deframer::<MAX_FRAME_BYTES>::new();
+        let (last, body) = wire[..n].split_last().unwrap();
+        assert_eq!(*last, 0, "a frame ends with its delimiter");
+        assert!(
+            !body.contains(&0),
+            "a frame holds no zero before its delimiter"
+        );
+        for &b in body {
+            assert!(rx.push(b).is_none());
+        }
+        let payload = rx.push(0).unwrap().unwrap();
+        (decode::<T>(payload).unwrap(), n)
+    }
+
+    #[test]
+    fn every_request_variant_round_trips() {
+        for req in all_requests() {
+            let (back, n) = through_the_link(&req);
+            assert_eq!(back, req);
+            assert!(n <= MAX_FRAME_BYTES);
+        }
+    }
+
+    #[test]
+    fn every_reply_variant_round_trips() {
+        for reply in all_replies() {
+            let (back, n) = through_the_link(&reply);
+            assert_eq!(back, reply);
+            assert!(n <= MAX_FRAME_BYTES);
+        }
+    }
+
+    #[test]
+    fn the_size_bounds_are_tight() {
+        // The hand-derived bounds equal the encodings of the largest messages, byte for byte.
+        fn postcard_len<T: Serialize>(msg: &T) -> usize {
+            postcard::to_slice(msg, &mut [0u8; 1024]).unwrap().len()
+        }
+        assert_eq!(postcard_len(&full_set_task()), MAX_REQUEST_BYTES);
+        assert_eq!(postcard_len(&full_status()), MAX_REPLY_BYTES);
+        assert!(postcard_len(&full_chunk()) <= MAX_REQUEST_BYTES);
+        // The largest request's frame (all payload bytes nonzero: COBS's worst case) fits
+        // `MAX_FRAME_BYTES`, and needs all of it unless its CRC happens to contain a zero.
+        let mut wire = [0u8; MAX_FRAME_BYTES + 8];
+        let n = encode(&full_set_task(), &mut wire).unwrap();
+        assert!(n <= MAX_FRAME_BYTES && n + 4 >= MAX_FRAME_BYTES, "{n}");
+        assert_eq!(MAX_FRAME_BYTES, 465);
+    }
+
+    #[test]
+    fn over_capacity_lists_are_malformed() {
+        // A hand-made `SetTask` announcing one reward more than the list holds.
+        let mut bytes = std::vec![0x01, 0x00, 0x07, (MAX_SPARSE_REWARDS + 1) as u8];
+        for _ in 0..=MAX_SPARSE_REWARDS {
+            bytes.extend_from_slice(&[0x01, 0, 0, 0x80, 0x3F]);
+        }
+        assert_eq!(decode::<Request>(&bytes), Err(FrameError::Malformed));
+        // A `Chunk` of `CHUNK_BYTES + 1` bytes.
+        let mut bytes = std::vec![0x01, 0x02, 0x00];
+        bytes.extend_from_slice(&[0x81, 0x01]);
+        bytes.extend_from_slice(&[7; CHUNK_BYTES + 1]);
+        assert_eq!(decode::<Request>(&bytes), Err(FrameError::Malformed));
+        // Unknown variant indices (a request body; a nack reason).
+        assert_eq!(decode::<Request>(&[0x01, 0x05]), Err(FrameError::Malformed));
+        assert_eq!(
+            decode::<Reply>(&[0x01, 0x01, 0x01, 0x7F]),
+            Err(FrameError::Malformed)
+        );
+    }
+
+    #[test]
+    fn frame_errors_map_to_nack_reasons() {
+        assert_eq!(NackReason::from(FrameError::Crc), NackReason::Corrupt);
+        assert_eq!(NackReason::from(FrameError::Cobs), NackReason::Corrupt);
+        assert_eq!(NackReason::from(FrameError::Overflow), NackReason::Corrupt);
+        assert_eq!(
+            NackReason::from(FrameError::Malformed),
+            NackReason::Malformed
+        );
+        assert_eq!(
+            NackReason::from(FrameError::TrailingBytes),
+            NackReason::Malformed
+        );
+    }
+
+    fn arb_request() -> impl proptest::strategy::Strategy<Value = Request> {
+        use proptest::prelude::*;
+        let body = prop_oneof![
+            (
+                any::<u32>(),
+                proptest::collection::vec((any::<u16>(), -1.0e3f32..1.0e3), 0..=MAX_SPARSE_REWARDS)
+            )
+                .prop_map(|(task_id, r)| RequestBody::SetTask {
+                    task_id,
+                    rewards: HVec::from_slice(&r).unwrap(),
+                }),
+            (any::<u32>(), any::<u32>(), any::<u32>()).prop_map(|(basis_id, len, crc)| {
+                RequestBody::BeginUpload { basis_id, len, crc }
+            }),
+            (
+                any::<u32>(),
+                proptest::collection::vec(any::<u8>(), 0..=CHUNK_BYTES)
+            )
+                .prop_map(|(offset, d)| RequestBody::Chunk {
+                    offset,
+                    data: HVec::from_slice(&d).unwrap(),
+                }),
+            Just(RequestBody::Commit),
+            Just(RequestBody::Status),
+        ];
+        (any::<u16>(), body).prop_map(|(seq, body)| Request { seq, body })
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_requests_round_trip_within_the_bound(req in arb_request()) {
+            let (back, n) = through_the_link(&req);
+            proptest::prop_assert_eq!(back, req);
+            proptest::prop_assert!(n <= MAX_FRAME_BYTES);
+        }
+    }
+}
