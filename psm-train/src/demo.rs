@@ -158,6 +158,8 @@ pub struct Trained {
     pub artifact: Vec<u8>,
     /// The final TD loss.
     pub final_loss: f64,
+    /// `(step, loss)` of the TD learner every few steps (the curve `final_loss` ends).
+    pub loss_curve: Vec<(usize, f64)>,
 }
 
 /// Collects the enumerated dataset of `world`, learns the basis by TD and exports it.
@@ -196,6 +198,7 @@ pub fn train(
         basis,
         artifact,
         final_loss,
+        loss_curve: td_report.loss_curve,
     })
 }
 

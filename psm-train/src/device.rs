@@ -179,3 +179,123 @@ pub fn closed_loop(
         )
     )
 }
+
+/// One closed-loop episode from a start cell, with the cells the robot visited.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Trace {
+    /// The states visited, the start first, one per tick.
+    pub path: Vec<usize>,
+    /// Whether a goal cell was reached within the step limit.
+    pub reached: bool,
+    /// Ticks (actions applied) until the goal or the limit.
+    pub steps: usize,
+}
+
+/// Where and how long [`trace`] runs episodes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EpisodePlan {
+    /// The start state of every episode.
+    pub start: usize,
+    /// Most ticks per episode.
+    pub max_steps: usize,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Seed of the plant's slip noise.
+    pub seed: u64,
+}
+
+/// Closed-loop episodes from one start cell, after the controller solved the task.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Traces {
+    /// Ticks the controller spent solving before the first episode, the robot holding still.
+    pub solve_ticks: usize,
+    /// Passes the solve took.
+    pub solve_passes: u32,
+    /// Largest number of solver passes in one tick.
+    pub max_passes_per_tick: u32,
+    /// The episodes in order; the plant's noise runs on from one to the next.
+    pub episodes: Vec<Trace>,
+}
+
+fn trace_k<const K: usize>(
+    artifact: &Artifact<'_>,
+    world: &GridWorld,
+    task: &[(u16, f32)],
+    goals: &[usize],
+    plan: &EpisodePlan,
+) -> Result<Traces, SolveError> {
+    let EpisodePlan {
+        start,
+        max_steps,
+        episodes,
+        seed,
+    } = *plan;
+    let map = &world.map;
+    let at = |(row, col): (u16, u16)| map.state_at(usize::from(row), usize::from(col));
+    let mut plant = GridPlant::new(
+        map.width,
+        map.height,
+        &map.walls,
+        world.slip,
+        map.cells[start],
+        seed,
+    );
+    let mut controller = Controller::<K>::new(SolverConfig::DEFAULT, PASSES_PER_TICK);
+    controller.set_task(artifact, task)?;
+    let mut out = Traces {
+        solve_ticks: 0,
+        solve_passes: 0,
+        max_passes_per_tick: 0,
+        episodes: Vec::with_capacity(episodes),
+    };
+    while !controller.is_solved() {
+        let tick = controller.tick(artifact, plant.sense());
+        out.max_passes_per_tick = out.max_passes_per_tick.max(tick.passes);
+        out.solve_passes += tick.passes;
+        out.solve_ticks += 1;
+    }
+    for _ in 0..episodes {
+        plant.reset(map.cells[start]);
+        let mut trace = Trace {
+            path: vec![start],
+            reached: false,
+            steps: 0,
+        };
+        let mut s = start;
+        loop {
+            if goals.contains(&s) {
+                trace.reached = true;
+                break;
+            }
+            if trace.steps >= max_steps {
+                break;
+            }
+            let tick = controller.tick(artifact, plant.sense());
+            out.max_passes_per_tick = out.max_passes_per_tick.max(tick.passes);
+            plant.apply(tick.action);
+            trace.steps += 1;
+            s = at(plant.sense()).unwrap_or(s);
+            trace.path.push(s);
+        }
+        out.episodes.push(trace);
+    }
+    Ok(out)
+}
+
+/// Solves `task` with the controller in slices of [`PASSES_PER_TICK`] passes while the robot
+/// holds still, then runs the episodes of `plan` until a state of `goals`, recording paths.
+///
+/// # Panics
+/// If `plan.start` is not a state of `world`.
+pub fn trace(
+    artifact: &Artifact<'_>,
+    world: &GridWorld,
+    task: &[(u16, f32)],
+    goals: &[usize],
+    plan: &EpisodePlan,
+) -> Result<Traces, SolveError> {
+    dispatch_k!(
+        artifact.k(),
+        trace_k::<K>(artifact, world, task, goals, plan)
+    )
+}

@@ -1,11 +1,12 @@
-//! NumPy `.npy` files of little-endian `f32` (`<f4`) in C order, any shape: what
-//! `psm export --npy` writes so that the dequantized basis can be loaded with `numpy.load`.
+//! NumPy `.npy` files of little-endian `f32`, `f64`, `i32` or `i64` (`<f4`, `<f8`, `<i4`, `<i8`)
+//! in C order, any shape: what `psm export --npy` and `psm collect --npy` write so that the
+//! dequantized basis and the datasets can be loaded with `numpy.load`.
 //!
 //! The writer produces exactly the bytes `numpy.save` writes for such an array (format 1.0: magic,
 //! version, `u16` header length, the header dict with numpy's spare room for growing the first
 //! axis, padded with spaces and a final `'\n'` so that the data starts at a multiple of 64 bytes).
 //! The reader also accepts format versions 2.0 and 3.0 (a `u32` header length).
-//! It is hand-written because no well-kept pure-Rust `.npy` crate is worth a dependency for one dtype.
+//! It is hand-written because no well-kept pure-Rust `.npy` crate is worth a dependency for four dtypes.
 
 use std::fmt;
 use std::io;
@@ -29,8 +30,13 @@ pub enum NpyError {
     UnsupportedVersion(u8, u8),
     /// The header dict is not the `{'descr': …, 'fortran_order': …, 'shape': …}` literal.
     BadHeader(&'static str),
-    /// The array's dtype is not little-endian `f32` (the `descr` found is attached).
-    UnsupportedDtype(String),
+    /// The array's dtype is not the one asked for.
+    UnsupportedDtype {
+        /// The `descr` found in the file.
+        found: String,
+        /// The `descr` of the element type asked for.
+        expected: &'static str,
+    },
     /// The array is stored in Fortran (column-major) order.
     FortranOrder,
     /// The file ends before its header, or before the data its shape requires, is complete.
@@ -58,8 +64,8 @@ impl fmt::Display for NpyError {
                 write!(f, ".npy format version {major}.{minor} is not supported")
             }
             NpyError::BadHeader(what) => write!(f, "the .npy header is malformed: {what}"),
-            NpyError::UnsupportedDtype(descr) => {
-                write!(f, ".npy dtype {descr:?} is not supported (only '<f4')")
+            NpyError::UnsupportedDtype { found, expected } => {
+                write!(f, ".npy dtype {found:?} is not the expected {expected:?}")
             }
             NpyError::FortranOrder => {
                 write!(f, "the .npy array is in Fortran order (only C order)")
@@ -106,10 +112,44 @@ fn shape_repr(shape: &[usize]) -> String {
     }
 }
 
-/// The preamble and header numpy writes for a C-order `<f4` array of `shape`.
-fn header(shape: &[usize]) -> io::Result<Vec<u8>> {
+/// An element type of a `.npy` array: a little-endian number of fixed size.
+pub trait Element: Copy {
+    /// numpy's `descr` of the type, e.g. `<f4`.
+    const DESCR: &'static str;
+    /// Bytes per element.
+    const SIZE: usize;
+    /// Appends the element's little-endian bytes to `out`.
+    fn put(self, out: &mut Vec<u8>);
+    /// The element whose little-endian bytes are `bytes` (exactly [`Element::SIZE`] of them).
+    fn get(bytes: &[u8]) -> Self;
+}
+
+macro_rules! element {
+    ($t:ty, $descr:literal) => {
+        impl Element for $t {
+            const DESCR: &'static str = $descr;
+            const SIZE: usize = std::mem::size_of::<$t>();
+            fn put(self, out: &mut Vec<u8>) {
+                out.extend(self.to_le_bytes());
+            }
+            fn get(bytes: &[u8]) -> Self {
+                let mut raw = [0u8; std::mem::size_of::<$t>()];
+                raw.copy_from_slice(bytes);
+                <$t>::from_le_bytes(raw)
+            }
+        }
+    };
+}
+
+element!(f32, "<f4");
+element!(f64, "<f8");
+element!(i32, "<i4");
+element!(i64, "<i8");
+
+/// The preamble and header numpy writes for a C-order array of `descr` and `shape`.
+fn header(descr: &str, shape: &[usize]) -> io::Result<Vec<u8>> {
     let mut dict = format!(
-        "{{'descr': '<f4', 'fortran_order': False, 'shape': {}, }}",
+        "{{'descr': '{descr}', 'fortran_order': False, 'shape': {}, }}",
         shape_repr(shape)
     );
     if let Some(first) = shape.first() {
@@ -138,7 +178,7 @@ fn header(shape: &[usize]) -> io::Result<Vec<u8>> {
 ///
 /// Fails with [`io::ErrorKind::InvalidInput`] when `data` does not hold exactly the number of
 /// values `shape` describes.
-pub fn encode_f32(shape: &[usize], data: &[f32]) -> io::Result<Vec<u8>> {
+pub fn encode<T: Element>(shape: &[usize], data: &[T]) -> io::Result<Vec<u8>> {
     let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
     if count != Some(data.len()) {
         return Err(invalid_input(format!(
@@ -146,15 +186,27 @@ pub fn encode_f32(shape: &[usize], data: &[f32]) -> io::Result<Vec<u8>> {
             data.len()
         )));
     }
-    let mut out = header(shape)?;
-    out.reserve(data.len() * 4);
-    out.extend(data.iter().flat_map(|v| v.to_le_bytes()));
+    let mut out = header(T::DESCR, shape)?;
+    out.reserve(data.len() * T::SIZE);
+    for &v in data {
+        v.put(&mut out);
+    }
     Ok(out)
 }
 
+/// [`encode`] for `f32`.
+pub fn encode_f32(shape: &[usize], data: &[f32]) -> io::Result<Vec<u8>> {
+    encode(shape, data)
+}
+
 /// Writes `data` (C order) as a `.npy` file of `shape` to `path`.
+pub fn write<T: Element>(path: &Path, shape: &[usize], data: &[T]) -> io::Result<()> {
+    std::fs::write(path, encode(shape, data)?)
+}
+
+/// [`write`] for `f32`.
 pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> io::Result<()> {
-    std::fs::write(path, encode_f32(shape, data)?)
+    write(path, shape, data)
 }
 
 /// A cursor over the header dict text, a Python literal.
@@ -284,8 +336,8 @@ fn parse_dict(text: &[u8]) -> Result<(String, bool, Vec<usize>), NpyError> {
     }
 }
 
-/// Decodes a `.npy` file of little-endian `f32` in C order into its shape and values.
-pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), NpyError> {
+/// Decodes a `.npy` file of element type `T` in C order into its shape and values.
+pub fn decode<T: Element>(bytes: &[u8]) -> Result<(Vec<usize>, Vec<T>), NpyError> {
     let truncated = |needed| NpyError::Truncated {
         needed,
         available: bytes.len(),
@@ -317,15 +369,24 @@ pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), NpyError> {
         .get(prefix..data_start)
         .ok_or_else(|| truncated(data_start))?;
     let (descr, fortran, shape) = parse_dict(text)?;
-    if descr != "<f4" {
-        return Err(NpyError::UnsupportedDtype(descr));
+    // `=` is the native byte order, little-endian on every host this runs on.
+    let native = if cfg!(target_endian = "little") {
+        descr.replacen('=', "<", 1)
+    } else {
+        descr.clone()
+    };
+    if native != T::DESCR {
+        return Err(NpyError::UnsupportedDtype {
+            found: descr,
+            expected: T::DESCR,
+        });
     }
     if fortran {
         return Err(NpyError::FortranOrder);
     }
     let expected = shape
         .iter()
-        .try_fold(4usize, |n, &d| n.checked_mul(d))
+        .try_fold(T::SIZE, |n, &d| n.checked_mul(d))
         .ok_or(NpyError::BadHeader("the shape's size overflows"))?;
     let data = &bytes[data_start..];
     if data.len() < expected {
@@ -337,16 +398,23 @@ pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), NpyError> {
             actual: data.len(),
         });
     }
-    let values = data
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let values = data.chunks_exact(T::SIZE).map(T::get).collect();
     Ok((shape, values))
 }
 
-/// Reads a `.npy` file of little-endian `f32` in C order into its shape and values.
+/// [`decode`] for `f32`.
+pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), NpyError> {
+    decode(bytes)
+}
+
+/// Reads a `.npy` file of element type `T` in C order into its shape and values.
+pub fn read<T: Element>(path: &Path) -> Result<(Vec<usize>, Vec<T>), NpyError> {
+    decode(&std::fs::read(path)?)
+}
+
+/// [`read`] for `f32`.
 pub fn read_f32(path: &Path) -> Result<(Vec<usize>, Vec<f32>), NpyError> {
-    decode_f32(&std::fs::read(path)?)
+    read(path)
 }
 
 #[cfg(test)]
@@ -488,11 +556,14 @@ mod tests {
             })
         ));
         let f8 = with_header("{'descr': '<f8', 'fortran_order': False, 'shape': (1,), }\n");
-        assert!(matches!(decode_f32(&f8), Err(NpyError::UnsupportedDtype(d)) if d == "<f8"));
+        assert!(matches!(
+            decode_f32(&f8),
+            Err(NpyError::UnsupportedDtype { found, expected: "<f4" }) if found == "<f8"
+        ));
         let big = with_header("{'descr': '>f4', 'fortran_order': False, 'shape': (), }\n");
         assert!(matches!(
             decode_f32(&big),
-            Err(NpyError::UnsupportedDtype(_))
+            Err(NpyError::UnsupportedDtype { .. })
         ));
         let fortran = with_header("{'descr': '<f4', 'fortran_order': True, 'shape': (), }\n");
         assert!(matches!(decode_f32(&fortran), Err(NpyError::FortranOrder)));
@@ -513,6 +584,41 @@ mod tests {
                 "{dict}"
             );
         }
+    }
+
+    #[test]
+    fn other_dtypes_round_trip_and_match_numpy() {
+        // `np.save` of `np.array([[1, -2, 3]], '<i8')`: the same header layout as `<f4`.
+        let bytes = encode::<i64>(&[1, 3], &[1, -2, 3]).unwrap();
+        let text = std::str::from_utf8(&bytes[10..128]).unwrap();
+        assert_eq!(
+            text.trim_end(),
+            "{'descr': '<i8', 'fortran_order': False, 'shape': (1, 3), }"
+        );
+        let hex: String = bytes[128..].iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(hex, "0100000000000000feffffffffffffff0300000000000000");
+        assert_eq!(decode::<i64>(&bytes).unwrap(), (vec![1, 3], vec![1, -2, 3]));
+        let values = [i32::MIN, -1, 0, i32::MAX];
+        assert_eq!(
+            decode::<i32>(&encode(&[4], &values).unwrap()).unwrap().1,
+            values
+        );
+        let doubles = [f64::from_bits(0x7FF8_0000_0000_1234), -0.0, 5e-324, 0.1];
+        let back = decode::<f64>(&encode(&[2, 2], &doubles).unwrap())
+            .unwrap()
+            .1;
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&back), bits(&doubles));
+        assert!(matches!(
+            decode::<f64>(&bytes),
+            Err(NpyError::UnsupportedDtype {
+                expected: "<f8",
+                ..
+            })
+        ));
+        let mut native = with_header("{'descr': '=i4', 'fortran_order': False, 'shape': (1,), }\n");
+        native.extend(7i32.to_le_bytes());
+        assert_eq!(decode::<i32>(&native).unwrap().1, [7]);
     }
 
     #[test]

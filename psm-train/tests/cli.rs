@@ -1,14 +1,19 @@
-//! End-to-end tests of the `psm` binary: `export --npy` and `inspect`.
+//! End-to-end tests of the `psm` binary on `open8`: every subcommand, config files, errors.
 //!
 //! They live in `psm-train` (not in `psm-integration`) because cargo sets `CARGO_BIN_EXE_psm`
 //! only for the integration tests of the package that builds the binary.
 
 use psm_core::Artifact;
+use psm_train::dataset::{Dataset, DatasetSource};
+use psm_train::env::{GridMap, GridWorld};
 use psm_train::export::{dequantize, stored_phibar};
 use psm_train::npy;
 use serde_json::Value;
+use std::ffi::OsStr;
+use std::fmt::Debug;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::OnceLock;
 
 /// A fresh directory under the system temp dir, removed when dropped (also when a test fails).
 struct TempDir(PathBuf);
@@ -31,7 +36,7 @@ impl Drop for TempDir {
     }
 }
 
-fn psm(args: &[&str]) -> Output {
+fn psm<S: AsRef<OsStr>>(args: &[S]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_psm"))
         .args(args)
         .output()
@@ -58,7 +63,7 @@ fn export_npy_matches_the_artifact_and_inspect_reports_it() {
     let dir = TempDir::new("export");
     let out_dir = dir.0.to_str().unwrap();
     let out = psm(&[
-        "export", "--env", "open8", "--steps", "40", "--out", out_dir, "--npy",
+        "export", "--env", "open8", "--k", "8", "--steps", "10", "--out", out_dir, "--npy",
     ]);
     assert!(
         out.status.success(),
@@ -69,7 +74,7 @@ fn export_npy_matches_the_artifact_and_inspect_reports_it() {
     let bytes = std::fs::read(&artifact_path).unwrap();
     let artifact = Artifact::decode(&bytes).unwrap();
     let (rows, ns, k) = (artifact.n_rows(), artifact.n_states(), artifact.k());
-    assert_eq!((rows, ns, k), (64 * 5 * 64, 64, 32));
+    assert_eq!((rows, ns, k), (64 * 5 * 64, 64, 8));
 
     // The files hold the dequantized basis bit for bit: `dequantize`'s f64 values rounded to
     // f32 are the f32 products `q · scale` the device forms.
@@ -105,7 +110,7 @@ fn export_npy_matches_the_artifact_and_inspect_reports_it() {
     assert_eq!(json["env"], "open8");
     assert_eq!(json["n_states"], 64);
     assert_eq!(json["n_actions"], 5);
-    assert_eq!(json["k"], 32);
+    assert_eq!(json["k"], 8);
     assert_eq!(json["rows"], rows);
     assert_eq!(json["gamma"], 0.95);
     assert_eq!(json["bytes"], bytes.len());
@@ -141,7 +146,7 @@ fn export_npy_matches_the_artifact_and_inspect_reports_it() {
     assert_eq!(code, Some(2), "{json}");
     assert_eq!(
         (&json["crc_ok"], &json["k"]),
-        (&Value::Bool(false), &Value::from(32))
+        (&Value::Bool(false), &Value::from(8))
     );
     assert!(json["blocks"].is_null());
 }
@@ -173,4 +178,523 @@ fn inspect_rejects_what_is_not_an_artifact_with_exit_code_1() {
     let help = psm(&["inspect", "--help"]);
     assert_eq!(help.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&help.stdout).contains("Exit codes:"));
+}
+
+fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// The words of `line` as arguments, each `{}` replaced by the next of `paths`.
+fn argv(line: &str, paths: &[&Path]) -> Vec<String> {
+    let mut paths = paths.iter();
+    line.split_whitespace()
+        .map(|word| match word {
+            "{}" => paths.next().expect("a path per {}").display().to_string(),
+            _ => word.to_string(),
+        })
+        .collect()
+}
+
+/// Runs `psm` and asserts that it succeeded and drew no progress bar (stderr is a pipe).
+fn psm_ok<S: AsRef<OsStr> + Debug>(args: &[S]) -> Output {
+    let out = psm(args);
+    let err = stderr(&out);
+    assert!(out.status.success(), "psm {args:?} failed: {err}");
+    assert!(
+        !err.contains("ETA") && !err.contains('\r'),
+        "a progress bar: {err}"
+    );
+    out
+}
+
+/// Runs `psm` and asserts exit code 1 with one line on stderr containing every `needle`.
+fn psm_fails<S: AsRef<OsStr> + Debug>(args: &[S], needles: &[&str]) {
+    let out = psm(args);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "psm {args:?}: {err}");
+    assert_eq!(err.lines().count(), 1, "psm {args:?}: {err}");
+    for needle in needles {
+        assert!(err.contains(needle), "psm {args:?}: {err} lacks {needle:?}");
+    }
+}
+
+fn json_of(out: &Output) -> Value {
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", stdout(out)))
+}
+
+fn json_file(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn f(value: &Value) -> f64 {
+    value
+        .as_f64()
+        .unwrap_or_else(|| panic!("not a number: {value}"))
+}
+
+/// One small `open8` artifact (k = 8, 64 codes, 20 TD steps) shared by the tests that only
+/// read it, written once per test run.
+fn artifact() -> &'static Path {
+    static PATH: OnceLock<PathBuf> = OnceLock::new();
+    PATH.get_or_init(|| {
+        let name = format!("psm-cli-{}", std::process::id());
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+        let line = "train --env open8 --k 8 --codes 64 --steps 20 --held-out 0 --out {}";
+        psm_ok(&argv(line, &[&dir]));
+        dir.join("basis.psm")
+    })
+}
+
+#[test]
+fn collect_writes_datasets_and_npy_that_read_back_bit_for_bit() {
+    let dir = TempDir::new("collect");
+    let file = dir.0.join("enum.json");
+    let out = psm_ok(&argv(
+        "collect --env open8 --slip 0.2 --npy --out {}",
+        &[&file],
+    ));
+    let text = stdout(&out);
+    let world = GridWorld::new(GridMap::builtin("open8").unwrap(), 0.2).unwrap();
+    let expected = Dataset::enumerate(&world);
+    let n = expected.transitions.len();
+    assert!(text.contains(&format!("{n} transitions")), "{text}");
+    assert!(
+        text.contains("coverage: 100.0 % of the 320 (s, a) pairs"),
+        "{text}"
+    );
+    let saved = Dataset::load(&file).unwrap();
+    assert_eq!(
+        (saved.env.as_str(), saved.n_states, saved.transitions.len()),
+        ("open8", 64, n)
+    );
+    assert_eq!(saved.source, DatasetSource::Enumerated);
+
+    // The .npy files hold exactly the transitions: indices as int64, weights as their f64 bits.
+    let (shape, sas) = npy::read::<i64>(&dir.0.join("enum.transitions.npy")).unwrap();
+    assert_eq!(shape, [n, 3]);
+    let want: Vec<i64> = expected
+        .transitions
+        .iter()
+        .flat_map(|t| [t.s.into(), t.a.into(), t.s_next.into()])
+        .collect();
+    assert_eq!(sas, want);
+    let (shape, weights) = npy::read::<f64>(&dir.0.join("enum.weights.npy")).unwrap();
+    assert_eq!(shape, [n]);
+    let weight_bits: Vec<u64> = weights.iter().map(|w| w.to_bits()).collect();
+    let want_bits: Vec<u64> = expected
+        .transitions
+        .iter()
+        .map(|t| t.weight.to_bits())
+        .collect();
+    assert_eq!(weight_bits, want_bits);
+    assert!(weights.iter().any(|&w| w != 1.0 && w != 0.0));
+    assert!(matches!(
+        npy::read::<f32>(&dir.0.join("enum.weights.npy")),
+        Err(npy::NpyError::UnsupportedDtype { .. })
+    ));
+
+    // Random walks: the library's dataset for the same seed, with its coverage reported.
+    let walks = dir.0.join("walks.json");
+    let line = "collect --mode walks --length 500 --episode-len 25 --seed 3 --out {}";
+    let out = psm_ok(&argv(line, &[&walks]));
+    let saved = Dataset::load(&walks).unwrap();
+    assert_eq!(saved, Dataset::random_walks(&open8(), 500, 25, 3).unwrap());
+    assert_eq!(
+        saved.source,
+        DatasetSource::RandomWalk {
+            episodes: 20,
+            episode_len: 25,
+            seed: 3
+        }
+    );
+    let coverage = saved.coverage();
+    assert!(coverage > 0.3 && coverage < 1.0, "{coverage}");
+    let text = stdout(&out);
+    assert!(
+        text.contains(&format!("coverage: {:.1} %", 100.0 * coverage)),
+        "{text}"
+    );
+    let line = "collect --length 10 --out {}";
+    psm_fails(&argv(line, &[&walks]), &["--length", "walks"]);
+}
+
+fn open8() -> GridWorld {
+    GridWorld::new(GridMap::builtin("open8").unwrap(), 0.0).unwrap()
+}
+
+#[test]
+fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit() {
+    let dir = TempDir::new("train");
+    let (data, run) = (dir.0.join("walks.json"), dir.0.join("run"));
+    psm_ok(&argv(
+        "collect --mode walks --length 6000 --seed 1 --out {}",
+        &[&data],
+    ));
+    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --seed 2 --out {}";
+    let out = psm_ok(&argv(line, &[&data, &run]));
+    let bytes = std::fs::read(run.join("basis.psm")).unwrap();
+    let artifact = Artifact::decode(&bytes).unwrap();
+    assert_eq!(
+        (artifact.env(), artifact.n_states(), artifact.k()),
+        ("open8", 64, 8)
+    );
+    let report = json_file(&run.join("train.json"));
+    for (key, value) in [
+        ("k", 8),
+        ("steps", 30),
+        ("seed", 2),
+        ("n_codes", 64),
+        ("dataset_transitions", 6000),
+        ("artifact_bytes", bytes.len()),
+    ] {
+        assert_eq!(report[key], value, "{key}");
+    }
+    // The TD loss of every tenth step and the last. It is the residual against bootstrapped
+    // targets that grow as the measures are learned, so it need not fall; the fit to held-out
+    // policies is what shows learning.
+    let loss: Vec<(u64, f64)> = report["loss"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["step"].as_u64().unwrap(), f(&p["loss"])))
+        .collect();
+    let steps: Vec<u64> = loss.iter().map(|p| p.0).collect();
+    assert_eq!(steps, [0, 10, 20, 29]);
+    assert!(
+        loss.iter().all(|p| p.1.is_finite() && p.1 > 0.0),
+        "{loss:?}"
+    );
+    assert_eq!(f(&report["final_loss"]), loss[3].1);
+    let fit = &report["held_out"];
+    assert_eq!(fit["codes"], 16);
+    let (err, b_only) = (f(&fit["relative_error"]), f(&fit["b_only_relative_error"]));
+    assert!(0.0 < err && err < 0.97 * b_only, "{fit}");
+    let text = stdout(&out);
+    assert!(
+        text.contains("TD loss") && text.contains("held-out fit"),
+        "{text}"
+    );
+
+    // Without --dataset it trains on the enumerated dataset: the artifact `psm export` writes.
+    let (a, b) = (dir.0.join("a"), dir.0.join("b"));
+    psm_ok(&argv("train --k 8 --steps 5 --held-out 0 --out {}", &[&a]));
+    psm_ok(&argv("export --k 8 --steps 5 --out {}", &[&b]));
+    let (a, b) = (
+        std::fs::read(a.join("basis.psm")),
+        std::fs::read(b.join("basis.psm")),
+    );
+    assert!(a.unwrap() == b.unwrap());
+    let line = "train --dataset {} --env maze --out {}";
+    psm_fails(&argv(line, &[&data, &run]), &["--env maze", "'open8'"]);
+    // Usage errors are clap's: the first line names the flags, then the usage.
+    let out = psm(&argv(
+        "train --dataset {} --slip 0.1 --out {}",
+        &[&data, &run],
+    ));
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let first = err.lines().next().unwrap_or_default();
+    assert!(
+        first.contains("--dataset") && first.contains("--slip"),
+        "{err}"
+    );
+}
+
+#[test]
+fn eval_scores_the_artifact_with_intervals_that_contain_the_mean() {
+    let dir = TempDir::new("eval");
+    let (art, results) = (artifact(), dir.0.join("results.json"));
+    let line = "eval {} --goals 2 --weighted 1 --hazards 1 --resamples 400 --seed 4 --out {}";
+    let table = stdout(&psm_ok(&argv(line, &[art, &results])));
+    assert!(
+        table.contains("psm_device") && table.contains("95% bootstrap CI"),
+        "{table}"
+    );
+    let report = json_file(&results);
+    assert_eq!(report["env"], "open8");
+    assert_eq!((&report["k"], &report["seed"]), (&8.into(), &4.into()));
+    let methods = report["methods"].as_array().unwrap();
+    let names: Vec<&str> = methods
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["psm_device", "psm_exact", "oracle"]);
+    let tasks = report["tasks"].as_array().unwrap();
+    assert_eq!(tasks.len(), 4);
+    for method in methods {
+        let name = method["name"].as_str().unwrap();
+        for what in ["normalized_return", "success_rate"] {
+            let i = &method["all"][what];
+            let (low, mean, high) = (f(&i["low"]), f(&i["mean"]), f(&i["high"]));
+            assert!((-1e-9..=1.0 + 1e-9).contains(&mean), "{method}");
+            assert!(low <= mean && mean <= high, "{method}");
+            // The mean is the mean of the per-task scores.
+            let scores = tasks.iter().map(|t| f(&t["scores"][name][what]));
+            assert!((scores.sum::<f64>() / 4.0 - mean).abs() < 1e-12, "{method}");
+        }
+    }
+    assert!((f(&methods[2]["all"]["normalized_return"]["mean"]) - 1.0).abs() < 1e-9);
+    assert!(
+        f(&methods[0]["all"]["normalized_return"]["mean"]) > 0.5,
+        "{}",
+        methods[0]
+    );
+    assert_eq!(methods[0]["by_kind"]["goal"]["tasks"], 2);
+    let solver = &report["solver"];
+    assert!(f(&solver["max_relative_gap"]) < 0.02, "{solver}");
+    assert!(f(&solver["max_violation"]) < 1e-4, "{solver}");
+    // Each task's spec is a --task for the same world, and `psm solve` agrees with the record.
+    let spec = tasks[0]["spec"].as_str().unwrap();
+    let solved = json_of(&psm_ok(&[
+        "solve",
+        art.to_str().unwrap(),
+        "--task",
+        spec,
+        "--json",
+    ]));
+    assert_eq!(solved["passes"], tasks[0]["solver"]["passes"]);
+    let objective = tasks[0]["solver"]["objective"].as_f64().map(|x| x as f32);
+    assert_eq!(solved["objective"].as_f64().map(|x| x as f32), objective);
+}
+
+#[test]
+fn solve_draws_arrows_that_point_at_the_goal() {
+    let art = artifact();
+    let text = stdout(&psm_ok(&argv("solve {} --task goal=3,4", &[art])));
+    let grid: Vec<Vec<char>> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("greedy policy"))
+        .skip(1)
+        .map(|l| l.chars().collect())
+        .collect();
+    assert_eq!(grid.len(), 8, "{text}");
+    assert!(grid.iter().all(|row| row.len() == 8), "{text}");
+    assert_eq!(grid[3][4], 'G', "{text}");
+    for (r, c, arrow) in [
+        (2, 4, '↓'),
+        (4, 4, '↑'),
+        (3, 3, '→'),
+        (3, 5, '←'),
+        (3, 0, '→'),
+        (7, 4, '↑'),
+    ] {
+        assert_eq!(grid[r][c], arrow, "cell ({r}, {c}) in\n{text}");
+    }
+    assert!(
+        text.contains("passes") && text.contains("certified bound"),
+        "{text}"
+    );
+
+    let line = "solve {} --task goal=3,4:0.5;goal=7,1:1.0;hazard=2,2:-1 --json";
+    let json = json_of(&psm_ok(&argv(line, &[art])));
+    assert_eq!(json["w"].as_array().unwrap().len(), 8);
+    assert_eq!(json["actions"].as_array().unwrap().len(), 64);
+    assert_eq!(json["kind"], "goal_with_hazards");
+    assert_eq!(json["rewards"][2]["cell"], serde_json::json!([2, 2]));
+    assert_eq!(json["rewards"][2]["reward"], -1.0);
+    assert_eq!(
+        json["policy"][2].as_str().unwrap().chars().nth(2),
+        Some('X')
+    );
+    // Next to the heavier goal at (7, 1), the policy steps onto it.
+    assert_eq!(json["actions"][7 * 8 + 2], "left");
+    assert_eq!(json["actions"][6 * 8 + 1], "down");
+    assert!(json["passes"].as_u64().unwrap() > 0, "{json}");
+    assert!(
+        f(&json["objective_bound"]) >= f(&json["objective"]),
+        "{json}"
+    );
+
+    let bad = "solve {} --task goal=3,4;goal=3,9";
+    psm_fails(&argv(bad, &[art]), &["--task", "'goal=3,9'", "outside"]);
+    let bad = "solve {} --task gaol=1,1";
+    psm_fails(&argv(bad, &[art]), &["'gaol=1,1'", "unknown kind"]);
+    let missing = art.with_file_name("missing.psm");
+    let bad = "solve {} --task goal=1,1";
+    psm_fails(&argv(bad, &[&missing]), &["cannot read", "missing.psm"]);
+}
+
+#[test]
+fn sim_reaches_the_goal_within_twice_the_optimal_steps() {
+    let art = artifact();
+    let line = "sim {} --task goal=6,5 --start 0,1 --json";
+    let json = json_of(&psm_ok(&argv(line, &[art])));
+    let optimal = json["optimal_steps"].as_u64().unwrap();
+    assert_eq!(optimal, 10);
+    let episode = &json["episodes"][0];
+    assert_eq!(episode["reached"], true, "{json}");
+    let steps = episode["steps"].as_u64().unwrap();
+    assert!(steps <= 2 * optimal, "{steps} steps, optimal {optimal}");
+    let path = episode["path"].as_array().unwrap();
+    assert_eq!(path.len() as u64, steps + 1);
+    assert_eq!(path[0], serde_json::json!([0, 1]));
+    assert_eq!(path[path.len() - 1], serde_json::json!([6, 5]));
+    // Every move goes to a neighbour or stays.
+    let coordinate = |cell: &Value, i: usize| cell[i].as_u64().unwrap();
+    for pair in path.windows(2) {
+        let d: u64 = (0..2)
+            .map(|i| coordinate(&pair[0], i).abs_diff(coordinate(&pair[1], i)))
+            .sum();
+        assert!(d <= 1, "{pair:?}");
+    }
+    let passes = json["max_passes_per_tick"].as_u64().unwrap();
+    assert!(passes > 0 && passes <= 50, "{json}");
+    let (ticks, solve_passes) = (&json["solve_ticks"], &json["solve_passes"]);
+    assert_eq!(
+        ticks.as_u64().unwrap(),
+        solve_passes.as_u64().unwrap().div_ceil(50)
+    );
+
+    let text = stdout(&psm_ok(&argv("sim {} --task goal=6,5 --start 0,1", &[art])));
+    assert!(text.contains("reached a goal in"), "{text}");
+    let picture: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("episode 1 ("))
+        .skip(1)
+        .take(8)
+        .collect();
+    assert_eq!(picture[0].chars().nth(1), Some('S'), "{text}");
+    assert_eq!(picture[6].chars().nth(5), Some('G'), "{text}");
+
+    // With slip: seeded episodes, the same seed gives the same paths.
+    let line = "sim {} --task goal=6,5 --start 0,1 --slip 0.3 --episodes 4 --seed 9 --json";
+    let slippery = argv(line, &[art]);
+    let a = json_of(&psm_ok(&slippery));
+    assert_eq!(a["episodes"].as_array().unwrap().len(), 4);
+    assert_eq!(a, json_of(&psm_ok(&slippery)));
+    let bad = "sim {} --task goal=6,5 --start 8,0";
+    psm_fails(&argv(bad, &[art]), &["--start 8,0", "not a free cell"]);
+    let bad = "sim {} --task hazard=6,5 --start 0,0";
+    psm_fails(&argv(bad, &[art]), &["--task", "no goal"]);
+}
+
+#[test]
+fn config_files_set_flags_that_the_command_line_overrides() {
+    let dir = TempDir::new("config");
+    let (config, data, run) = (
+        dir.0.join("run.toml"),
+        dir.0.join("d.json"),
+        dir.0.join("run"),
+    );
+    let text = "# a workflow\nseed = 5\nenv = \"open8\"\nk = 16\n\n[collect]\nmode = \"walks\"\nlength = 300\n";
+    std::fs::write(&config, text).unwrap();
+    psm_ok(&argv("collect --config {} --out {}", &[&config, &data]));
+    let d = Dataset::load(&data).unwrap();
+    assert_eq!(d.transitions.len(), 300);
+    assert!(
+        matches!(d.source, DatasetSource::RandomWalk { seed: 5, .. }),
+        "{:?}",
+        d.source
+    );
+    let line = "collect --length 200 --config {} --seed 6 --out {}";
+    psm_ok(&argv(line, &[&config, &data]));
+    let d = Dataset::load(&data).unwrap();
+    assert_eq!(d.transitions.len(), 200);
+    assert!(
+        matches!(d.source, DatasetSource::RandomWalk { seed: 6, .. }),
+        "{:?}",
+        d.source
+    );
+    // A top-level key that collect lacks (`k`) is skipped there; train takes it.
+    let line = "train --config {} --dataset {} --steps 5 --codes 16 --held-out 0 --out {}";
+    psm_ok(&argv(line, &[&config, &data, &run]));
+    let report = json_file(&run.join("train.json"));
+    assert_eq!((&report["k"], &report["seed"]), (&16.into(), &5.into()));
+
+    for (name, text, needles) in [
+        (
+            "bad-key.toml",
+            "seed = 1\nlenght = 3\n",
+            &["line 2", "`lenght`"][..],
+        ),
+        (
+            "bad-value.toml",
+            "[collect]\nslip = 1.5\n",
+            &["line 2", "`slip`", "1.5"],
+        ),
+        (
+            "bad-section.toml",
+            "[solve]\nsteps = 3\n",
+            &["line 2", "`steps`", "[solve]"],
+        ),
+        ("bad-toml.toml", "k = \n", &["line 1", "TOML"]),
+        (
+            "both.toml",
+            "env = \"maze\"\nmap = \"m.txt\"\n",
+            &["`env` and `map`"],
+        ),
+    ] {
+        let file = dir.0.join(name);
+        std::fs::write(&file, text).unwrap();
+        let line = "collect --config {} --out {}";
+        psm_fails(
+            &argv(line, &[&file, &data]),
+            &[&[name][..], needles].concat(),
+        );
+    }
+    let missing = dir.0.join("missing.toml");
+    let line = "collect --config {} --out {}";
+    psm_fails(
+        &argv(line, &[&missing, &data]),
+        &["missing.toml", "cannot read"],
+    );
+}
+
+#[test]
+fn plot_draws_the_readme_figures_from_real_runs() {
+    let dir = TempDir::new("plot");
+    let map = dir.0.join("tiny.txt");
+    std::fs::write(&map, "...\n.#.\n...\n").unwrap();
+    let out_dir = dir.0.join("figures");
+    let line = "plot --map {} --k 8 --k-values 8,16 --seeds 0,1 --steps 20 --out {}";
+    let out = psm_ok(&argv(line, &[&map, &out_dir]));
+    for name in [
+        "value_map.png",
+        "loss.png",
+        "eval.png",
+        "quant_error.png",
+        "k_ablation.png",
+    ] {
+        let bytes = std::fs::read(out_dir.join(name)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
+        assert!(stdout(&out).contains(name), "{name}");
+    }
+    let figures: Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("figures.json")).unwrap())
+            .unwrap();
+    // Two seeds for each of the two dimensions.
+    assert_eq!(figures["reports"].as_array().unwrap().len(), 4);
+    let device = figures["reports"][0]["psm_device"]["normalized_return"]
+        .as_f64()
+        .unwrap();
+    assert!((0.0..=1.0 + 1e-9).contains(&device), "{device}");
+}
+
+#[test]
+fn help_documents_exit_codes_config_and_the_task_syntax() {
+    for sub in [
+        "demo", "collect", "train", "export", "eval", "solve", "sim", "plot", "inspect",
+    ] {
+        let out = psm(&[sub, "--help"]);
+        assert_eq!(out.status.code(), Some(0), "{sub}");
+        let text = stdout(&out);
+        assert!(
+            text.contains("Exit codes:") && text.contains("--config"),
+            "{sub}: {text}"
+        );
+    }
+    let text = stdout(&psm(&["solve", "--help"]));
+    assert!(
+        text.contains("Task SPEC") && text.contains("hazard=R,C"),
+        "{text}"
+    );
+    assert_eq!(
+        psm(&["train", "--k", "7", "--out", "x"]).status.code(),
+        Some(1)
+    );
 }

@@ -1,40 +1,14 @@
-//! The `psm` command-line tool.
+//! `psm inspect`: an artifact's header, CRC status and per-block statistics.
 
-use clap::{Parser, Subcommand};
+use super::{ConfigArg, Failure};
 use psm_core::crc::crc32;
 use psm_core::{Artifact, DecodeError, Header, QuantScheme, FORMAT_VERSION, SCHEMA_HASH};
-use psm_train::demo::{self, DemoConfig};
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
-use psm_train::export::stored_phibar;
-use psm_train::npy;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Parser)]
-#[command(
-    name = "psm",
-    version,
-    about = "Zero-shot RL on microcontrollers with Proto Successor Measures"
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Run dataset → train → export → device solve → controller loop and print a table.
-    Demo(DemoArgs),
-    /// Train a basis and write its artifact to DIR/basis.psm (with --npy, also as .npy files).
-    Export(ExportArgs),
-    /// Print a summary of an artifact: header, CRC, quantization and per-block statistics.
-    #[command(after_help = INSPECT_EXIT_CODES)]
-    Inspect(InspectArgs),
-}
-
-const INSPECT_EXIT_CODES: &str = "\
+/// The exit codes of `psm inspect`.
+pub const EXIT_CODES: &str = "\
 Exit codes:
   0  the artifact verifies (CRC-32 and every check of the device decoder)
   1  usage or input error: the file cannot be read, is not a PSM artifact, or has a format
@@ -43,151 +17,16 @@ Exit codes:
      dimensions, non-finite values); it is still reported, with crc_ok or valid false.
      When only the CRC fails, the block statistics are computed as if it matched.";
 
-/// The world and training settings shared by the subcommands.
+/// `psm inspect FILE [--json]`.
 #[derive(clap::Args)]
-struct WorldArgs {
-    /// Built-in environment (open8, fourrooms, maze).
-    #[arg(long, default_value = "open8", conflicts_with = "map")]
-    env: String,
-    /// A map file to use instead of a built-in environment.
-    #[arg(long)]
-    map: Option<PathBuf>,
-    /// Slip probability: the action is replaced by a uniformly random one.
-    #[arg(long, default_value_t = 0.0)]
-    slip: f64,
-    /// Basis dimension (8, 16, 32, 64, 128 or 256).
-    #[arg(long, default_value_t = 32)]
-    k: usize,
-    /// Seed of the codebook, initialization, tasks and plant.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// TD training steps.
-    #[arg(long)]
-    steps: Option<usize>,
-}
-
-#[derive(clap::Args)]
-struct DemoArgs {
-    #[command(flatten)]
-    world: WorldArgs,
-    /// Write the report as JSON to this file.
-    #[arg(long)]
-    report: Option<PathBuf>,
-}
-
-#[derive(clap::Args)]
-struct ExportArgs {
-    #[command(flatten)]
-    world: WorldArgs,
-    /// Directory that receives basis.psm (created if missing).
-    #[arg(long)]
-    out: PathBuf,
-    /// Also write the dequantized basis as NumPy files: DIR/phi.npy [nS·nA·nS, k] (`scale · q`
-    /// in f32, as the device computes it), DIR/b.npy [nS·nA·nS] and DIR/phibar.npy [nS, k];
-    /// row (s, a, s⁺) is (s·nA + a)·nS + s⁺.
-    #[arg(long)]
-    npy: bool,
-}
-
-#[derive(clap::Args)]
-struct InspectArgs {
-    /// The artifact (a basis.psm written by `psm export`).
+pub struct InspectArgs {
+    /// The artifact (a basis.psm written by `psm export` or `psm train`).
     file: PathBuf,
     /// Print one JSON object instead of the text summary.
     #[arg(long)]
     json: bool,
-}
-
-type Failure = Box<dyn std::error::Error>;
-
-impl WorldArgs {
-    fn load(&self) -> Result<(GridWorld, DemoConfig), Failure> {
-        if !psm_train::device::SUPPORTED_K.contains(&self.k) {
-            return Err(format!(
-                "--k {} is not supported; use one of {:?}",
-                self.k,
-                psm_train::device::SUPPORTED_K
-            )
-            .into());
-        }
-        let map = match &self.map {
-            Some(path) => GridMap::load(path)?,
-            None => GridMap::builtin(&self.env)?,
-        };
-        let world = GridWorld::new(map, self.slip)?;
-        let mut config = DemoConfig {
-            seed: self.seed,
-            ..DemoConfig::default()
-        };
-        config.td.k = self.k;
-        if let Some(steps) = self.steps {
-            config.td.steps = steps;
-        }
-        Ok((world, config))
-    }
-}
-
-fn demo(args: DemoArgs) -> Result<ExitCode, Failure> {
-    let (world, config) = args.world.load()?;
-    let report = demo::run(&world, &config, |line| eprintln!("{line}"))?;
-    print!("{}", demo::table(&report));
-    if let Some(path) = &args.report {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .map_err(|e| format!("cannot write report {}: {e}", path.display()))?;
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn export(args: ExportArgs) -> Result<ExitCode, Failure> {
-    let (world, config) = args.world.load()?;
-    let trained = demo::train(&world, &config, |line| eprintln!("{line}"))?;
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
-    let path = args.out.join("basis.psm");
-    std::fs::write(&path, &trained.artifact)
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-    println!(
-        "wrote {} ({} bytes, {} cells, k = {})",
-        path.display(),
-        trained.artifact.len(),
-        world.n_states(),
-        trained.basis.k
-    );
-    if args.npy {
-        write_npy(&args.out, &trained.artifact)?;
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// Writes phi.npy, b.npy and phibar.npy of the artifact `blob` into `dir`, dequantized in `f32`.
-fn write_npy(dir: &Path, blob: &[u8]) -> Result<(), Failure> {
-    let artifact = Artifact::decode(blob)
-        .map_err(|e| format!("the artifact just written does not decode: {e}"))?;
-    let (rows, ns, k) = (artifact.n_rows(), artifact.n_states(), artifact.k());
-    // The f32 product the device forms (`Row::add_scaled_to` with α = 1); it equals `dequantize`'s
-    // f64 product rounded to f32, because `scale · q` is exact in f64 (24 + 7 significant bits).
-    let phi: Vec<f32> = artifact
-        .rows()
-        .flat_map(|row| row.q.iter().map(move |&q| q as i8 as f32 * row.scale))
-        .collect();
-    let b: Vec<f32> = artifact.rows().map(|row| row.b).collect();
-    // `φ̄` is stored as f32, so its f64 copy converts back exactly.
-    let phibar_mat = stored_phibar(&artifact);
-    let phibar: Vec<f32> = (0..ns)
-        .flat_map(|s| (0..k).map(move |j| (s, j)))
-        .map(|(s, j)| phibar_mat[(s, j)] as f32)
-        .collect();
-    for (name, shape, data) in [
-        ("phi.npy", vec![rows, k], &phi),
-        ("b.npy", vec![rows], &b),
-        ("phibar.npy", vec![ns, k], &phibar),
-    ] {
-        let path = dir.join(name);
-        npy::write_f32(&path, &shape, data)
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-        println!("wrote {} (f32, shape {shape:?})", path.display());
-    }
-    Ok(())
+    #[command(flatten)]
+    config: ConfigArg,
 }
 
 /// The name of an artifact's quantization scheme code.
@@ -344,7 +183,8 @@ fn fraction(count: usize, of: usize) -> f64 {
     count as f64 / of.max(1) as f64
 }
 
-fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
+/// Runs `psm inspect`: exit code 0 when the artifact verifies, 2 when it does not.
+pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
     let path = &args.file;
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let header = Header::read(&bytes)
@@ -444,32 +284,4 @@ fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
     } else {
         ExitCode::from(2)
     })
-}
-
-fn main() -> ExitCode {
-    // Usage errors exit with 1 (clap's default is 2, which `psm inspect` reserves for artifacts
-    // that fail verification); `--help` and `--version` exit with 0.
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::FAILURE
-            } else {
-                ExitCode::SUCCESS
-            };
-        }
-    };
-    let result = match cli.command {
-        Command::Demo(args) => demo(args),
-        Command::Export(args) => export(args),
-        Command::Inspect(args) => inspect(args),
-    };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
 }

@@ -1,0 +1,404 @@
+//! The learning side: `psm demo`, `psm collect`, `psm train` and `psm export`.
+
+use super::{write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
+use psm_core::Artifact;
+use psm_train::dataset::{Dataset, DatasetSource};
+use psm_train::demo::{self, DemoConfig};
+use psm_train::env::grid::GridWorld;
+use psm_train::env::maps::GridMap;
+use psm_train::export::stored_phibar;
+use psm_train::training::{self, TrainConfig};
+use psm_train::{npy, progress};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// `psm demo`.
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    #[command(flatten)]
+    learn: LearnArgs,
+    /// Seed of the codebook, initialization, tasks and plant.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the report as JSON to this file.
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+/// `psm plot`.
+#[derive(clap::Args)]
+pub struct PlotArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    #[command(flatten)]
+    learn: LearnArgs,
+    /// Seeds of the runs (comma-separated); the bars' and the ablation's 95% intervals are over
+    /// these seeds.
+    #[arg(long, value_delimiter = ',', default_values_t = [0u64, 1, 2])]
+    seeds: Vec<u64>,
+    /// Basis dimensions of the `k` ablation (comma-separated; --k is always run, and the
+    /// ablation figure needs two or more).
+    #[arg(long, value_delimiter = ',', default_values_t = [8usize, 16, 32, 64])]
+    k_values: Vec<usize>,
+    /// Directory that receives the PNG files and figures.json (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+/// `psm export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    #[command(flatten)]
+    learn: LearnArgs,
+    /// Seed of the codebook and the initialization.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Directory that receives basis.psm (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Also write the dequantized basis as NumPy files: DIR/phi.npy [nS·nA·nS, k] (`scale · q`
+    /// in f32, as the device computes it), DIR/b.npy [nS·nA·nS] and DIR/phibar.npy [nS, k];
+    /// row (s, a, s⁺) is (s·nA + a)·nS + s⁺.
+    #[arg(long)]
+    npy: bool,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+/// How `psm collect` gathers transitions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Every (s, a, s') of the model, weighted by its probability.
+    Enumerate,
+    /// Random walks with uniformly random starts and actions, weight 1.
+    Walks,
+}
+
+/// `psm collect`.
+#[derive(clap::Args)]
+pub struct CollectArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// How to collect.
+    #[arg(long, value_enum, default_value_t = Mode::Enumerate)]
+    mode: Mode,
+    /// Total transitions of the random walks (--mode walks) [default: 10000].
+    #[arg(long, value_name = "N")]
+    length: Option<usize>,
+    /// Steps per random walk (--mode walks).
+    #[arg(long, value_name = "N", default_value_t = 50)]
+    episode_len: usize,
+    /// Seed of the random walks.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The dataset file (JSON, read by `psm train --dataset`).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Also write the transitions as NumPy files next to FILE: STEM.transitions.npy, int64
+    /// [N, 3] with columns s, a, s_next, and STEM.weights.npy, float64 [N].
+    #[arg(long)]
+    npy: bool,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+/// `psm train`.
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// A dataset written by `psm collect`; without it, the enumerated dataset of --env/--map.
+    #[arg(long, value_name = "FILE", conflicts_with = "slip")]
+    dataset: Option<PathBuf>,
+    #[command(flatten)]
+    world: WorldArgs,
+    #[command(flatten)]
+    learn: LearnArgs,
+    /// Codes (random deterministic policies) the basis is fitted to.
+    #[arg(long, value_name = "N", default_value_t = 256)]
+    codes: usize,
+    /// Held-out codes whose exact measures train.json reports the fit to (0: skip).
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    held_out: usize,
+    /// Seed of the codebook, the initialization and the minibatches.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Directory that receives basis.psm and train.json (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+/// The world and demo settings of `demo` and `export`.
+fn demo_config(
+    world: &WorldArgs,
+    learn: &LearnArgs,
+    seed: u64,
+) -> Result<(GridWorld, DemoConfig), Failure> {
+    let world = GridWorld::new(world.map()?, world.slip)?;
+    let mut config = DemoConfig {
+        seed,
+        ..DemoConfig::default()
+    };
+    config.td.k = learn.k;
+    if let Some(steps) = learn.steps {
+        config.td.steps = steps;
+    }
+    Ok((world, config))
+}
+
+/// Runs `psm demo`: the whole pipeline and its table.
+pub fn demo(args: DemoArgs) -> Result<ExitCode, Failure> {
+    let (world, config) = demo_config(&args.world, &args.learn, args.seed)?;
+    let report = demo::run(&world, &config, |line| eprintln!("{line}"))?;
+    print!("{}", demo::table(&report));
+    if let Some(path) = &args.report {
+        write_json(path, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `psm plot`: one demo run per seed and `k`, then the README's figures in DIR.
+pub fn plot(args: PlotArgs) -> Result<ExitCode, Failure> {
+    let (world, demo) = demo_config(&args.world, &args.learn, 0)?;
+    let config = psm_train::plot::FigureConfig {
+        demo,
+        seeds: args.seeds,
+        k_values: args.k_values,
+    };
+    let figures =
+        psm_train::plot::readme_figures(&args.out, &world, &config, |line| eprintln!("{line}"))?;
+    write_json(&args.out.join("figures.json"), &figures)?;
+    for file in &figures.files {
+        println!("wrote {}", file.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `psm export`: trains on the enumerated dataset and writes DIR/basis.psm.
+pub fn export(args: ExportArgs) -> Result<ExitCode, Failure> {
+    let (world, config) = demo_config(&args.world, &args.learn, args.seed)?;
+    let trained = demo::train(&world, &config, |line| eprintln!("{line}"))?;
+    let path = write_artifact(&args.out, &trained.artifact)?;
+    println!(
+        "wrote {} ({} bytes, {} cells, k = {})",
+        path.display(),
+        trained.artifact.len(),
+        world.n_states(),
+        trained.basis.k
+    );
+    if args.npy {
+        write_basis_npy(&args.out, &trained.artifact)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Creates `dir` and writes `dir/basis.psm`.
+fn write_artifact(dir: &Path, artifact: &[u8]) -> Result<PathBuf, Failure> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let path = dir.join("basis.psm");
+    std::fs::write(&path, artifact).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// Writes phi.npy, b.npy and phibar.npy of the artifact `blob` into `dir`, dequantized in `f32`.
+fn write_basis_npy(dir: &Path, blob: &[u8]) -> Result<(), Failure> {
+    let artifact = Artifact::decode(blob)
+        .map_err(|e| format!("the artifact just written does not decode: {e}"))?;
+    let (rows, ns, k) = (artifact.n_rows(), artifact.n_states(), artifact.k());
+    // The f32 product the device forms (`Row::add_scaled_to` with α = 1); it equals `dequantize`'s
+    // f64 product rounded to f32, because `scale · q` is exact in f64 (24 + 7 significant bits).
+    let phi: Vec<f32> = artifact
+        .rows()
+        .flat_map(|row| row.q.iter().map(move |&q| q as i8 as f32 * row.scale))
+        .collect();
+    let b: Vec<f32> = artifact.rows().map(|row| row.b).collect();
+    // `φ̄` is stored as f32, so its f64 copy converts back exactly.
+    let phibar_mat = stored_phibar(&artifact);
+    let phibar: Vec<f32> = (0..ns)
+        .flat_map(|s| (0..k).map(move |j| (s, j)))
+        .map(|(s, j)| phibar_mat[(s, j)] as f32)
+        .collect();
+    for (name, shape, data) in [
+        ("phi.npy", vec![rows, k], &phi),
+        ("b.npy", vec![rows], &b),
+        ("phibar.npy", vec![ns, k], &phibar),
+    ] {
+        let path = dir.join(name);
+        npy::write_f32(&path, &shape, data)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        println!("wrote {} (f32, shape {shape:?})", path.display());
+    }
+    Ok(())
+}
+
+/// The .npy files `psm collect --npy` writes next to the dataset file `out`.
+fn dataset_npy_paths(out: &Path) -> (PathBuf, PathBuf) {
+    let stem = out.file_stem().map_or_else(
+        || "dataset".to_string(),
+        |s| s.to_string_lossy().into_owned(),
+    );
+    (
+        out.with_file_name(format!("{stem}.transitions.npy")),
+        out.with_file_name(format!("{stem}.weights.npy")),
+    )
+}
+
+/// Runs `psm collect`: the dataset file, its summary and optionally its .npy files.
+pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
+    let world = GridWorld::new(args.world.map()?, args.world.slip)?;
+    let dataset = match args.mode {
+        Mode::Enumerate => {
+            if args.length.is_some() {
+                return Err("--length applies to --mode walks only".into());
+            }
+            Dataset::enumerate(&world)
+        }
+        Mode::Walks => {
+            let length = args.length.unwrap_or(10_000);
+            if length == 0 || args.episode_len == 0 {
+                return Err("--length and --episode-len must be at least 1".into());
+            }
+            Dataset::random_walks(&world, length, args.episode_len, args.seed)?
+        }
+    };
+    dataset.save(&args.out)?;
+    let pairs = dataset.n_states * dataset.n_actions;
+    let coverage = dataset.coverage();
+    let source = match &dataset.source {
+        DatasetSource::Enumerated => "enumerated, weighted by probability".to_string(),
+        DatasetSource::RandomWalk {
+            episodes,
+            episode_len,
+            seed,
+        } => format!("{episodes} random walks of up to {episode_len} steps, seed {seed}"),
+    };
+    println!(
+        "wrote {}: {} transitions ({source}) on {} (slip {}), {} cells × {} actions",
+        args.out.display(),
+        dataset.transitions.len(),
+        dataset.env,
+        world.slip,
+        dataset.n_states,
+        dataset.n_actions
+    );
+    println!(
+        "coverage: {:.1} % of the {pairs} (s, a) pairs have a transition",
+        100.0 * coverage
+    );
+    if args.npy {
+        let (transitions, weights) = dataset_npy_paths(&args.out);
+        let n = dataset.transitions.len();
+        let sas: Vec<i64> = dataset
+            .transitions
+            .iter()
+            .flat_map(|t| [i64::from(t.s), i64::from(t.a), i64::from(t.s_next)])
+            .collect();
+        let w: Vec<f64> = dataset.transitions.iter().map(|t| t.weight).collect();
+        for (path, result) in [
+            (&transitions, npy::write(&transitions, &[n, 3], &sas)),
+            (&weights, npy::write(&weights, &[n], &w)),
+        ] {
+            result.map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        }
+        println!(
+            "wrote {} (int64 [{n}, 3]: s, a, s_next) and {} (float64 [{n}])",
+            transitions.display(),
+            weights.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The dataset and map `psm train` learns from.
+fn training_data(args: &TrainArgs) -> Result<(Dataset, GridMap), Failure> {
+    let Some(path) = &args.dataset else {
+        let map = args.world.map()?;
+        let world = GridWorld::new(map.clone(), args.world.slip)?;
+        return Ok((Dataset::enumerate(&world), map));
+    };
+    let dataset = Dataset::load(path)?;
+    let map = match (&args.world.map, &args.world.env) {
+        (Some(file), _) => GridMap::load(file)?,
+        (None, Some(env)) if *env != dataset.env => {
+            return Err(format!(
+                "--env {env} does not match dataset {}, which was collected on '{}'",
+                path.display(),
+                dataset.env
+            )
+            .into())
+        }
+        (None, _) => GridMap::builtin(&dataset.env).map_err(|_| {
+            format!(
+                "dataset {} was collected on map '{}', which is not built in: pass its map file with --map",
+                path.display(),
+                dataset.env
+            )
+        })?,
+    };
+    if map.n_states() != dataset.n_states {
+        return Err(format!(
+            "map '{}' has {} free cells but dataset {} has {} states",
+            map.name,
+            map.n_states(),
+            path.display(),
+            dataset.n_states
+        )
+        .into());
+    }
+    Ok((dataset, map))
+}
+
+/// Runs `psm train`: trains from a dataset and writes DIR/basis.psm and DIR/train.json.
+pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
+    let (dataset, map) = training_data(&args)?;
+    let mut config = TrainConfig {
+        seed: args.seed,
+        n_codes: args.codes,
+        held_out_codes: args.held_out,
+        ..TrainConfig::default()
+    };
+    config.td.k = args.learn.k;
+    if let Some(steps) = args.learn.steps {
+        config.td.steps = steps;
+    }
+    if config.n_codes == 0 {
+        return Err("--codes must be at least 1".into());
+    }
+    let bar = progress::bar(config.td.steps as u64, "train");
+    let trained = training::train(&dataset, &map, &config, |step, loss| {
+        bar.set_position(step as u64 + 1);
+        bar.set_message(format!("TD loss {loss:.3e}"));
+    })?;
+    bar.finish_and_clear();
+    let artifact_path = write_artifact(&args.out, &trained.artifact)?;
+    let report_path = args.out.join("train.json");
+    write_json(&report_path, &trained.report)?;
+    let r = &trained.report;
+    let first = r.loss.first().map_or(f64::NAN, |p| p.loss);
+    println!(
+        "trained k = {} on {} transitions of {} ({} cells), {} codes, {} TD steps, seed {}",
+        r.k, r.dataset_transitions, r.env, r.n_states, r.n_codes, r.steps, r.seed
+    );
+    println!("TD loss {first:.3e} → {:.3e}", r.final_loss);
+    if let Some(fit) = &r.held_out {
+        println!(
+            "held-out fit ({} codes): relative error {:.3} (b alone {:.3})",
+            fit.codes, fit.relative_error, fit.b_only_relative_error
+        );
+    }
+    println!(
+        "wrote {} ({} bytes) and {}",
+        artifact_path.display(),
+        r.artifact_bytes,
+        report_path.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

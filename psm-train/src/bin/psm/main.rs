@@ -1,0 +1,219 @@
+//! The `psm` command-line tool.
+
+mod act;
+mod eval;
+mod inspect;
+mod learn;
+
+use clap::{CommandFactory, Parser, Subcommand};
+use psm_core::Artifact;
+use psm_train::artifact_map::{check_map, map_of};
+use psm_train::env::maps::{GridMap, BUILTIN_MAPS};
+use psm_train::{config, device};
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "psm",
+    version,
+    about = "Zero-shot RL on microcontrollers with Proto Successor Measures",
+    args_override_self = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run dataset → train → export → device solve → controller loop and print a table.
+    #[command(after_help = EXIT_CODES)]
+    Demo(learn::DemoArgs),
+    /// Collect a reward-free dataset of transitions and save it as JSON (with --npy, also .npy).
+    #[command(after_help = EXIT_CODES)]
+    Collect(learn::CollectArgs),
+    /// Train a basis from a dataset; write DIR/basis.psm and DIR/train.json.
+    #[command(after_help = EXIT_CODES)]
+    Train(learn::TrainArgs),
+    /// Train a basis and write its artifact to DIR/basis.psm (with --npy, also as .npy files).
+    #[command(after_help = EXIT_CODES)]
+    Export(learn::ExportArgs),
+    /// Evaluate an artifact's device-solver policies on a seeded task suite against the oracle.
+    #[command(after_help = EXIT_CODES)]
+    Eval(eval::EvalArgs),
+    /// Solve a task with the device core on the host and print the greedy policy on the map.
+    #[command(after_help = task_help())]
+    Solve(act::SolveArgs),
+    /// Run the device controller on the simulated plant from a start cell and print the path.
+    #[command(after_help = task_help())]
+    Sim(act::SimArgs),
+    /// Train and evaluate per seed and k, and draw the README's figures into DIR as PNG.
+    #[command(after_help = EXIT_CODES)]
+    Plot(learn::PlotArgs),
+    /// Print a summary of an artifact: header, CRC, quantization and per-block statistics.
+    #[command(after_help = inspect::EXIT_CODES)]
+    Inspect(inspect::InspectArgs),
+}
+
+/// The exit codes of every subcommand but `inspect`.
+const EXIT_CODES: &str = "\
+Config files: --config FILE.toml sets flags by their long names (env = \"open8\", k = 32,
+json = true); [SUBCOMMAND] sections apply to one subcommand only; flags given on the
+command line override the file.
+
+Exit codes:
+  0  success
+  1  usage, input or config error: one sentence on stderr naming the flag, file or line";
+
+fn task_help() -> String {
+    format!("{}\n\n{EXIT_CODES}", psm_train::task_spec::SYNTAX)
+}
+
+/// The config file flag every subcommand takes.
+#[derive(clap::Args)]
+struct ConfigArg {
+    /// Read flags from a TOML file: keys are long flags (`k = 32`, `env = "open8"`); flags
+    /// given on the command line override it.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+}
+
+/// The world of the subcommands that build one: a built-in map or a map file, and slip.
+#[derive(clap::Args)]
+struct WorldArgs {
+    /// Built-in environment [default: open8].
+    #[arg(long, conflicts_with = "map", value_parser = clap::builder::PossibleValuesParser::new(BUILTIN_MAPS))]
+    env: Option<String>,
+    /// A map file to use instead of a built-in environment (`#` wall, `.` floor).
+    #[arg(long, value_name = "FILE")]
+    map: Option<PathBuf>,
+    /// Slip probability: the action is replaced by a uniformly random one.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_slip)]
+    slip: f64,
+}
+
+/// Settings of TD training shared by `demo`, `export` and `train`.
+#[derive(clap::Args)]
+struct LearnArgs {
+    /// Basis dimension (8, 16, 32, 64, 128 or 256).
+    #[arg(long, default_value_t = 32, value_parser = parse_k)]
+    k: usize,
+    /// TD training steps [default: 200].
+    #[arg(long)]
+    steps: Option<usize>,
+}
+
+type Failure = Box<dyn std::error::Error>;
+
+/// `--k`: one of the basis dimensions the device solver is built for.
+fn parse_k(text: &str) -> Result<usize, String> {
+    let k: usize = text.parse().map_err(|e| format!("{e}"))?;
+    if device::SUPPORTED_K.contains(&k) {
+        Ok(k)
+    } else {
+        Err(format!(
+            "k = {k} is not supported; use one of {:?}",
+            device::SUPPORTED_K
+        ))
+    }
+}
+
+/// `--slip`: a probability.
+fn parse_slip(text: &str) -> Result<f64, String> {
+    let p: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if p.is_finite() && (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("slip must be a probability in [0, 1], got {p}"))
+    }
+}
+
+impl WorldArgs {
+    /// The map named by `--map` or `--env` (open8 when neither is given).
+    fn map(&self) -> Result<GridMap, Failure> {
+        Ok(match &self.map {
+            Some(path) => GridMap::load(path)?,
+            None => GridMap::builtin(self.env.as_deref().unwrap_or("open8"))?,
+        })
+    }
+}
+
+/// Reads an artifact file (decoded by [`decode`]).
+fn read_artifact(path: &Path) -> Result<Vec<u8>, Failure> {
+    std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()).into())
+}
+
+/// Decodes and verifies the artifact read from `path`.
+fn decode<'a>(bytes: &'a [u8], path: &Path) -> Result<Artifact<'a>, Failure> {
+    Artifact::decode(bytes).map_err(|e| {
+        format!(
+            "{} is not a valid PSM artifact: {e} (`psm inspect` tells more)",
+            path.display()
+        )
+        .into()
+    })
+}
+
+/// The artifact's map: its own cell table, or the `--map` file after checking that it matches.
+fn artifact_world_map(artifact: &Artifact<'_>, map: Option<&Path>) -> Result<GridMap, Failure> {
+    match map {
+        Some(path) => {
+            let map = GridMap::load(path)?;
+            check_map(artifact, &map).map_err(|e| format!("--map {}: {e}", path.display()))?;
+            Ok(map)
+        }
+        None => Ok(map_of(artifact)
+            .map_err(|e| format!("the artifact's cell table is not a valid map: {e}"))?),
+    }
+}
+
+/// Writes `value` as pretty JSON to `path`.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), Failure> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n")
+        .map_err(|e| format!("cannot write {}: {e}", path.display()).into())
+}
+
+fn main() -> ExitCode {
+    let args: Vec<OsString> = std::env::args_os().collect();
+    let args = match config::expand(&Cli::command(), args) {
+        Ok(args) => args,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    // Usage errors exit with 1 (clap's default is 2, which `psm inspect` reserves for artifacts
+    // that fail verification); `--help` and `--version` exit with 0.
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let result = match cli.command {
+        Command::Demo(args) => learn::demo(args),
+        Command::Collect(args) => learn::collect(args),
+        Command::Train(args) => learn::train(args),
+        Command::Export(args) => learn::export(args),
+        Command::Eval(args) => eval::eval(args),
+        Command::Solve(args) => act::solve(args),
+        Command::Sim(args) => act::sim(args),
+        Command::Plot(args) => learn::plot(args),
+        Command::Inspect(args) => inspect::inspect(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! Training from any dataset (`psm train`): TD learning of the basis, orthonormalization,
+//! int8 export, and a report with the loss curve and the fit to held-out policies.
+//!
+//! On the enumerated dataset of a world it produces the same artifact as
+//! [`demo::train`](crate::demo::train) with the same settings.
+
+use crate::basis::Basis;
+use crate::closed_form::code_measures;
+use crate::codebook::Codebook;
+use crate::dataset::{Dataset, DatasetSource};
+use crate::env::maps::GridMap;
+use crate::export::export;
+use crate::model::TabularModel;
+use crate::td::{self, TdConfig};
+use serde::Serialize;
+use std::error::Error;
+
+/// Mixed into the seed of the held-out codes, so that they are drawn apart from the training codes.
+const HELD_OUT_SEED: u64 = 0x4E1D_0C0D;
+
+/// Settings of a training run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainConfig {
+    /// Seed of the codebook, the initialization and the minibatches.
+    pub seed: u64,
+    /// Codes (deterministic policies) the basis is fitted to.
+    pub n_codes: usize,
+    /// TD learner settings; its seed is replaced by [`TrainConfig::seed`].
+    pub td: TdConfig,
+    /// Held-out codes whose exact measures (on the dataset's empirical model) the report fits;
+    /// 0 skips the check.
+    pub held_out_codes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            seed: 0,
+            n_codes: 256,
+            td: TdConfig::default(),
+            held_out_codes: 16,
+        }
+    }
+}
+
+/// One logged point of the TD loss.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LossPoint {
+    /// Gradient step (0-based).
+    pub step: usize,
+    /// Weighted TD loss of that step's minibatch.
+    pub loss: f64,
+}
+
+/// How well the basis reproduces the successor measures of policies it was not fitted to.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct HeldOutFit {
+    /// Held-out codes.
+    pub codes: usize,
+    /// Pooled relative Frobenius error `‖Φw* + b − m‖ / ‖m‖` of the best weights.
+    pub relative_error: f64,
+    /// The same error of `b` alone (`w = 0`), the baseline the basis improves on.
+    pub b_only_relative_error: f64,
+}
+
+/// What `psm train` writes to `train.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrainReport {
+    /// Environment (map) name of the dataset.
+    pub env: String,
+    /// Number of states.
+    pub n_states: usize,
+    /// Number of actions.
+    pub n_actions: usize,
+    /// How the dataset was produced.
+    pub dataset_source: DatasetSource,
+    /// Dataset transitions.
+    pub dataset_transitions: usize,
+    /// Fraction of `(s, a)` pairs the dataset covers.
+    pub coverage: f64,
+    /// Basis dimension.
+    pub k: usize,
+    /// TD steps.
+    pub steps: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Training codes.
+    pub n_codes: usize,
+    /// Codes per minibatch.
+    pub batch_codes: usize,
+    /// Discount factor.
+    pub gamma: f64,
+    /// The TD loss every few steps (and at the last step).
+    pub loss: Vec<LossPoint>,
+    /// The last logged loss (NaN without steps).
+    pub final_loss: f64,
+    /// Largest change of `b` in its last TD iteration.
+    pub b_residual: f64,
+    /// The fit to held-out policies, if requested.
+    pub held_out: Option<HeldOutFit>,
+    /// Bytes of the exported artifact.
+    pub artifact_bytes: usize,
+}
+
+/// A trained, orthonormalized basis, its artifact and the report.
+#[derive(Clone, Debug)]
+pub struct Trained {
+    /// The basis (orthonormal columns).
+    pub basis: Basis,
+    /// The exported artifact.
+    pub artifact: Vec<u8>,
+    /// The report.
+    pub report: TrainReport,
+}
+
+/// Learns a basis from `dataset` (collected on `map`) and exports it; `progress(step, loss)`
+/// is called every few TD steps.
+pub fn train(
+    dataset: &Dataset,
+    map: &GridMap,
+    config: &TrainConfig,
+    progress: impl FnMut(usize, f64),
+) -> Result<Trained, Box<dyn Error>> {
+    dataset.validate()?;
+    let (ns, na) = (dataset.n_states, dataset.n_actions);
+    if map.n_states() != ns {
+        return Err(format!(
+            "the dataset has {ns} states but map '{}' has {} free cells",
+            map.name,
+            map.n_states()
+        )
+        .into());
+    }
+    let codebook = Codebook::sample(config.n_codes, ns, na, config.seed);
+    let td_config = TdConfig {
+        seed: config.seed,
+        ..config.td.clone()
+    };
+    let (mut basis, td_report) = td::train(dataset, &codebook, &td_config, progress);
+    basis.orthonormalize();
+    let artifact = export(&basis, map)?;
+    let held_out = (config.held_out_codes > 0)
+        .then(|| held_out_fit(dataset, &basis, config.held_out_codes, config.seed));
+    let loss: Vec<LossPoint> = td_report
+        .loss_curve
+        .iter()
+        .map(|&(step, loss)| LossPoint { step, loss })
+        .collect();
+    let report = TrainReport {
+        env: dataset.env.clone(),
+        n_states: ns,
+        n_actions: na,
+        dataset_source: dataset.source.clone(),
+        dataset_transitions: dataset.transitions.len(),
+        coverage: dataset.coverage(),
+        k: basis.k,
+        steps: td_config.steps,
+        seed: config.seed,
+        n_codes: codebook.len(),
+        batch_codes: td_config.batch_codes,
+        gamma: td_config.gamma,
+        final_loss: loss.last().map_or(f64::NAN, |p| p.loss),
+        loss,
+        b_residual: td_report.b_residual,
+        held_out,
+        artifact_bytes: artifact.len(),
+    };
+    Ok(Trained {
+        basis,
+        artifact,
+        report,
+    })
+}
+
+/// The pooled fit of `codes` freshly drawn policies' exact measures on the dataset's model.
+fn held_out_fit(dataset: &Dataset, basis: &Basis, codes: usize, seed: u64) -> HeldOutFit {
+    let model = TabularModel::from_dataset(dataset);
+    let held = Codebook::sample(
+        codes,
+        dataset.n_states,
+        dataset.n_actions,
+        seed ^ HELD_OUT_SEED,
+    );
+    let exact = code_measures(&model, &held, basis.gamma);
+    let (mut fit, mut b_only, mut norm) = (0.0, 0.0, 0.0);
+    for z in 0..held.len() {
+        let m: Vec<f64> = (0..exact.nrows()).map(|i| exact[(i, z)]).collect();
+        let m_norm: f64 = m.iter().map(|x| x * x).sum();
+        fit += basis.relative_error(&m).powi(2) * m_norm;
+        b_only += m
+            .iter()
+            .zip(&basis.b)
+            .map(|(m, b)| (m - b) * (m - b))
+            .sum::<f64>();
+        norm += m_norm;
+    }
+    HeldOutFit {
+        codes: held.len(),
+        relative_error: (fit / norm).sqrt(),
+        b_only_relative_error: (b_only / norm).sqrt(),
+    }
+}
