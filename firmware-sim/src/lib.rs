@@ -12,6 +12,26 @@
 //! and [`rig::Rig`] the host's end of the protocol. On bare metal (`target_os = "none"`) the
 //! crate is `no_std` and the `device-tests` binary runs the same application, and the
 //! [`reference`] cases, on a Cortex-M4.
+//!
+//! A request as it travels the link: encoded into one COBS frame, received byte by byte.
+//!
+//! ```
+//! use firmware_sim::frame::{self, Deframer};
+//! use firmware_sim::protocol::{Request, RequestBody, MAX_FRAME_BYTES};
+//!
+//! let mut buf = [0u8; MAX_FRAME_BYTES];
+//! let len = frame::encode(&Request { seq: 7, body: RequestBody::Status }, &mut buf).unwrap();
+//! // The only zero byte of a frame is its delimiter.
+//! assert_eq!(buf[..len].iter().filter(|&&b| b == 0).count(), 1);
+//! let mut receiver = Deframer::<MAX_FRAME_BYTES>::new();
+//! let mut received = None;
+//! for &byte in &buf[..len] {
+//!     if let Some(Ok(payload)) = receiver.push(byte) {
+//!         received = Some(frame::decode::<Request>(payload).unwrap());
+//!     }
+//! }
+//! assert_eq!(received, Some(Request { seq: 7, body: RequestBody::Status }));
+//! ```
 #![cfg_attr(target_os = "none", no_std)]
 #![deny(missing_docs)]
 // The device code has no panicking paths on any input, as in psm-core.

@@ -648,11 +648,9 @@ fn config_files_set_flags_that_the_command_line_overrides() {
 #[test]
 fn plot_draws_the_readme_figures_from_real_runs() {
     let dir = TempDir::new("plot");
-    let map = dir.0.join("tiny.txt");
-    std::fs::write(&map, "...\n.#.\n...\n").unwrap();
     let out_dir = dir.0.join("figures");
-    let line = "plot --map {} --k 8 --k-values 8,16 --seeds 0,1 --steps 20 --out {}";
-    let out = psm_ok(&argv(line, &[&map, &out_dir]));
+    let line = "plot --env open8 --k 8 --k-values 8,16 --seeds 0,1 --steps 20 --out {}";
+    let out = psm_ok(&argv(line, &[&out_dir]));
     for name in [
         "value_map.png",
         "loss.png",
