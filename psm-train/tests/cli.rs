@@ -646,6 +646,29 @@ fn config_files_set_flags_that_the_command_line_overrides() {
 }
 
 #[test]
+fn demo_runs_the_pipeline_and_writes_its_report() {
+    let dir = TempDir::new("demo");
+    let report = dir.0.join("r.json");
+    let line = "demo --env open8 --k 8 --steps 20 --seed 3 --report {}";
+    let out = psm_ok(&argv(line, &[&report]));
+    let table = stdout(&out);
+    assert!(table.contains("psm_device"), "{table}");
+    let json: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(json["env"], "open8");
+    assert_eq!(
+        (json["k"].as_u64(), json["seed"].as_u64()),
+        (Some(8), Some(3))
+    );
+    assert!((json["oracle"]["normalized_return"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    for method in ["psm_device", "psm_host", "uniform_sr_greedy"] {
+        let r = json[method]["normalized_return"].as_f64().unwrap();
+        assert!((0.0..=1.0 + 1e-9).contains(&r), "{method}: {r}");
+    }
+    assert!(json["psm_device"]["goal"]["success_rate"].as_f64().unwrap() >= 0.9);
+    assert!(json["solver_gap"].as_f64().unwrap() <= 0.02);
+}
+
+#[test]
 fn plot_draws_the_readme_figures_from_real_runs() {
     let dir = TempDir::new("plot");
     let out_dir = dir.0.join("figures");
