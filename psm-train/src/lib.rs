@@ -26,6 +26,7 @@
 
 pub mod affine;
 pub mod artifact_map;
+pub mod baselines;
 pub mod basis;
 pub mod closed_form;
 pub mod codebook;
