@@ -47,6 +47,7 @@ fn compute(world: &GridWorld, artifact: &Artifact<'_>, index: usize, task: &Task
         TaskKind::Goal => "goal",
         TaskKind::WeightedGoals => "weighted goals",
         TaskKind::GoalWithHazards => "goal with hazards",
+        TaskKind::Dense => "dense",
     };
     Computed {
         name: format!("{index}: {kind}"),

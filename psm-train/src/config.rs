@@ -49,10 +49,11 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-/// One `key = value` of the file, already turned into command-line form.
+/// One `key = value` of the file, already turned into command-line form (an array gives one
+/// flag per element).
 struct Entry {
     line: usize,
-    arg: OsString,
+    args: Vec<OsString>,
 }
 
 /// Reads the `--config FILE` named in `args` (the full command line, program name first) and
@@ -145,8 +146,37 @@ fn takes_no_value(arg: &Arg) -> bool {
     )
 }
 
-/// Turns one TOML value into the `--key=value` argument of `arg`, checked by the flag's own
-/// value parser; `Ok(None)` for a flag set to `false`.
+/// Whether a flag takes several values: repeatable, or a delimited list.
+fn takes_many(arg: &Arg) -> bool {
+    matches!(arg.get_action(), ArgAction::Append) || arg.get_value_delimiter().is_some()
+}
+
+/// Turns one TOML value into the `--key=value` arguments of `arg`, checked by the flag's own
+/// value parser: none for a switch set to `false`, one per element for an array (accepted by
+/// repeatable and list flags only).
+fn to_args(
+    sub: &Command,
+    arg: &Arg,
+    key: &str,
+    value: &DeValue<'_>,
+) -> Result<Vec<String>, String> {
+    match value {
+        DeValue::Array(items) if takes_many(arg) => items
+            .iter()
+            .map(|item| match item.get_ref() {
+                DeValue::Array(_) | DeValue::Table(_) => Err(format!(
+                    "key `{key}`: the array's elements must be strings, numbers or booleans"
+                )),
+                v => to_arg(sub, arg, key, v),
+            })
+            .filter_map(Result::transpose)
+            .collect(),
+        _ => Ok(to_arg(sub, arg, key, value)?.into_iter().collect()),
+    }
+}
+
+/// Turns one scalar TOML value into the `--key=value` argument of `arg`, checked by the flag's
+/// own value parser; `Ok(None)` for a flag set to `false`.
 fn to_arg(
     sub: &Command,
     arg: &Arg,
@@ -258,14 +288,14 @@ pub fn merge(
         }
         match find_flag(sub, key) {
             Some(arg) => {
-                let entry = to_arg(sub, arg, key, value.get_ref())
+                let flags = to_args(sub, arg, key, value.get_ref())
                     .map_err(|m| error(Some(line_of(text, value.span().start)), m))?;
-                if let Some(flag) = entry {
+                if !flags.is_empty() {
                     chosen.insert(
                         key.to_string(),
                         Entry {
                             line,
-                            arg: flag.into(),
+                            args: flags.into_iter().map(OsString::from).collect(),
                         },
                     );
                 }
@@ -293,22 +323,19 @@ pub fn merge(
                     ),
                 ));
             };
-            let entry = to_arg(owner, arg, key, value.get_ref())
+            let flags = to_args(owner, arg, key, value.get_ref())
                 .map_err(|m| error(Some(line_of(text, value.span().start)), m))?;
             if owner.get_name() == name {
-                match entry {
-                    Some(flag) => {
-                        chosen.insert(
-                            key.to_string(),
-                            Entry {
-                                line,
-                                arg: flag.into(),
-                            },
-                        );
-                    }
-                    None => {
-                        chosen.remove(key);
-                    }
+                if flags.is_empty() {
+                    chosen.remove(key);
+                } else {
+                    chosen.insert(
+                        key.to_string(),
+                        Entry {
+                            line,
+                            args: flags.into_iter().map(OsString::from).collect(),
+                        },
+                    );
                 }
             }
         }
@@ -334,7 +361,7 @@ pub fn merge(
     }
     let mut entries: Vec<Entry> = chosen.into_values().collect();
     entries.sort_by_key(|e| e.line);
-    Ok(entries.into_iter().map(|e| e.arg).collect())
+    Ok(entries.into_iter().flat_map(|e| e.args).collect())
 }
 
 #[cfg(test)]
@@ -368,7 +395,14 @@ mod tests {
                             .long("slip")
                             .value_parser(value_parser!(f64)),
                     )
-                    .arg(Arg::new("json").long("json").action(ArgAction::SetTrue)),
+                    .arg(Arg::new("json").long("json").action(ArgAction::SetTrue))
+                    .arg(Arg::new("add").long("add").action(ArgAction::Append))
+                    .arg(
+                        Arg::new("slips")
+                            .long("slips")
+                            .value_delimiter(',')
+                            .value_parser(value_parser!(f64)),
+                    ),
             ))
             .subcommand(common(
                 Command::new("solve")
@@ -384,6 +418,15 @@ mod tests {
     fn merged(name: &str, text: &str, user: &[&str]) -> Result<Vec<String>, ConfigError> {
         merge(&cli(), name, Path::new("c.toml"), text, &os(user))
             .map(|v| v.into_iter().map(|a| a.into_string().unwrap()).collect())
+    }
+
+    #[test]
+    fn arrays_become_one_flag_per_element_for_repeatable_and_list_flags() {
+        let text = "add = [\"a.txt\", \"b.txt\"]\nslips = [0, 0.2]\n";
+        assert_eq!(
+            merged("train", text, &[]).unwrap(),
+            ["--add=a.txt", "--add=b.txt", "--slips=0", "--slips=0.2"]
+        );
     }
 
     #[test]
@@ -439,6 +482,13 @@ mod tests {
         );
         let e = merged("train", "slip = [1, 2]\n", &[]).unwrap_err();
         assert!(e.message.contains("array"), "{e}");
+        let e = merged("train", "slips = [0.1, \"x\"]\n", &[]).unwrap_err();
+        assert!(
+            e.message.contains("`slips`") && e.message.contains('x'),
+            "{e}"
+        );
+        let e = merged("train", "add = [[\"a\"]]\n", &[]).unwrap_err();
+        assert!(e.message.contains("elements"), "{e}");
         let e = merged("train", "json = 1\n", &[]).unwrap_err();
         assert!(e.message.contains("switch"), "{e}");
         let e = merged("train", "[solve]\nenv = \"x\"\n", &[]).unwrap_err();

@@ -93,6 +93,7 @@ impl MethodSum {
             TaskKind::Goal => self.goal.add(s),
             TaskKind::WeightedGoals => self.weighted.add(s),
             TaskKind::GoalWithHazards => self.hazards.add(s),
+            TaskKind::Dense => {}
         }
     }
 

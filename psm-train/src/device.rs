@@ -59,14 +59,13 @@ pub struct LoopStats {
 
 fn solve_k<const K: usize>(
     artifact: &Artifact<'_>,
-    task: &[(u16, f32)],
+    reward: &Reward<'_>,
     config: &SolverConfig,
 ) -> Result<DeviceSolve, SolveError> {
-    let reward = Reward::Sparse(task);
     let mut solver = Solver::<K>::new();
-    let solution = solver.solve(artifact, &reward, config)?;
+    let solution = solver.solve(artifact, reward, config)?;
     let actions = (0..artifact.n_states())
-        .map(|s| greedy_action(artifact, &solution.w, &reward, s).unwrap_or(0))
+        .map(|s| greedy_action(artifact, &solution.w, reward, s).unwrap_or(0))
         .collect();
     Ok(DeviceSolve {
         w: solution.w.to_vec(),
@@ -153,7 +152,16 @@ pub fn solve(
     task: &[(u16, f32)],
     config: &SolverConfig,
 ) -> Result<DeviceSolve, SolveError> {
-    dispatch_k!(artifact.k(), solve_k::<K>(artifact, task, config))
+    solve_reward(artifact, &Reward::Sparse(task), config)
+}
+
+/// Solves any reward (sparse or dense) with the core's solver for the artifact's `k`.
+pub fn solve_reward(
+    artifact: &Artifact<'_>,
+    reward: &Reward<'_>,
+    config: &SolverConfig,
+) -> Result<DeviceSolve, SolveError> {
+    dispatch_k!(artifact.k(), solve_k::<K>(artifact, reward, config))
 }
 
 /// Runs the controller on the plant from every start cell, `episodes_per_start` times each.

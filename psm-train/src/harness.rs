@@ -12,10 +12,11 @@ use crate::env::grid::{GridWorld, N_ACTIONS};
 use crate::evaluate::{horizons, optimal_policy, score, Scores};
 use crate::export::dequantize;
 use crate::inference::WeightProblem;
+pub use crate::stats::{bootstrap, Interval};
 use crate::task_spec;
 use crate::tasks::{generate, SuiteSize, TaskKind};
 use psm_core::{Artifact, SolveStatus, SolverConfig};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -59,51 +60,6 @@ impl Default for EvalConfig {
             seed: 0,
             resamples: 2000,
         }
-    }
-}
-
-/// A mean with its percentile bootstrap confidence interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Interval {
-    /// The mean over tasks.
-    pub mean: f64,
-    /// Lower end of the interval.
-    pub low: f64,
-    /// Upper end of the interval.
-    pub high: f64,
-}
-
-/// The mean of `values` and its percentile bootstrap interval of coverage `confidence`, from
-/// `resamples` resamples with replacement drawn from `rng` (NaN for no values).
-pub fn bootstrap(
-    values: &[f64],
-    resamples: usize,
-    confidence: f64,
-    rng: &mut impl Rng,
-) -> Interval {
-    let n = values.len();
-    if n == 0 {
-        return Interval {
-            mean: f64::NAN,
-            low: f64::NAN,
-            high: f64::NAN,
-        };
-    }
-    let mean = values.iter().sum::<f64>() / n as f64;
-    let mut means: Vec<f64> = (0..resamples.max(1))
-        .map(|_| (0..n).map(|_| values[rng.random_range(0..n)]).sum::<f64>() / n as f64)
-        .collect();
-    means.sort_by(f64::total_cmp);
-    let quantile = |q: f64| {
-        let at = q * (means.len() - 1) as f64;
-        let (lo, hi) = (at.floor() as usize, at.ceil() as usize);
-        means[lo] + (means[hi] - means[lo]) * (at - lo as f64)
-    };
-    let tail = (1.0 - confidence) / 2.0;
-    Interval {
-        mean,
-        low: quantile(tail).min(mean),
-        high: quantile(1.0 - tail).max(mean),
     }
 }
 
@@ -229,11 +185,7 @@ pub struct EvalReport {
 
 /// The name of a task kind, as the report writes it.
 pub fn kind_name(kind: TaskKind) -> &'static str {
-    match kind {
-        TaskKind::Goal => "goal",
-        TaskKind::WeightedGoals => "weighted_goals",
-        TaskKind::GoalWithHazards => "goal_with_hazards",
-    }
+    kind.name()
 }
 
 /// The name of a solve status, as the report writes it.
@@ -338,11 +290,7 @@ pub fn evaluate(
     let mut methods = Vec::new();
     for (name, description) in METHODS {
         let mut by_kind = BTreeMap::new();
-        for kind in [
-            TaskKind::Goal,
-            TaskKind::WeightedGoals,
-            TaskKind::GoalWithHazards,
-        ] {
+        for kind in TaskKind::ALL {
             let of_kind: Vec<&TaskRecord> = records.iter().filter(|r| r.kind == kind).collect();
             if !of_kind.is_empty() {
                 by_kind.insert(kind_name(kind).to_string(), summarize(&of_kind, name));

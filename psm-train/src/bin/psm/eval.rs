@@ -1,69 +1,148 @@
-//! `psm eval`: an artifact's policies on a seeded task suite, against the oracle.
+//! `psm eval`: with an artifact, its policies on a seeded task suite against the oracle; without
+//! one, the replication study (every method, world, slip and seed, tuning and ablations).
 
 use super::{
-    artifact_world_map, decode, parse_slip, read_artifact, write_json, ConfigArg, Failure,
+    artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_json, ConfigArg, Failure,
 };
 use psm_train::env::grid::GridWorld;
+use psm_train::env::maps::GridMap;
 use psm_train::harness::{self, EvalConfig};
+use psm_train::methods::Method;
 use psm_train::progress;
+use psm_train::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
 use psm_train::tasks::SuiteSize;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
+
+/// Exit codes of `psm eval`.
+pub const EXIT_CODES: &str = "\
+Config files: --config FILE.toml sets flags by their long names (seeds = 10, k = 32,
+worlds = [\"fourrooms\", \"maze\"], map = [\"a.txt\", \"b.txt\"]); [eval] applies to this
+subcommand only; flags given on the command line override the file.
+
+Exit codes:
+  0  success
+  1  usage, input or config error: one sentence on stderr naming the flag, file or line
+  3  --quick: PSM's normalized return on fourrooms fell below the uniform-SR greedy
+     baseline's lower 95% CI bound";
 
 /// `psm eval`.
 #[derive(clap::Args)]
 pub struct EvalArgs {
-    /// The artifact (a basis.psm written by `psm train` or `psm export`).
-    artifact: PathBuf,
-    /// Slip probability of the world the policies are scored in.
+    /// An artifact (basis.psm) to evaluate; without it, the study runs.
+    artifact: Option<PathBuf>,
+    /// Artifact mode: the slip of the world the policies are scored in.
     #[arg(long, default_value_t = 0.0, value_parser = parse_slip)]
     slip: f64,
-    /// Single-goal tasks in the suite.
-    #[arg(long, value_name = "N", default_value_t = 10)]
-    goals: usize,
-    /// Weighted 2–3-goal tasks in the suite.
-    #[arg(long, value_name = "N", default_value_t = 5)]
-    weighted: usize,
-    /// Goal-with-hazards tasks in the suite.
-    #[arg(long, value_name = "N", default_value_t = 5)]
-    hazards: usize,
+    /// Single-goal tasks (artifact mode, default 10; study: over both splits, default every
+    /// cell).
+    #[arg(long, value_name = "N")]
+    goals: Option<usize>,
+    /// Weighted 2–3-goal tasks (artifact mode: default 5; study: per split, default 5).
+    #[arg(long, value_name = "N")]
+    weighted: Option<usize>,
+    /// Goal-with-hazards tasks (artifact mode: default 5; study: per split, default 5).
+    #[arg(long, value_name = "N")]
+    hazards: Option<usize>,
     /// Bootstrap resamples of each confidence interval.
     #[arg(long, value_name = "N", default_value_t = 2000)]
     resamples: usize,
-    /// Seed of the task suite and the bootstrap.
+    /// Artifact mode: seed of the task suite and the bootstrap.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// A map file to check the artifact's world against (by default the artifact's own cell
-    /// table is the map).
+    /// A map file: artifact mode, the world to check the artifact against; study, a world added
+    /// to --worlds under its file stem (repeatable).
     #[arg(long, value_name = "FILE")]
-    map: Option<PathBuf>,
+    map: Vec<PathBuf>,
     /// Print the results as JSON instead of the table.
     #[arg(long)]
     json: bool,
-    /// Write the results as JSON to this file (e.g. results.json), besides the table.
-    #[arg(long, value_name = "FILE")]
+    /// Artifact mode: write the results as JSON to this file. Study: the directory that
+    /// receives results.json, results.csv, results.md and the PNG figures.
+    #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
+    /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 7 validation and 11 test tasks); it fails
+    /// (exit 3) if PSM falls below uniform-SR greedy's lower CI bound.
+    #[arg(long)]
+    quick: bool,
+    /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    worlds: Vec<String>,
+    /// Study: slip probabilities, comma-separated (default 0,0.2; --quick 0).
+    #[arg(long, value_delimiter = ',', value_name = "LIST", value_parser = parse_slip)]
+    slips: Vec<f64>,
+    /// Study: evaluation seeds 0..N (default 10; --quick 5).
+    #[arg(long, value_name = "N")]
+    seeds: Option<usize>,
+    /// Study: tuning seeds, apart from the evaluation seeds (default 2; --quick 1).
+    #[arg(long, value_name = "N")]
+    tuning_seeds: Option<usize>,
+    /// Study: representation size of every method.
+    #[arg(long, value_parser = parse_k)]
+    k: Option<usize>,
+    /// Study: dataset transitions per seed, random walks (default 20000; --quick 10000).
+    #[arg(long, value_name = "N")]
+    transitions: Option<usize>,
+    /// Study: steps per random walk.
+    #[arg(long, value_name = "N")]
+    episode_len: Option<usize>,
+    /// Study: use the enumerated dataset instead of random walks.
+    #[arg(long)]
+    enumerated: bool,
+    /// Study: dense shaped tasks per split (default 5; --quick 2).
+    #[arg(long, value_name = "N")]
+    dense: Option<usize>,
+    /// Study: methods, comma-separated (default all: psm, fb, laplacian_sf, hilp,
+    /// uniform_sr_greedy, model_based).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    methods: Vec<String>,
+    /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,
+    /// basis, or all; default none).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    ablations: Vec<String>,
+    /// Study: seeds per ablation variant.
+    #[arg(long, value_name = "N")]
+    ablation_seeds: Option<usize>,
+    /// Study: worker threads.
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
     #[command(flatten)]
     config: ConfigArg,
 }
 
-/// Runs `psm eval`: the task suite, its table and results.json.
+/// Runs `psm eval`.
 pub fn eval(args: EvalArgs) -> Result<ExitCode, Failure> {
-    let bytes = read_artifact(&args.artifact)?;
-    let artifact = decode(&bytes, &args.artifact)?;
-    let map = artifact_world_map(&artifact, args.map.as_deref())?;
+    if args.resamples == 0 {
+        return Err("--resamples must be at least 1".into());
+    }
+    match args.artifact.clone() {
+        Some(path) => eval_artifact(&args, &path),
+        None => eval_study(&args),
+    }
+}
+
+fn eval_artifact(args: &EvalArgs, path: &Path) -> Result<ExitCode, Failure> {
+    if args.quick || !args.worlds.is_empty() || args.seeds.is_some() || !args.methods.is_empty() {
+        return Err(
+            "--quick, --worlds, --seeds and --methods are for the study: drop the artifact".into(),
+        );
+    }
+    if args.map.len() > 1 {
+        return Err("with an artifact, give --map at most once".into());
+    }
+    let bytes = read_artifact(path)?;
+    let artifact = decode(&bytes, path)?;
+    let map = artifact_world_map(&artifact, args.map.first().map(PathBuf::as_path))?;
     let world = GridWorld::new(map, args.slip)?;
     let suite = SuiteSize {
-        goals: args.goals,
-        weighted: args.weighted,
-        hazards: args.hazards,
+        goals: args.goals.unwrap_or(10),
+        weighted: args.weighted.unwrap_or(5),
+        hazards: args.hazards.unwrap_or(5),
     };
     let n_tasks = suite.goals + suite.weighted + suite.hazards;
     if n_tasks == 0 {
         return Err("the suite is empty: give --goals, --weighted or --hazards at least 1".into());
-    }
-    if args.resamples == 0 {
-        return Err("--resamples must be at least 1".into());
     }
     let config = EvalConfig {
         suite,
@@ -87,4 +166,177 @@ pub fn eval(args: EvalArgs) -> Result<ExitCode, Failure> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The study's settings: the full or quick base, then every flag given.
+fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
+    let mut c = if args.quick {
+        StudyConfig::quick()
+    } else {
+        StudyConfig::full()
+    };
+    if !args.worlds.is_empty() {
+        c.worlds = args
+            .worlds
+            .iter()
+            .map(|name| {
+                Ok(WorldSpec {
+                    name: name.clone(),
+                    map: GridMap::builtin(name)?,
+                })
+            })
+            .collect::<Result<_, Failure>>()?;
+    }
+    for path in &args.map {
+        let map = GridMap::load(path)?;
+        let name = path
+            .file_stem()
+            .map_or_else(|| map.name.clone(), |s| s.to_string_lossy().into_owned());
+        if c.worlds.iter().any(|w| w.name == name) {
+            return Err(format!(
+                "--map {}: a world named '{name}' is already in the study",
+                path.display()
+            )
+            .into());
+        }
+        c.worlds.push(WorldSpec { name, map });
+    }
+    if !args.slips.is_empty() {
+        c.slips = args.slips.clone();
+    }
+    c.seeds = args.seeds.unwrap_or(c.seeds);
+    c.tuning_seeds = args.tuning_seeds.unwrap_or(c.tuning_seeds);
+    c.k = args.k.unwrap_or(c.k);
+    if args.enumerated {
+        c.dataset = DatasetSpec::Enumerated;
+    } else if let DatasetSpec::Walks {
+        transitions,
+        episode_len,
+    } = c.dataset
+    {
+        c.dataset = DatasetSpec::Walks {
+            transitions: args.transitions.unwrap_or(transitions),
+            episode_len: args.episode_len.unwrap_or(episode_len),
+        };
+        if args.transitions == Some(0) || args.episode_len == Some(0) {
+            return Err("--transitions and --episode-len must be at least 1".into());
+        }
+    }
+    c.split.goals = args.goals.unwrap_or(c.split.goals);
+    c.split.weighted = args.weighted.unwrap_or(c.split.weighted);
+    c.split.hazards = args.hazards.unwrap_or(c.split.hazards);
+    c.split.dense = args.dense.unwrap_or(c.split.dense);
+    if !args.methods.is_empty() {
+        c.methods = args
+            .methods
+            .iter()
+            .map(|name| {
+                Method::parse(name).ok_or_else(|| {
+                    let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                    format!(
+                        "--methods: unknown method '{name}' (known: {})",
+                        known.join(", ")
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()?;
+    }
+    for name in &args.ablations {
+        if name == "all" {
+            c.ablations.kinds = Ablation::ALL.to_vec();
+            continue;
+        }
+        let a = Ablation::parse(name).ok_or_else(|| {
+            format!("--ablations: unknown ablation '{name}' (known: k, codebook, coverage, quantization, slip, basis, all)")
+        })?;
+        if !c.ablations.kinds.contains(&a) {
+            c.ablations.kinds.push(a);
+        }
+    }
+    c.ablations.seeds = args.ablation_seeds.unwrap_or(c.ablations.seeds);
+    c.resamples = args.resamples;
+    c.threads = args.threads.unwrap_or(c.threads).max(1);
+    if c.seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
+    if args.quick && !c.methods.contains(&Method::Psm) {
+        return Err("--quick checks PSM against uniform_sr_greedy: keep both in --methods".into());
+    }
+    Ok(c)
+}
+
+fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
+    let config = study_config(args)?;
+    let dir = args
+        .out
+        .clone()
+        .ok_or("the study writes its results into a directory: give --out DIR")?;
+    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let command = std::iter::once("psm".to_string())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let start = Instant::now();
+    let bar = progress::bar(study::job_count(&config) as u64, "eval");
+    let runs = study::run(&config, || bar.inc(1))?;
+    bar.finish_and_clear();
+    let results = report::summarize(&config, &runs, &command, start.elapsed().as_secs_f64());
+    write_json(&dir.join("results.json"), &results)?;
+    let write = |name: &str, text: String| {
+        std::fs::write(dir.join(name), text)
+            .map_err(|e| format!("cannot write {}: {e}", dir.join(name).display()))
+    };
+    write("results.csv", report::csv(&results))?;
+    let markdown = report::markdown(&results) + "\n" + &report::ablation_markdown(&results);
+    write("results.md", markdown.clone())?;
+    let figures = study::figures::write(&dir, &config, &runs, &results)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        print!("{markdown}");
+        println!(
+            "wrote {}/results.json, results.csv, results.md and {} figures ({:.0} s)",
+            dir.display(),
+            figures.len(),
+            results.elapsed_seconds
+        );
+    }
+    if args.quick {
+        return Ok(quick_check(&results));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The CI check: PSM's mean normalized return on fourrooms at or above uniform-SR greedy's lower
+/// 95% bound.
+fn quick_check(results: &report::Results) -> ExitCode {
+    let get = |m: &str| {
+        results
+            .methods
+            .get(m)
+            .and_then(|e| e.conditions.get("fourrooms"))
+            .map(|r| r.normalized_return)
+    };
+    match (get("psm"), get("uniform_sr_greedy")) {
+        (Some(psm), Some(usr)) if psm.mean >= usr.ci_low => {
+            eprintln!(
+                "quick check passed: PSM {:.3} >= uniform-SR greedy's lower bound {:.3} on fourrooms",
+                psm.mean, usr.ci_low
+            );
+            ExitCode::SUCCESS
+        }
+        (Some(psm), Some(usr)) => {
+            eprintln!(
+                "quick check FAILED: PSM {:.3} < uniform-SR greedy's lower bound {:.3} on fourrooms",
+                psm.mean, usr.ci_low
+            );
+            ExitCode::from(3)
+        }
+        _ => {
+            eprintln!(
+                "quick check FAILED: fourrooms, psm or uniform_sr_greedy missing from the study"
+            );
+            ExitCode::from(3)
+        }
+    }
 }

@@ -40,9 +40,9 @@ enum Command {
     /// Train a basis and write its artifact to DIR/basis.psm (with --npy, also as .npy files).
     #[command(after_help = EXIT_CODES)]
     Export(learn::ExportArgs),
-    /// Evaluate an artifact's device-solver policies on a seeded task suite against the oracle.
-    #[command(after_help = EXIT_CODES)]
-    Eval(eval::EvalArgs),
+    /// Evaluate an artifact against the oracle, or (without one) run the study of every method.
+    #[command(after_help = eval::EXIT_CODES)]
+    Eval(Box<eval::EvalArgs>),
     /// Solve a task with the device core on the host and print the greedy policy on the map.
     #[command(after_help = task_help())]
     Solve(act::SolveArgs),
@@ -203,7 +203,7 @@ fn main() -> ExitCode {
         Command::Collect(args) => learn::collect(args),
         Command::Train(args) => learn::train(args),
         Command::Export(args) => learn::export(args),
-        Command::Eval(args) => eval::eval(args),
+        Command::Eval(args) => eval::eval(*args),
         Command::Solve(args) => act::solve(args),
         Command::Sim(args) => act::sim(args),
         Command::Plot(args) => learn::plot(args),

@@ -1,0 +1,177 @@
+//! Every method of the evaluation by name: PSM as the device runs it and the baselines of
+//! [`crate::baselines`], with their hyperparameter candidates, behind one interface: learn from a
+//! reward-free dataset ([`Setting`]), then answer any reward with a Q table ([`ZeroShot`]).
+
+pub mod psm;
+
+use crate::baselines::{laplacian_sf, model_based, uniform_sr};
+use crate::dataset::Dataset;
+use crate::env::maps::GridMap;
+use crate::model::Policy;
+use serde::Serialize;
+use std::error::Error;
+
+/// Candidate configurations every method with hyperparameters gets (its tuning grid's length);
+/// a method with nothing to tune has one.
+pub const TUNING_BUDGET: usize = 4;
+
+/// What every method learns from.
+#[derive(Clone, Copy, Debug)]
+pub struct Setting<'a> {
+    /// The reward-free transitions (the same for every method).
+    pub dataset: &'a Dataset,
+    /// Representation size (PSM's basis dimension).
+    pub k: usize,
+    /// Discount factor; Q follows the oracle's convention (`(1-γ)`-normalized, reward on arrival).
+    pub gamma: f64,
+    /// Seed of the method's initialization and sampling.
+    pub seed: u64,
+}
+
+/// A method after its reward-free phase: it turns any reward into a Q table without more data.
+pub trait ZeroShot {
+    /// `Q(s, a)` laid out `[s * n_actions + a]` for `reward[s]` (collected on arriving in `s`).
+    fn q_values(&self, reward: &[f64]) -> Vec<f64>;
+
+    /// Number of actions of the Q tables.
+    fn n_actions(&self) -> usize;
+
+    /// The greedy policy of [`ZeroShot::q_values`].
+    fn policy(&self, reward: &[f64]) -> Policy {
+        let q = self.q_values(reward);
+        let na = self.n_actions();
+        Policy::greedy(&q, q.len() / na, na)
+    }
+}
+
+/// The methods compared, by their report names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// PSM: the int8 artifact and the psm-core solver, as the device runs them.
+    Psm,
+    /// Laplacian eigenvector features with the uniform policy's successor features.
+    LaplacianSf,
+    /// Greedy on the uniform policy's successor measure.
+    UniformSrGreedy,
+    /// Value iteration on the empirical model.
+    ModelBased,
+}
+
+impl Method {
+    /// Every method, in report order.
+    pub const ALL: [Method; 4] = [
+        Method::Psm,
+        Method::LaplacianSf,
+        Method::UniformSrGreedy,
+        Method::ModelBased,
+    ];
+
+    /// The report name (`psm`, `laplacian_sf`, `uniform_sr_greedy`, `model_based`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Psm => "psm",
+            Method::LaplacianSf => "laplacian_sf",
+            Method::UniformSrGreedy => "uniform_sr_greedy",
+            Method::ModelBased => "model_based",
+        }
+    }
+
+    /// One line on what the method is.
+    pub fn description(self) -> &'static str {
+        match self {
+            Method::Psm => "PSM: int8 artifact, psm-core solver, greedy (as on the device)",
+            Method::LaplacianSf => {
+                "Laplacian eigenvector features + uniform-policy successor features"
+            }
+            Method::UniformSrGreedy => "greedy on the uniform policy's successor measure",
+            Method::ModelBased => "value iteration on the empirical model of the same data",
+        }
+    }
+
+    /// The method of a report name.
+    pub fn parse(name: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The candidate configurations of the tuning protocol, the default first.
+    pub fn tuning_grid(self) -> Vec<MethodConfig> {
+        match self {
+            Method::Psm => psm::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::Psm)
+                .collect(),
+            Method::LaplacianSf => laplacian_sf::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::LaplacianSf)
+                .collect(),
+            Method::UniformSrGreedy => uniform_sr::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::UniformSrGreedy)
+                .collect(),
+            Method::ModelBased => model_based::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::ModelBased)
+                .collect(),
+        }
+    }
+}
+
+/// One method with one setting of its hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum MethodConfig {
+    /// PSM.
+    Psm(psm::Config),
+    /// Laplacian + SF.
+    LaplacianSf(laplacian_sf::Config),
+    /// Uniform-SR greedy.
+    UniformSrGreedy(uniform_sr::Config),
+    /// Model-based planning.
+    ModelBased(model_based::Config),
+}
+
+impl MethodConfig {
+    /// The method configured.
+    pub fn method(&self) -> Method {
+        match self {
+            MethodConfig::Psm(_) => Method::Psm,
+            MethodConfig::LaplacianSf(_) => Method::LaplacianSf,
+            MethodConfig::UniformSrGreedy(_) => Method::UniformSrGreedy,
+            MethodConfig::ModelBased(_) => Method::ModelBased,
+        }
+    }
+
+    /// Runs the method's reward-free phase on `setting`'s dataset, collected on `map`.
+    pub fn train(
+        &self,
+        setting: &Setting<'_>,
+        map: &GridMap,
+    ) -> Result<Box<dyn ZeroShot>, Box<dyn Error>> {
+        Ok(match self {
+            MethodConfig::Psm(c) => Box::new(psm::train(setting, map, c)?),
+            MethodConfig::LaplacianSf(c) => Box::new(laplacian_sf::train(setting, c)),
+            MethodConfig::UniformSrGreedy(c) => Box::new(uniform_sr::train(setting, c)),
+            MethodConfig::ModelBased(c) => Box::new(model_based::train(setting, c)),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_grids_respect_the_budget() {
+        for m in Method::ALL {
+            assert_eq!(Method::parse(m.name()), Some(m));
+            let grid = m.tuning_grid();
+            assert!(!grid.is_empty() && grid.len() <= TUNING_BUDGET, "{m:?}");
+            assert!(grid.iter().all(|c| c.method() == m));
+        }
+        assert_eq!(Method::parse("nope"), None);
+        // Every method that has something to tune gets the whole budget.
+        assert_eq!(Method::Psm.tuning_grid().len(), TUNING_BUDGET);
+        assert_eq!(Method::LaplacianSf.tuning_grid().len(), TUNING_BUDGET);
+    }
+}

@@ -1,0 +1,280 @@
+//! PSM as an entry of the evaluation: a basis learned from the dataset (TD, or the closed-form
+//! fit on the empirical model for the ablation), exported to the int8 artifact and solved by the
+//! `psm-core` solver exactly as the device runs it; or, for the quantization ablation, kept at
+//! f32 / int16 precision and solved exactly on the host.
+
+use super::{Setting, ZeroShot};
+use crate::basis::Basis;
+use crate::closed_form::closed_form_basis;
+use crate::codebook::Codebook;
+use crate::device;
+use crate::env::maps::GridMap;
+use crate::export::{export, RADIUS_MARGIN};
+use crate::inference::WeightProblem;
+use crate::model::TabularModel;
+use crate::td::{self, TdConfig};
+use faer::Mat;
+use psm_core::{q_value, Artifact, Reward, SolverConfig, MAX_SPARSE_REWARDS};
+use serde::{Deserialize, Serialize};
+use std::error::Error;
+
+/// How the basis is obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BasisSource {
+    /// TD learning from the transitions (the paper's algorithm, what `psm train` does).
+    Td,
+    /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model.
+    ClosedForm,
+}
+
+/// The precision of `φ` the policy is computed from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Quantization {
+    /// The int8 artifact and the device solver.
+    Int8,
+    /// `φ` rounded to int16 per row, solved exactly on the host.
+    Int16,
+    /// `φ` unrounded, solved exactly on the host.
+    F32,
+}
+
+/// Hyperparameters of PSM.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    /// Codes (random deterministic policies) in the codebook.
+    pub codes: usize,
+    /// TD steps.
+    pub steps: usize,
+    /// TD step size (fraction of the Gauss-Newton step).
+    pub lr: f64,
+    /// Where the basis comes from.
+    pub basis: BasisSource,
+    /// Precision of the basis at inference.
+    pub quantization: Quantization,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        let td = TdConfig::default();
+        Config {
+            codes: 256,
+            steps: td.steps,
+            lr: td.lr,
+            basis: BasisSource::Td,
+            quantization: Quantization::Int8,
+        }
+    }
+}
+
+/// The default, twice the codes, twice the steps, and a smaller step size.
+pub fn tuning_grid() -> Vec<Config> {
+    let d = Config::default();
+    vec![
+        d.clone(),
+        Config {
+            codes: 2 * d.codes,
+            ..d.clone()
+        },
+        Config {
+            steps: 2 * d.steps,
+            ..d.clone()
+        },
+        Config {
+            lr: 0.4,
+            ..d.clone()
+        },
+    ]
+}
+
+/// A trained PSM basis, ready to answer rewards.
+#[derive(Clone, Debug)]
+pub enum Psm {
+    /// The int8 artifact, solved by the device solver.
+    Device {
+        /// The artifact bytes.
+        artifact: Vec<u8>,
+    },
+    /// A basis at f32 or int16 precision with its ball radius, solved exactly.
+    Host {
+        /// The (rounded) basis.
+        basis: Basis,
+        /// Ball radius of the reward-weight problem.
+        radius: f64,
+    },
+}
+
+/// Learns the basis from the setting's dataset (collected on `map`) and prepares it at the
+/// configured precision.
+pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Psm, Box<dyn Error>> {
+    let data = setting.dataset;
+    data.validate()?;
+    let codebook = Codebook::sample(config.codes, data.n_states, data.n_actions, setting.seed);
+    let mut basis = match config.basis {
+        BasisSource::Td => {
+            let td_config = TdConfig {
+                k: setting.k,
+                gamma: setting.gamma,
+                steps: config.steps,
+                lr: config.lr,
+                seed: setting.seed,
+                ..TdConfig::default()
+            };
+            td::train(data, &codebook, &td_config, |_, _| {}).0
+        }
+        BasisSource::ClosedForm => closed_form_basis(
+            &TabularModel::from_dataset(data),
+            &codebook,
+            setting.k,
+            setting.gamma,
+        )?,
+    };
+    basis.orthonormalize();
+    Ok(match config.quantization {
+        Quantization::Int8 => Psm::Device {
+            artifact: export(&basis, map)?,
+        },
+        Quantization::Int16 | Quantization::F32 => {
+            let radius = RADIUS_MARGIN * basis.max_code_norm();
+            if config.quantization == Quantization::Int16 {
+                basis.phi = round_rows_int16(&basis.phi);
+            }
+            Psm::Host { basis, radius }
+        }
+    })
+}
+
+/// `φ` rounded to symmetric int16 with one scale per row, and back.
+pub fn round_rows_int16(phi: &Mat<f64>) -> Mat<f64> {
+    let scales: Vec<f64> = (0..phi.nrows())
+        .map(|i| {
+            (0..phi.ncols())
+                .map(|j| phi[(i, j)].abs())
+                .fold(0.0, f64::max)
+                / 32767.0
+        })
+        .collect();
+    Mat::from_fn(phi.nrows(), phi.ncols(), |i, j| {
+        if scales[i] > 0.0 {
+            (phi[(i, j)] / scales[i]).round().clamp(-32767.0, 32767.0) * scales[i]
+        } else {
+            0.0
+        }
+    })
+}
+
+impl ZeroShot for Psm {
+    /// # Panics
+    /// If the core rejects the reward or the artifact (the study only passes valid ones).
+    fn q_values(&self, reward: &[f64]) -> Vec<f64> {
+        match self {
+            Psm::Device { artifact } => {
+                let artifact = Artifact::decode(artifact).expect("the exported artifact decodes");
+                let (ns, na) = (artifact.n_states(), artifact.n_actions());
+                let dense: Vec<f32> = reward.iter().map(|&r| r as f32).collect();
+                let sparse: Vec<(u16, f32)> = dense
+                    .iter()
+                    .enumerate()
+                    .filter(|e| *e.1 != 0.0)
+                    .map(|(s, &r)| (s as u16, r))
+                    .collect();
+                let reward = if sparse.len() > MAX_SPARSE_REWARDS {
+                    Reward::Dense(&dense)
+                } else {
+                    Reward::Sparse(&sparse)
+                };
+                let solve = device::solve_reward(&artifact, &reward, &SolverConfig::DEFAULT)
+                    .expect("the core solves a valid reward");
+                (0..ns * na)
+                    .map(|i| {
+                        f64::from(
+                            q_value(&artifact, &solve.w, &reward, i / na, i % na).unwrap_or(0.0),
+                        )
+                    })
+                    .collect()
+            }
+            Psm::Host { basis, radius } => {
+                let problem = WeightProblem::new(basis, reward, *radius);
+                let w = problem
+                    .solve_exact()
+                    .map_or_else(|_| vec![0.0; basis.k], |s| s.w);
+                basis.q_values(&w, reward)
+            }
+        }
+    }
+
+    fn n_actions(&self) -> usize {
+        match self {
+            Psm::Device { artifact } => Artifact::decode(artifact).map_or(0, |a| a.n_actions()),
+            Psm::Host { basis, .. } => basis.n_actions,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Dataset;
+    use crate::env::{GridMap, GridWorld};
+    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum};
+    use crate::tasks::{generate, SuiteSize};
+
+    #[test]
+    fn int16_rounding_is_within_half_a_step_of_each_rows_scale() {
+        let phi = Mat::from_fn(7, 5, |i, j| {
+            ((i * 5 + j) as f64 * 0.37).sin() * (i + 1) as f64
+        });
+        let r = round_rows_int16(&phi);
+        for i in 0..7 {
+            let max = (0..5).map(|j| phi[(i, j)].abs()).fold(0.0, f64::max);
+            for j in 0..5 {
+                assert!((r[(i, j)] - phi[(i, j)]).abs() <= 0.5 * max / 32767.0 + 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn the_device_and_the_exact_f32_solve_reach_goals_on_open8_alike() {
+        let map = GridMap::builtin("open8").unwrap();
+        let world = GridWorld::new(map.clone(), 0.0).unwrap();
+        let data = Dataset::enumerate(&world);
+        let setting = Setting {
+            dataset: &data,
+            k: 16,
+            gamma: 0.95,
+            seed: 1,
+        };
+        let model = world.model();
+        let tasks = generate(
+            &world,
+            SuiteSize {
+                goals: 6,
+                weighted: 2,
+                hazards: 2,
+            },
+            5,
+        );
+        let mut means = Vec::new();
+        for quantization in [Quantization::Int8, Quantization::F32] {
+            let config = Config {
+                codes: 64,
+                basis: BasisSource::ClosedForm,
+                quantization,
+                ..Config::default()
+            };
+            let psm = train(&setting, &map, &config).unwrap();
+            assert_eq!(psm.n_actions(), 5);
+            let mut sum = ScoreSum::default();
+            for task in &tasks {
+                let optimal = optimal_policy(&model, task, 0.95);
+                let h = horizons(&world, &optimal, task);
+                let policy = psm.policy(&task.dense(64));
+                sum.add(score(&world, &model, &policy, task, 0.95, &h));
+            }
+            means.push(sum.mean().normalized_return);
+        }
+        assert!(means.iter().all(|&m| m > 0.8), "{means:?}");
+        assert!((means[0] - means[1]).abs() < 0.05, "{means:?}");
+    }
+}

@@ -1,0 +1,757 @@
+//! The replication study (`psm eval --out DIR`): every method on every world and slip, learned
+//! from the same seeded reward-free dataset with the same `k`, tuned with the same budget on
+//! validation tasks, scored on held-out tasks against value iteration on the true model, over
+//! several seeds; then the ablations of PSM. [`report`] turns the runs into means with bootstrap
+//! intervals and paired tests, [`figures`] into PNGs.
+//!
+//! A seed changes the dataset, the task split, the codebook and every method's initialization.
+//! Tuning uses its own seeds (never the evaluation seeds) and the validation tasks only.
+
+pub mod figures;
+pub mod report;
+pub mod scoring;
+
+use crate::dataset::{Dataset, DatasetError};
+use crate::env::grid::GridWorld;
+use crate::env::maps::GridMap;
+use crate::methods::psm::{self, BasisSource, Quantization};
+use crate::methods::{Method, MethodConfig, Setting};
+use crate::model::TabularModel;
+use crate::tasks::{generate_split, SplitSize, Task};
+use scoring::{TaskOracle, TaskScore};
+use serde::Serialize;
+use std::error::Error;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// Tuning seeds start here, apart from the evaluation seeds `0, 1, …`.
+pub const TUNING_SEED_BASE: u64 = 1_000_000;
+
+/// Mixed into a seed for the dataset, the task split and the methods, so they are drawn apart.
+const DATASET_SEED: u64 = 0xDA7A_5EED;
+const SPLIT_SEED: u64 = 0x5B17_5EED;
+const METHOD_SEED: u64 = 0x3E7D_5EED;
+
+/// A world of the study: a map and its name in the report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldSpec {
+    /// Report name: the built-in's name or a map file's stem.
+    pub name: String,
+    /// The map.
+    pub map: GridMap,
+}
+
+/// How each seed's reward-free dataset is collected.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum DatasetSpec {
+    /// Every `(s, a, s')` weighted by its probability (no seed dependence).
+    Enumerated,
+    /// Random walks with uniformly random starts and actions.
+    Walks {
+        /// Total transitions.
+        transitions: usize,
+        /// Steps per walk.
+        episode_len: usize,
+    },
+}
+
+impl DatasetSpec {
+    /// The dataset of `world` for `seed`.
+    pub fn collect(&self, world: &GridWorld, seed: u64) -> Result<Dataset, DatasetError> {
+        match *self {
+            DatasetSpec::Enumerated => Ok(Dataset::enumerate(world)),
+            DatasetSpec::Walks {
+                transitions,
+                episode_len,
+            } => Dataset::random_walks(world, transitions, episode_len, seed ^ DATASET_SEED),
+        }
+    }
+
+    /// A short label (`enumerated`, `walks 20000×50`).
+    pub fn label(&self) -> String {
+        match self {
+            DatasetSpec::Enumerated => "enumerated".into(),
+            DatasetSpec::Walks {
+                transitions,
+                episode_len,
+            } => format!("walks {transitions}x{episode_len}"),
+        }
+    }
+}
+
+/// The ablations of PSM the study can run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ablation {
+    /// Basis dimension `k` (Laplacian + SF alongside, the other method whose size is `k`).
+    K,
+    /// Codebook size.
+    Codebook,
+    /// Dataset coverage: enumerated vs random walks of several lengths.
+    Coverage,
+    /// Precision of `φ` at inference: f32, int16, int8.
+    Quantization,
+    /// Slip probability of the world.
+    Slip,
+    /// TD-learned vs closed-form basis.
+    Basis,
+}
+
+impl Ablation {
+    /// Every ablation.
+    pub const ALL: [Ablation; 6] = [
+        Ablation::K,
+        Ablation::Codebook,
+        Ablation::Coverage,
+        Ablation::Quantization,
+        Ablation::Slip,
+        Ablation::Basis,
+    ];
+
+    /// The report name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Ablation::K => "k",
+            Ablation::Codebook => "codebook",
+            Ablation::Coverage => "coverage",
+            Ablation::Quantization => "quantization",
+            Ablation::Slip => "slip",
+            Ablation::Basis => "basis",
+        }
+    }
+
+    /// The ablation of a report name.
+    pub fn parse(name: &str) -> Option<Ablation> {
+        Ablation::ALL.into_iter().find(|a| a.name() == name)
+    }
+}
+
+/// Where and how the ablations run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AblationConfig {
+    /// Which ablations.
+    pub kinds: Vec<Ablation>,
+    /// Seeds per variant.
+    pub seeds: usize,
+    /// Basis dimensions of the `k` ablation.
+    pub k_values: Vec<usize>,
+    /// Codebook sizes of the codebook ablation.
+    pub codes: Vec<usize>,
+    /// Datasets of the coverage ablation.
+    pub coverage: Vec<DatasetSpec>,
+    /// Slips of the slip ablation.
+    pub slips: Vec<f64>,
+    /// Task split of the ablations (smaller than the main one: the host-exact variants are slow).
+    pub split: SplitSize,
+}
+
+impl Default for AblationConfig {
+    fn default() -> Self {
+        AblationConfig {
+            kinds: Vec::new(),
+            seeds: 5,
+            k_values: vec![8, 16, 32, 64, 128, 256],
+            codes: vec![32, 64, 128, 256, 512],
+            coverage: vec![
+                DatasetSpec::Enumerated,
+                DatasetSpec::Walks {
+                    transitions: 2_000,
+                    episode_len: 50,
+                },
+                DatasetSpec::Walks {
+                    transitions: 5_000,
+                    episode_len: 50,
+                },
+                DatasetSpec::Walks {
+                    transitions: 20_000,
+                    episode_len: 50,
+                },
+            ],
+            slips: vec![0.0, 0.1, 0.2, 0.3],
+            split: SplitSize {
+                goals: 20,
+                validation_share: 0.0,
+                weighted: 3,
+                hazards: 3,
+                dense: 2,
+            },
+        }
+    }
+}
+
+/// Settings of a study.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StudyConfig {
+    /// Worlds, in report order; the ablations run on the first.
+    pub worlds: Vec<WorldSpec>,
+    /// Slip probabilities each world is run with.
+    pub slips: Vec<f64>,
+    /// Evaluation seeds `0..seeds`.
+    pub seeds: usize,
+    /// Tuning seeds (`TUNING_SEED_BASE + i`), each a fresh dataset and split.
+    pub tuning_seeds: usize,
+    /// Representation size of every method.
+    pub k: usize,
+    /// Discount factor.
+    pub gamma: f64,
+    /// How each seed's dataset is collected.
+    pub dataset: DatasetSpec,
+    /// Validation and test tasks per seed.
+    pub split: SplitSize,
+    /// Methods compared, in report order.
+    pub methods: Vec<Method>,
+    /// Bootstrap resamples per interval.
+    pub resamples: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Ablations of PSM.
+    pub ablations: AblationConfig,
+}
+
+impl StudyConfig {
+    /// The full study of the issue: fourrooms and maze, slip 0 and 0.2, 10 seeds.
+    pub fn full() -> StudyConfig {
+        let world = |name: &str| WorldSpec {
+            name: name.into(),
+            map: GridMap::builtin(name).expect("built-in maps parse"),
+        };
+        StudyConfig {
+            worlds: vec![world("fourrooms"), world("maze")],
+            slips: vec![0.0, 0.2],
+            seeds: 10,
+            tuning_seeds: 2,
+            k: 32,
+            gamma: 0.95,
+            dataset: DatasetSpec::Walks {
+                transitions: 20_000,
+                episode_len: 50,
+            },
+            split: SplitSize {
+                goals: 0,
+                validation_share: 0.25,
+                weighted: 5,
+                hazards: 5,
+                dense: 5,
+            },
+            methods: Method::ALL.to_vec(),
+            resamples: 2000,
+            threads: 2,
+            ablations: AblationConfig::default(),
+        }
+    }
+
+    /// The reduced study CI runs: fourrooms, slip 0, 5 seeds, one tuning seed, fewer tasks.
+    pub fn quick() -> StudyConfig {
+        let full = StudyConfig::full();
+        StudyConfig {
+            worlds: full.worlds[..1].to_vec(),
+            slips: vec![0.0],
+            seeds: 5,
+            tuning_seeds: 1,
+            dataset: DatasetSpec::Walks {
+                transitions: 10_000,
+                episode_len: 50,
+            },
+            split: SplitSize {
+                goals: 12,
+                validation_share: 1.0 / 3.0,
+                weighted: 1,
+                hazards: 1,
+                dense: 1,
+            },
+            ..full
+        }
+    }
+}
+
+/// One world at one slip: the unit the report summarizes over seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Condition {
+    /// Index into [`StudyConfig::worlds`].
+    pub world: usize,
+    /// The slip.
+    pub slip: f64,
+    /// Report key: the world's name at slip 0, `<name>_slip<slip>` otherwise.
+    pub key: String,
+}
+
+/// The conditions of a study in report order (world-major).
+pub fn conditions(config: &StudyConfig) -> Vec<Condition> {
+    let mut out = Vec::new();
+    for (world, spec) in config.worlds.iter().enumerate() {
+        for &slip in &config.slips {
+            let key = if slip == 0.0 {
+                spec.name.clone()
+            } else {
+                format!("{}_slip{slip}", spec.name)
+            };
+            out.push(Condition { world, slip, key });
+        }
+    }
+    out
+}
+
+/// One candidate configuration's validation score, over the tuning seeds.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Candidate {
+    /// The configuration.
+    pub config: MethodConfig,
+    /// Mean normalized return on the validation tasks of each tuning seed.
+    pub validation_normalized_return: Vec<f64>,
+}
+
+/// The tuning of one method in one condition.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Tuning {
+    /// Every candidate tried (one for a method with nothing to tune, which is not trained then).
+    pub candidates: Vec<Candidate>,
+    /// Index of the chosen candidate: the best mean validation return (the first on ties).
+    pub chosen: usize,
+}
+
+impl Tuning {
+    /// The chosen configuration.
+    pub fn chosen_config(&self) -> &MethodConfig {
+        &self.candidates[self.chosen].config
+    }
+}
+
+/// One method on one seed of one condition: its scores on every test task.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodRun {
+    /// The method.
+    pub method: Method,
+    /// Per test task, in split order.
+    pub scores: Vec<TaskScore>,
+    /// Greedy actions on the first test task (for the value heatmaps).
+    pub first_task_actions: Vec<usize>,
+}
+
+/// One seed of one condition: the test tasks and every method's run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SeedRun {
+    /// The seed.
+    pub seed: u64,
+    /// Dataset transitions.
+    pub transitions: usize,
+    /// Fraction of `(s, a)` pairs the dataset covers.
+    pub coverage: f64,
+    /// The test tasks.
+    pub tasks: Vec<Task>,
+    /// Runs in method order.
+    pub runs: Vec<MethodRun>,
+}
+
+/// One variant of an ablation: PSM (and, for `k`, Laplacian + SF) over the ablation seeds.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AblationRun {
+    /// The ablation.
+    pub ablation: Ablation,
+    /// The variant's value as a label (`32`, `int8`, `walks 2000x50`, …).
+    pub value: String,
+    /// The variant's numeric value where it has one (for curves).
+    pub x: Option<f64>,
+    /// The method.
+    pub method: Method,
+    /// Mean test scores per seed.
+    pub per_seed: Vec<TaskScore>,
+}
+
+/// Everything a study ran, before summarizing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StudyRuns {
+    /// The conditions, in report order.
+    pub conditions: Vec<Condition>,
+    /// Tuning per condition and method (same order as `config.methods`).
+    pub tuning: Vec<Vec<Tuning>>,
+    /// Seed runs per condition.
+    pub seeds: Vec<Vec<SeedRun>>,
+    /// Ablation variants.
+    pub ablations: Vec<AblationRun>,
+}
+
+/// Runs `jobs` on `threads` workers, calling `progress()` after each; results in job order.
+fn run_parallel<J: Sync, R: Send>(
+    jobs: &[J],
+    threads: usize,
+    work: impl Fn(&J) -> Result<R, String> + Sync,
+    progress: &(impl Fn() + Sync),
+) -> Result<Vec<R>, Box<dyn Error>> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<R, String>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1).min(jobs.len().max(1)) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else { break };
+                let r = work(job);
+                if let Ok(mut slots) = results.lock() {
+                    slots[i] = Some(r);
+                }
+                progress();
+            });
+        }
+    });
+    let slots = results
+        .into_inner()
+        .map_err(|_| "a worker thread panicked")?;
+    slots
+        .into_iter()
+        .map(|r| match r {
+            Some(Ok(r)) => Ok(r),
+            Some(Err(e)) => Err(e.into()),
+            None => Err("a worker thread panicked".into()),
+        })
+        .collect()
+}
+
+/// The true world, its model and one seed's dataset and split.
+struct SeedData {
+    world: GridWorld,
+    model: TabularModel,
+    dataset: Dataset,
+    validation: Vec<TaskOracle>,
+    test: Vec<TaskOracle>,
+    tasks: Vec<Task>,
+}
+
+fn seed_data(
+    config: &StudyConfig,
+    map: &GridMap,
+    slip: f64,
+    dataset: DatasetSpec,
+    split: SplitSize,
+    seed: u64,
+) -> Result<SeedData, String> {
+    let world = GridWorld::new(map.clone(), slip).map_err(|e| e.to_string())?;
+    let model = world.model();
+    let data = dataset.collect(&world, seed).map_err(|e| e.to_string())?;
+    let split = generate_split(&world, split, seed ^ SPLIT_SEED);
+    let plan = |tasks: &[Task]| -> Vec<TaskOracle> {
+        tasks
+            .iter()
+            .map(|t| TaskOracle::new(&world, &model, t, config.gamma))
+            .collect()
+    };
+    Ok(SeedData {
+        validation: plan(&split.validation),
+        test: plan(&split.test),
+        tasks: split.test,
+        world,
+        model,
+        dataset: data,
+    })
+}
+
+/// Trains `method_config` on the seed's data and scores it on `tasks`.
+fn fit_and_score(
+    config: &StudyConfig,
+    data: &SeedData,
+    k: usize,
+    method_config: &MethodConfig,
+    tasks: &[TaskOracle],
+    seed: u64,
+) -> Result<(Vec<TaskScore>, Vec<usize>), String> {
+    let setting = Setting {
+        dataset: &data.dataset,
+        k,
+        gamma: config.gamma,
+        seed: seed ^ METHOD_SEED,
+    };
+    let method = method_config
+        .train(&setting, &data.world.map)
+        .map_err(|e| format!("{}: {e}", method_config.method().name()))?;
+    let mut first_actions = Vec::new();
+    let scores = tasks
+        .iter()
+        .enumerate()
+        .map(|(i, oracle)| {
+            let q = method.q_values(&oracle.reward);
+            let (score, policy) = oracle.score(&data.model, &q, config.gamma);
+            if i == 0 {
+                first_actions = (0..data.model.n_states).map(|s| policy.action(s)).collect();
+            }
+            score
+        })
+        .collect();
+    Ok((scores, first_actions))
+}
+
+fn mean_score(scores: &[TaskScore]) -> TaskScore {
+    let n = scores.len().max(1) as f64;
+    TaskScore {
+        normalized_return: scores.iter().map(|s| s.normalized_return).sum::<f64>() / n,
+        success_rate: scores.iter().map(|s| s.success_rate).sum::<f64>() / n,
+        q_error: scores.iter().map(|s| s.q_error).sum::<f64>() / n,
+    }
+}
+
+/// Jobs of a study, for the progress bar.
+pub fn job_count(config: &StudyConfig) -> usize {
+    let n_conditions = config.worlds.len() * config.slips.len();
+    let tuning: usize = config
+        .methods
+        .iter()
+        .map(|m| m.tuning_grid().len())
+        .filter(|&n| n > 1)
+        .sum::<usize>()
+        * config.tuning_seeds;
+    n_conditions * (tuning + config.seeds) + ablation_jobs(config).len()
+}
+
+/// Runs the study, calling `progress()` after each job (one training with its scoring).
+pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns, Box<dyn Error>> {
+    if config.worlds.is_empty() || config.slips.is_empty() || config.methods.is_empty() {
+        return Err("the study needs at least one world, slip and method".into());
+    }
+    if config.seeds == 0 {
+        return Err("the study needs at least one seed".into());
+    }
+    let conditions = conditions(config);
+    // Tuning: every candidate of every method with more than one, on every tuning seed.
+    let mut tuning_jobs = Vec::new();
+    for (c, cond) in conditions.iter().enumerate() {
+        for (m, method) in config.methods.iter().enumerate() {
+            let grid = method.tuning_grid();
+            if grid.len() > 1 {
+                for (g, candidate) in grid.into_iter().enumerate() {
+                    for t in 0..config.tuning_seeds {
+                        tuning_jobs.push((c, m, g, candidate.clone(), TUNING_SEED_BASE + t as u64));
+                    }
+                }
+            }
+            let _ = cond;
+        }
+    }
+    let tuned = run_parallel(
+        &tuning_jobs,
+        config.threads,
+        |(c, _, _, candidate, seed)| {
+            let cond = &conditions[*c];
+            let map = &config.worlds[cond.world].map;
+            let data = seed_data(config, map, cond.slip, config.dataset, config.split, *seed)?;
+            let (scores, _) =
+                fit_and_score(config, &data, config.k, candidate, &data.validation, *seed)?;
+            Ok(mean_score(&scores).normalized_return)
+        },
+        &progress,
+    )?;
+    let mut tuning: Vec<Vec<Tuning>> = Vec::new();
+    for c in 0..conditions.len() {
+        let mut per_method = Vec::new();
+        for (m, method) in config.methods.iter().enumerate() {
+            let candidates: Vec<Candidate> = method
+                .tuning_grid()
+                .into_iter()
+                .enumerate()
+                .map(|(g, config)| Candidate {
+                    config,
+                    validation_normalized_return: tuning_jobs
+                        .iter()
+                        .zip(&tuned)
+                        .filter(|((jc, jm, jg, _, _), _)| (*jc, *jm, *jg) == (c, m, g))
+                        .map(|(_, &v)| v)
+                        .collect(),
+                })
+                .collect();
+            let mean = |c: &Candidate| {
+                let v = &c.validation_normalized_return;
+                v.iter().sum::<f64>() / v.len().max(1) as f64
+            };
+            let mut chosen = 0;
+            for (g, candidate) in candidates.iter().enumerate() {
+                if mean(candidate) > mean(&candidates[chosen]) {
+                    chosen = g;
+                }
+            }
+            per_method.push(Tuning { candidates, chosen });
+        }
+        tuning.push(per_method);
+    }
+    // Evaluation: every seed of every condition, all methods on the same data.
+    let seed_jobs: Vec<(usize, u64)> = (0..conditions.len())
+        .flat_map(|c| (0..config.seeds as u64).map(move |s| (c, s)))
+        .collect();
+    let seed_runs = run_parallel(
+        &seed_jobs,
+        config.threads,
+        |&(c, seed)| {
+            let cond = &conditions[c];
+            let map = &config.worlds[cond.world].map;
+            let data = seed_data(config, map, cond.slip, config.dataset, config.split, seed)?;
+            let mut runs = Vec::new();
+            for (m, method) in config.methods.iter().enumerate() {
+                let chosen = tuning[c][m].chosen_config();
+                let (scores, first_task_actions) =
+                    fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
+                runs.push(MethodRun {
+                    method: *method,
+                    scores,
+                    first_task_actions,
+                });
+            }
+            Ok(SeedRun {
+                seed,
+                transitions: data.dataset.transitions.len(),
+                coverage: data.dataset.coverage(),
+                tasks: data.tasks,
+                runs,
+            })
+        },
+        &progress,
+    )?;
+    let mut seeds: Vec<Vec<SeedRun>> = vec![Vec::new(); conditions.len()];
+    for ((c, _), run) in seed_jobs.iter().zip(seed_runs) {
+        seeds[*c].push(run);
+    }
+    // Ablations: PSM's chosen configuration on the first world at slip 0, one factor varied.
+    let psm_config = config
+        .methods
+        .iter()
+        .position(|&m| m == Method::Psm)
+        .and_then(|m| match tuning[0][m].chosen_config() {
+            MethodConfig::Psm(c) => Some(c.clone()),
+            _ => None,
+        })
+        .unwrap_or_default();
+    let jobs = ablation_jobs(config);
+    let ablations = run_parallel(
+        &jobs,
+        config.threads,
+        |job| {
+            let map = &config.worlds[0].map;
+            let method_config = match job.method {
+                Method::Psm => MethodConfig::Psm(psm::Config {
+                    codes: job.codes.unwrap_or(psm_config.codes),
+                    basis: job.basis.unwrap_or(psm_config.basis),
+                    quantization: job.quantization.unwrap_or(psm_config.quantization),
+                    ..psm_config.clone()
+                }),
+                other => other.tuning_grid().swap_remove(0),
+            };
+            let k = job.k.unwrap_or(config.k);
+            let dataset = job.dataset.unwrap_or(config.dataset);
+            let slip = job.slip.unwrap_or(0.0);
+            let split = config.ablations.split;
+            let per_seed = (0..config.ablations.seeds as u64)
+                .map(|seed| {
+                    let data = seed_data(config, map, slip, dataset, split, seed)?;
+                    let (scores, _) =
+                        fit_and_score(config, &data, k, &method_config, &data.test, seed)?;
+                    Ok(mean_score(&scores))
+                })
+                .collect::<Result<Vec<_>, String>>()?;
+            Ok(AblationRun {
+                ablation: job.ablation,
+                value: job.value.clone(),
+                x: job.x,
+                method: job.method,
+                per_seed,
+            })
+        },
+        &progress,
+    )?;
+    Ok(StudyRuns {
+        conditions,
+        tuning,
+        seeds,
+        ablations,
+    })
+}
+
+/// One ablation variant to run.
+#[derive(Clone, Debug)]
+struct AblationJob {
+    ablation: Ablation,
+    value: String,
+    x: Option<f64>,
+    method: Method,
+    k: Option<usize>,
+    codes: Option<usize>,
+    dataset: Option<DatasetSpec>,
+    quantization: Option<Quantization>,
+    slip: Option<f64>,
+    basis: Option<BasisSource>,
+}
+
+fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
+    let a = &config.ablations;
+    let base = |ablation, value: String, x: Option<f64>| AblationJob {
+        ablation,
+        value,
+        x,
+        method: Method::Psm,
+        k: None,
+        codes: None,
+        dataset: None,
+        quantization: None,
+        slip: None,
+        basis: None,
+    };
+    let mut jobs = Vec::new();
+    for &kind in &a.kinds {
+        match kind {
+            Ablation::K => {
+                for &k in &a.k_values {
+                    for method in [Method::Psm, Method::LaplacianSf] {
+                        jobs.push(AblationJob {
+                            method,
+                            k: Some(k),
+                            ..base(kind, k.to_string(), Some(k as f64))
+                        });
+                    }
+                }
+            }
+            Ablation::Codebook => {
+                for &codes in &a.codes {
+                    jobs.push(AblationJob {
+                        codes: Some(codes),
+                        ..base(kind, codes.to_string(), Some(codes as f64))
+                    });
+                }
+            }
+            Ablation::Coverage => {
+                for &d in &a.coverage {
+                    jobs.push(AblationJob {
+                        dataset: Some(d),
+                        ..base(kind, d.label(), None)
+                    });
+                }
+            }
+            Ablation::Quantization => {
+                for (q, label) in [
+                    (Quantization::F32, "f32"),
+                    (Quantization::Int16, "int16"),
+                    (Quantization::Int8, "int8"),
+                ] {
+                    jobs.push(AblationJob {
+                        quantization: Some(q),
+                        ..base(kind, label.into(), None)
+                    });
+                }
+            }
+            Ablation::Slip => {
+                for &slip in &a.slips {
+                    jobs.push(AblationJob {
+                        slip: Some(slip),
+                        ..base(kind, slip.to_string(), Some(slip))
+                    });
+                }
+            }
+            Ablation::Basis => {
+                for (b, label) in [
+                    (BasisSource::Td, "td"),
+                    (BasisSource::ClosedForm, "closed_form"),
+                ] {
+                    jobs.push(AblationJob {
+                        basis: Some(b),
+                        ..base(kind, label.into(), None)
+                    });
+                }
+            }
+        }
+    }
+    jobs
+}

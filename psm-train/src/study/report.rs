@@ -1,0 +1,573 @@
+//! The study's report: per method and condition, means over seeds with 95% bootstrap
+//! intervals, paired tests of PSM against every baseline, the tuning record, the ablations,
+//! and their renderings as `results.json`, `results.csv` and a Markdown table.
+
+use super::scoring::TaskScore;
+use super::{Ablation, StudyConfig, StudyRuns, Tuning};
+use crate::methods::{Method, MethodConfig};
+use crate::stats::{bootstrap, paired_test, Interval, PairedComparison};
+use crate::tasks::{SplitSize, TaskKind};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// Coverage of every interval.
+pub const CONFIDENCE: f64 = 0.95;
+
+/// Seed of the bootstrap resampling.
+const BOOTSTRAP_SEED: u64 = 0xB007_5EED;
+
+/// A mean over seeds with its 95% bootstrap interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Estimate {
+    /// Mean over seeds.
+    pub mean: f64,
+    /// Lower end of the interval.
+    pub ci_low: f64,
+    /// Upper end of the interval.
+    pub ci_high: f64,
+}
+
+impl From<Interval> for Estimate {
+    fn from(i: Interval) -> Self {
+        Estimate {
+            mean: i.mean,
+            ci_low: i.low,
+            ci_high: i.high,
+        }
+    }
+}
+
+/// The three metrics of one method in one condition (or one task kind of it).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Normalized return.
+    pub normalized_return: Estimate,
+    /// Goal success within the horizon.
+    pub success_rate: Estimate,
+    /// Mean absolute Q error on the greedy actions.
+    pub q_error: Estimate,
+}
+
+/// One method in one condition.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodResult {
+    /// Normalized return over all test tasks.
+    pub normalized_return: Estimate,
+    /// Goal success over all test tasks.
+    pub success_rate: Estimate,
+    /// Q error over all test tasks.
+    pub q_error: Estimate,
+    /// Per-seed means over the test tasks, in seed order.
+    pub per_seed: Vec<TaskScore>,
+    /// The same metrics per task kind.
+    pub by_kind: BTreeMap<String, Metrics>,
+    /// The configuration used (chosen by the tuning).
+    pub config: MethodConfig,
+}
+
+/// A method's rows of `results.json`: a description and its results per condition.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodEntry {
+    /// What the method is.
+    pub description: String,
+    /// Results by condition key (`fourrooms`, `fourrooms_slip0.2`, …).
+    #[serde(flatten)]
+    pub conditions: BTreeMap<String, MethodResult>,
+}
+
+/// PSM against one baseline in one condition, paired by seed (`psm − baseline`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Comparison {
+    /// On normalized return.
+    pub normalized_return: PairedComparison,
+    /// On goal success.
+    pub success_rate: PairedComparison,
+}
+
+/// What a condition was run on.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ConditionInfo {
+    /// The world's name.
+    pub world: String,
+    /// The slip.
+    pub slip: f64,
+    /// Number of cells.
+    pub n_states: usize,
+    /// Mean dataset transitions per seed.
+    pub transitions: f64,
+    /// Mean `(s, a)` coverage of the datasets.
+    pub coverage: f64,
+    /// Test tasks per seed.
+    pub test_tasks: usize,
+}
+
+/// One ablation variant summarized.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AblationResult {
+    /// The variant's value.
+    pub value: String,
+    /// Its numeric value, if any.
+    pub x: Option<f64>,
+    /// The method.
+    pub method: Method,
+    /// Normalized return over the ablation seeds.
+    pub normalized_return: Estimate,
+    /// Goal success over the ablation seeds.
+    pub success_rate: Estimate,
+    /// Per-seed means.
+    pub per_seed: Vec<TaskScore>,
+}
+
+/// The settings the report was produced with.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ConfigRecord {
+    /// Worlds.
+    pub worlds: Vec<String>,
+    /// Slips.
+    pub slips: Vec<f64>,
+    /// Evaluation seeds.
+    pub seeds: Vec<u64>,
+    /// Tuning seeds.
+    pub tuning_seeds: Vec<u64>,
+    /// Representation size.
+    pub k: usize,
+    /// Discount.
+    pub gamma: f64,
+    /// Dataset of each seed.
+    pub dataset: super::DatasetSpec,
+    /// Validation and test tasks.
+    pub split: SplitSize,
+    /// Bootstrap resamples.
+    pub resamples: usize,
+    /// Interval coverage.
+    pub confidence: f64,
+    /// Candidates per method with hyperparameters.
+    pub tuning_budget: usize,
+    /// Ablation seeds.
+    pub ablation_seeds: usize,
+}
+
+/// `results.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Results {
+    /// The command line that produced the file.
+    pub command: String,
+    /// Wall-clock seconds of the run.
+    pub elapsed_seconds: f64,
+    /// The settings.
+    pub config: ConfigRecord,
+    /// Conditions by key.
+    pub conditions: BTreeMap<String, ConditionInfo>,
+    /// Methods by name, then conditions by key.
+    pub methods: BTreeMap<String, MethodEntry>,
+    /// PSM against each baseline, by baseline name then condition key.
+    pub comparisons: BTreeMap<String, BTreeMap<String, Comparison>>,
+    /// The tuning record, by condition key then method name.
+    pub tuning: BTreeMap<String, BTreeMap<String, Tuning>>,
+    /// Ablations by name.
+    pub ablations: BTreeMap<String, Vec<AblationResult>>,
+    /// Condition keys and method names in report order.
+    pub order: Order,
+}
+
+/// Report order of conditions and methods (JSON maps are sorted by key).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Order {
+    /// Condition keys.
+    pub conditions: Vec<String>,
+    /// Method names.
+    pub methods: Vec<String>,
+}
+
+fn metric(scores: &[TaskScore], f: fn(&TaskScore) -> f64) -> Vec<f64> {
+    scores.iter().map(f).collect()
+}
+
+fn nr(s: &TaskScore) -> f64 {
+    s.normalized_return
+}
+
+fn sr(s: &TaskScore) -> f64 {
+    s.success_rate
+}
+
+fn qe(s: &TaskScore) -> f64 {
+    s.q_error
+}
+
+fn mean_of(scores: impl Iterator<Item = TaskScore>) -> TaskScore {
+    let mut n = 0.0;
+    let mut sum = TaskScore::default();
+    for s in scores {
+        sum.normalized_return += s.normalized_return;
+        sum.success_rate += s.success_rate;
+        sum.q_error += s.q_error;
+        n += 1.0;
+    }
+    let n: f64 = if n > 0.0 { n } else { f64::NAN };
+    TaskScore {
+        normalized_return: sum.normalized_return / n,
+        success_rate: sum.success_rate / n,
+        q_error: sum.q_error / n,
+    }
+}
+
+/// Summarizes the runs of `config` into the report.
+pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed: f64) -> Results {
+    let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
+    let resamples = config.resamples.max(1);
+    let mut ci = |v: &[f64]| Estimate::from(bootstrap(v, resamples, CONFIDENCE, &mut rng));
+    let mut methods: BTreeMap<String, MethodEntry> = BTreeMap::new();
+    let mut per_seed_of: BTreeMap<(usize, Method), Vec<TaskScore>> = BTreeMap::new();
+    let mut conditions = BTreeMap::new();
+    let mut tuning = BTreeMap::new();
+    for (c, cond) in runs.conditions.iter().enumerate() {
+        let seeds = &runs.seeds[c];
+        let n_seeds = seeds.len().max(1) as f64;
+        conditions.insert(
+            cond.key.clone(),
+            ConditionInfo {
+                world: config.worlds[cond.world].name.clone(),
+                slip: cond.slip,
+                n_states: config.worlds[cond.world].map.n_states(),
+                transitions: seeds.iter().map(|s| s.transitions as f64).sum::<f64>() / n_seeds,
+                coverage: seeds.iter().map(|s| s.coverage).sum::<f64>() / n_seeds,
+                test_tasks: seeds.first().map_or(0, |s| s.tasks.len()),
+            },
+        );
+        let mut tuned = BTreeMap::new();
+        for (m, method) in config.methods.iter().enumerate() {
+            tuned.insert(method.name().to_string(), runs.tuning[c][m].clone());
+            let per_seed: Vec<TaskScore> = seeds
+                .iter()
+                .map(|s| mean_of(s.runs[m].scores.iter().copied()))
+                .collect();
+            let mut by_kind = BTreeMap::new();
+            for kind in TaskKind::ALL {
+                let of_kind: Vec<TaskScore> = seeds
+                    .iter()
+                    .map(|s| {
+                        mean_of(
+                            s.tasks
+                                .iter()
+                                .zip(&s.runs[m].scores)
+                                .filter(|(t, _)| t.kind == kind)
+                                .map(|(_, sc)| *sc),
+                        )
+                    })
+                    .filter(|s| s.normalized_return.is_finite())
+                    .collect();
+                if !of_kind.is_empty() {
+                    by_kind.insert(
+                        kind.name().to_string(),
+                        Metrics {
+                            normalized_return: ci(&metric(&of_kind, nr)),
+                            success_rate: ci(&metric(&of_kind, sr)),
+                            q_error: ci(&metric(&of_kind, qe)),
+                        },
+                    );
+                }
+            }
+            let result = MethodResult {
+                normalized_return: ci(&metric(&per_seed, nr)),
+                success_rate: ci(&metric(&per_seed, sr)),
+                q_error: ci(&metric(&per_seed, qe)),
+                per_seed: per_seed.clone(),
+                by_kind,
+                config: runs.tuning[c][m].chosen_config().clone(),
+            };
+            methods
+                .entry(method.name().to_string())
+                .or_insert_with(|| MethodEntry {
+                    description: method.description().to_string(),
+                    conditions: BTreeMap::new(),
+                })
+                .conditions
+                .insert(cond.key.clone(), result);
+            per_seed_of.insert((c, *method), per_seed);
+        }
+        tuning.insert(cond.key.clone(), tuned);
+    }
+    let mut comparisons: BTreeMap<String, BTreeMap<String, Comparison>> = BTreeMap::new();
+    if config.methods.contains(&Method::Psm) {
+        for (c, cond) in runs.conditions.iter().enumerate() {
+            let psm = &per_seed_of[&(c, Method::Psm)];
+            for &baseline in config.methods.iter().filter(|&&m| m != Method::Psm) {
+                let other = &per_seed_of[&(c, baseline)];
+                let comparison = Comparison {
+                    normalized_return: paired_test(
+                        &metric(psm, nr),
+                        &metric(other, nr),
+                        resamples,
+                        CONFIDENCE,
+                        &mut rng,
+                    ),
+                    success_rate: paired_test(
+                        &metric(psm, sr),
+                        &metric(other, sr),
+                        resamples,
+                        CONFIDENCE,
+                        &mut rng,
+                    ),
+                };
+                comparisons
+                    .entry(baseline.name().to_string())
+                    .or_default()
+                    .insert(cond.key.clone(), comparison);
+            }
+        }
+    }
+    let mut ablations: BTreeMap<String, Vec<AblationResult>> = BTreeMap::new();
+    for run in &runs.ablations {
+        let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ 0xAB1A);
+        let mut ci = |v: &[f64]| Estimate::from(bootstrap(v, resamples, CONFIDENCE, &mut rng));
+        ablations
+            .entry(run.ablation.name().to_string())
+            .or_default()
+            .push(AblationResult {
+                value: run.value.clone(),
+                x: run.x,
+                method: run.method,
+                normalized_return: ci(&metric(&run.per_seed, nr)),
+                success_rate: ci(&metric(&run.per_seed, sr)),
+                per_seed: run.per_seed.clone(),
+            });
+    }
+    Results {
+        command: command.to_string(),
+        elapsed_seconds: elapsed,
+        config: ConfigRecord {
+            worlds: config.worlds.iter().map(|w| w.name.clone()).collect(),
+            slips: config.slips.clone(),
+            seeds: (0..config.seeds as u64).collect(),
+            tuning_seeds: (0..config.tuning_seeds as u64)
+                .map(|t| super::TUNING_SEED_BASE + t)
+                .collect(),
+            k: config.k,
+            gamma: config.gamma,
+            dataset: config.dataset,
+            split: config.split,
+            resamples,
+            confidence: CONFIDENCE,
+            tuning_budget: crate::methods::TUNING_BUDGET,
+            ablation_seeds: config.ablations.seeds,
+        },
+        conditions,
+        methods,
+        comparisons,
+        tuning,
+        ablations,
+        order: Order {
+            conditions: runs.conditions.iter().map(|c| c.key.clone()).collect(),
+            methods: config
+                .methods
+                .iter()
+                .map(|m| m.name().to_string())
+                .collect(),
+        },
+    }
+}
+
+/// `results.csv`: one row per method, condition and metric, in report order.
+pub fn csv(results: &Results) -> String {
+    let mut out = String::from("method,condition,world,slip,metric,mean,ci_low,ci_high,seeds\n");
+    for method in &results.order.methods {
+        for key in &results.order.conditions {
+            let (Some(r), Some(info)) = (
+                results
+                    .methods
+                    .get(method)
+                    .and_then(|m| m.conditions.get(key)),
+                results.conditions.get(key),
+            ) else {
+                continue;
+            };
+            for (name, e) in [
+                ("normalized_return", r.normalized_return),
+                ("success_rate", r.success_rate),
+                ("q_error", r.q_error),
+            ] {
+                let _ = writeln!(
+                    out,
+                    "{method},{key},{},{},{name},{:.6},{:.6},{:.6},{}",
+                    info.world,
+                    info.slip,
+                    e.mean,
+                    e.ci_low,
+                    e.ci_high,
+                    r.per_seed.len()
+                );
+            }
+        }
+    }
+    out
+}
+
+fn cell(e: &Estimate) -> String {
+    format!("{:.3} [{:.3}, {:.3}]", e.mean, e.ci_low, e.ci_high)
+}
+
+/// The Markdown tables of the report: normalized return and success per method and condition,
+/// the paired tests, and a plain list of where PSM does not win.
+pub fn markdown(results: &Results) -> String {
+    let mut out = String::new();
+    let conds = &results.order.conditions;
+    let c = &results.config;
+    let first = conds.first().and_then(|k| results.conditions.get(k));
+    let _ = writeln!(
+        out,
+        "`{}` — {} seeds, k = {}, {} per seed, {}/{} validation/test tasks, tuning budget {} \
+         configurations on {} tuning seed(s); mean over seeds [95% bootstrap CI].\n",
+        results.command,
+        c.seeds.len(),
+        c.k,
+        match c.dataset {
+            super::DatasetSpec::Enumerated => "the enumerated dataset".to_string(),
+            d => format!("{} transitions", d.label()),
+        },
+        validation_tasks(&c.split, first.map_or(0, |i| i.n_states)),
+        first.map_or(0, |i| i.test_tasks),
+        c.tuning_budget,
+        c.tuning_seeds.len(),
+    );
+    for (title, pick) in [
+        ("Normalized return", nr_of as fn(&MethodResult) -> Estimate),
+        ("Goal success", sr_of),
+    ] {
+        let _ = writeln!(out, "**{title}**\n");
+        let _ = writeln!(out, "| method | {} |", conds.join(" | "));
+        let _ = writeln!(out, "|---|{}", "---|".repeat(conds.len()));
+        for method in &results.order.methods {
+            let row: Vec<String> = conds
+                .iter()
+                .map(|k| {
+                    results
+                        .methods
+                        .get(method)
+                        .and_then(|m| m.conditions.get(k))
+                        .map_or("–".into(), |r| cell(&pick(r)))
+                })
+                .collect();
+            let _ = writeln!(out, "| {method} | {} |", row.join(" | "));
+        }
+        out.push('\n');
+    }
+    let _ = writeln!(
+        out,
+        "**PSM − baseline, normalized return** (paired by seed; sign-flip permutation p-value)\n"
+    );
+    let _ = writeln!(out, "| baseline | {} |", conds.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(conds.len()));
+    for method in results.order.methods.iter().filter(|m| *m != "psm") {
+        let row: Vec<String> = conds
+            .iter()
+            .map(|k| {
+                results
+                    .comparisons
+                    .get(method)
+                    .and_then(|m| m.get(k))
+                    .map_or("–".into(), |cmp| {
+                        let d = cmp.normalized_return.difference;
+                        format!(
+                            "{:+.3} [{:+.3}, {:+.3}], p = {:.3}",
+                            d.mean, d.low, d.high, cmp.normalized_return.p_value
+                        )
+                    })
+            })
+            .collect();
+        let _ = writeln!(out, "| {method} | {} |", row.join(" | "));
+    }
+    out.push('\n');
+    let losses = not_won(results);
+    if losses.is_empty() {
+        let _ = writeln!(
+            out,
+            "PSM's normalized return is significantly above every baseline (p < 0.05) in every condition."
+        );
+    } else {
+        let _ = writeln!(out, "Where PSM does not win (normalized return):\n");
+        for line in losses {
+            let _ = writeln!(out, "- {line}");
+        }
+    }
+    out
+}
+
+fn nr_of(r: &MethodResult) -> Estimate {
+    r.normalized_return
+}
+
+fn sr_of(r: &MethodResult) -> Estimate {
+    r.success_rate
+}
+
+/// Validation tasks per seed of a split on a world of `n_states` cells.
+pub fn validation_tasks(split: &SplitSize, n_states: usize) -> usize {
+    let goals = if split.goals == 0 {
+        n_states
+    } else {
+        split.goals.min(n_states)
+    };
+    let val_goals = ((goals as f64 * split.validation_share).round() as usize).min(goals);
+    val_goals + split.weighted + split.hazards + split.dense
+}
+
+/// One sentence per (baseline, condition) where PSM's mean is not above the baseline's with
+/// p < 0.05.
+pub fn not_won(results: &Results) -> Vec<String> {
+    let mut out = Vec::new();
+    for method in results.order.methods.iter().filter(|m| *m != "psm") {
+        for key in &results.order.conditions {
+            let Some(cmp) = results.comparisons.get(method).and_then(|m| m.get(key)) else {
+                continue;
+            };
+            let t = &cmp.normalized_return;
+            if t.difference.mean <= 0.0 {
+                out.push(format!(
+                    "{key}: {method} is ahead by {:.3} (p = {:.3})",
+                    -t.difference.mean, t.p_value
+                ));
+            } else if t.p_value >= 0.05 {
+                out.push(format!(
+                    "{key}: PSM is ahead of {method} by {:.3}, not significant (p = {:.3})",
+                    t.difference.mean, t.p_value
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// The ablation tables in Markdown.
+pub fn ablation_markdown(results: &Results) -> String {
+    let mut out = String::new();
+    for ablation in Ablation::ALL {
+        let Some(rows) = results.ablations.get(ablation.name()) else {
+            continue;
+        };
+        let _ = writeln!(
+            out,
+            "**Ablation: {}** ({} seeds, {})\n",
+            ablation.name(),
+            results.config.ablation_seeds,
+            results.config.worlds.first().map_or("", |w| w.as_str())
+        );
+        let _ = writeln!(out, "| value | method | normalized return | goal success |");
+        let _ = writeln!(out, "|---|---|---|---|");
+        for r in rows {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {} |",
+                r.value,
+                r.method.name(),
+                cell(&r.normalized_return),
+                cell(&r.success_rate)
+            );
+        }
+        out.push('\n');
+    }
+    out
+}
