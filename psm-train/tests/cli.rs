@@ -719,3 +719,71 @@ fn help_documents_exit_codes_config_and_the_task_syntax() {
         Some(1)
     );
 }
+
+#[test]
+fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
+    let dir = TempDir::new("eval-quick");
+    let out = psm_ok(&argv("eval --quick --out {}", &[&dir.0]));
+    let err = stderr(&out);
+    assert!(err.contains("quick check passed"), "{err}");
+    let results = json_file(&dir.0.join("results.json"));
+    let methods = &results["methods"];
+    for name in [
+        "psm",
+        "fb",
+        "laplacian_sf",
+        "hilp",
+        "uniform_sr_greedy",
+        "model_based",
+    ] {
+        let r = &methods[name]["fourrooms"];
+        for metric in ["normalized_return", "success_rate"] {
+            let (mean, low, high) = (
+                f(&r[metric]["mean"]),
+                f(&r[metric]["ci_low"]),
+                f(&r[metric]["ci_high"]),
+            );
+            assert!(low <= mean && mean <= high, "{name} {metric}: {r}");
+            assert!(
+                (-1.0..=1.0 + 1e-9).contains(&mean),
+                "{name} {metric}: {mean}"
+            );
+        }
+        assert_eq!(r["per_seed"].as_array().unwrap().len(), 5, "{name}");
+        assert!(results["tuning"]["fourrooms"][name]["candidates"].is_array());
+    }
+    assert_eq!(
+        results["config"]["seeds"],
+        serde_json::json!([0, 1, 2, 3, 4])
+    );
+    // Planning on the empirical model of 10,000 random-walk steps (every pair covered) is the
+    // oracle; PSM is close to it and clearly above the random policy.
+    let nr = |m: &str| f(&methods[m]["fourrooms"]["normalized_return"]["mean"]);
+    assert!(nr("model_based") > 0.99, "{}", nr("model_based"));
+    assert!(nr("psm") > 0.8, "{}", nr("psm"));
+    assert!(
+        nr("psm") >= f(&methods["uniform_sr_greedy"]["fourrooms"]["normalized_return"]["ci_low"])
+    );
+    let cmp = &results["comparisons"]["uniform_sr_greedy"]["fourrooms"]["normalized_return"];
+    assert_eq!(cmp["n"], 5);
+    // Five pairs: the exact sign-flip test's p-values are multiples of 1/32, at least 2/32.
+    let p = f(&cmp["p_value"]) * 32.0;
+    assert!(p >= 2.0 && p.fract() == 0.0, "{cmp}");
+    let csv = std::fs::read_to_string(dir.0.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 6 * 3, "{csv}");
+    assert!(csv.starts_with("method,condition,world,slip,metric,mean,ci_low,ci_high,seeds\npsm,fourrooms,fourrooms,0,normalized_return,"));
+    let md = std::fs::read_to_string(dir.0.join("results.md")).unwrap();
+    assert!(
+        md.contains("| psm | ") && md.contains("psm eval --quick"),
+        "{md}"
+    );
+    for png in [
+        "comparison_return",
+        "comparison_success",
+        "values_psm",
+        "values_fb",
+    ] {
+        let bytes = std::fs::read(dir.0.join(format!("{png}.png"))).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{png}");
+    }
+}

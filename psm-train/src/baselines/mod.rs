@@ -6,9 +6,18 @@
 //! the report) and a `tuning_grid()` of candidate configurations; the study gives every
 //! method with hyperparameters the same number of candidates ([`TUNING_BUDGET`]) and picks one
 //! on validation tasks. The interface lives in [`crate::methods`], beside PSM's own entry.
+//!
+//! Methods: [`fb`] (forward–backward representations) and [`hilp`] (Hilbert representations
+//! with successor features), both with a code-conditioned network trained by manual gradients
+//! and Adam on the tabular statistics of the dataset; [`laplacian_sf`] (Laplacian features with
+//! the uniform policy's successor features); [`uniform_sr`] (greedy on the uniform policy's
+//! successor measure); [`model_based`] (value iteration on the empirical model).
 
+pub mod fb;
+pub mod hilp;
 pub mod laplacian_sf;
 pub mod model_based;
 pub mod uniform_sr;
+mod zcond;
 
 pub use crate::methods::{Setting, ZeroShot, TUNING_BUDGET};

@@ -4,7 +4,7 @@
 
 pub mod psm;
 
-use crate::baselines::{laplacian_sf, model_based, uniform_sr};
+use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
 use crate::dataset::Dataset;
 use crate::env::maps::GridMap;
 use crate::model::Policy;
@@ -50,8 +50,12 @@ pub trait ZeroShot {
 pub enum Method {
     /// PSM: the int8 artifact and the psm-core solver, as the device runs them.
     Psm,
+    /// Forward–backward representations.
+    Fb,
     /// Laplacian eigenvector features with the uniform policy's successor features.
     LaplacianSf,
+    /// Hilbert (temporal-distance) representations with successor features.
+    Hilp,
     /// Greedy on the uniform policy's successor measure.
     UniformSrGreedy,
     /// Value iteration on the empirical model.
@@ -60,18 +64,22 @@ pub enum Method {
 
 impl Method {
     /// Every method, in report order.
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 6] = [
         Method::Psm,
+        Method::Fb,
         Method::LaplacianSf,
+        Method::Hilp,
         Method::UniformSrGreedy,
         Method::ModelBased,
     ];
 
-    /// The report name (`psm`, `laplacian_sf`, `uniform_sr_greedy`, `model_based`, …).
+    /// The report name (`psm`, `fb`, `laplacian_sf`, `hilp`, `uniform_sr_greedy`, `model_based`).
     pub fn name(self) -> &'static str {
         match self {
             Method::Psm => "psm",
+            Method::Fb => "fb",
             Method::LaplacianSf => "laplacian_sf",
+            Method::Hilp => "hilp",
             Method::UniformSrGreedy => "uniform_sr_greedy",
             Method::ModelBased => "model_based",
         }
@@ -81,6 +89,8 @@ impl Method {
     pub fn description(self) -> &'static str {
         match self {
             Method::Psm => "PSM: int8 artifact, psm-core solver, greedy (as on the device)",
+            Method::Fb => "forward-backward representation (tabular B, code-conditioned F)",
+            Method::Hilp => "Hilbert temporal-distance features + successor features of <dphi, z>",
             Method::LaplacianSf => {
                 "Laplacian eigenvector features + uniform-policy successor features"
             }
@@ -100,6 +110,14 @@ impl Method {
             Method::Psm => psm::tuning_grid()
                 .into_iter()
                 .map(MethodConfig::Psm)
+                .collect(),
+            Method::Fb => fb::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::Fb)
+                .collect(),
+            Method::Hilp => hilp::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::Hilp)
                 .collect(),
             Method::LaplacianSf => laplacian_sf::tuning_grid()
                 .into_iter()
@@ -123,6 +141,10 @@ impl Method {
 pub enum MethodConfig {
     /// PSM.
     Psm(psm::Config),
+    /// FB.
+    Fb(fb::Config),
+    /// HILP.
+    Hilp(hilp::Config),
     /// Laplacian + SF.
     LaplacianSf(laplacian_sf::Config),
     /// Uniform-SR greedy.
@@ -136,6 +158,8 @@ impl MethodConfig {
     pub fn method(&self) -> Method {
         match self {
             MethodConfig::Psm(_) => Method::Psm,
+            MethodConfig::Fb(_) => Method::Fb,
+            MethodConfig::Hilp(_) => Method::Hilp,
             MethodConfig::LaplacianSf(_) => Method::LaplacianSf,
             MethodConfig::UniformSrGreedy(_) => Method::UniformSrGreedy,
             MethodConfig::ModelBased(_) => Method::ModelBased,
@@ -150,6 +174,8 @@ impl MethodConfig {
     ) -> Result<Box<dyn ZeroShot>, Box<dyn Error>> {
         Ok(match self {
             MethodConfig::Psm(c) => Box::new(psm::train(setting, map, c)?),
+            MethodConfig::Fb(c) => Box::new(fb::train(setting, c)),
+            MethodConfig::Hilp(c) => Box::new(hilp::train(setting, c)),
             MethodConfig::LaplacianSf(c) => Box::new(laplacian_sf::train(setting, c)),
             MethodConfig::UniformSrGreedy(c) => Box::new(uniform_sr::train(setting, c)),
             MethodConfig::ModelBased(c) => Box::new(model_based::train(setting, c)),
@@ -172,6 +198,8 @@ mod tests {
         assert_eq!(Method::parse("nope"), None);
         // Every method that has something to tune gets the whole budget.
         assert_eq!(Method::Psm.tuning_grid().len(), TUNING_BUDGET);
-        assert_eq!(Method::LaplacianSf.tuning_grid().len(), TUNING_BUDGET);
+        for m in [Method::Fb, Method::LaplacianSf, Method::Hilp] {
+            assert_eq!(m.tuning_grid().len(), TUNING_BUDGET, "{m:?}");
+        }
     }
 }

@@ -498,7 +498,7 @@ pub fn job_count(config: &StudyConfig) -> usize {
         .filter(|&n| n > 1)
         .sum::<usize>()
         * config.tuning_seeds;
-    n_conditions * (tuning + config.seeds) + ablation_jobs(config).len()
+    n_conditions * (tuning + config.seeds * config.methods.len()) + ablation_jobs(config).len()
 }
 
 /// Runs the study, calling `progress()` after each job (one training with its scoring).
@@ -570,41 +570,48 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
         }
         tuning.push(per_method);
     }
-    // Evaluation: every seed of every condition, all methods on the same data.
-    let seed_jobs: Vec<(usize, u64)> = (0..conditions.len())
-        .flat_map(|c| (0..config.seeds as u64).map(move |s| (c, s)))
+    // Evaluation: every seed of every condition, all methods on the same data (one job per
+    // method and seed, so the workers stay busy; the seed's data is rebuilt identically).
+    let seed_jobs: Vec<(usize, u64, usize)> = (0..conditions.len())
+        .flat_map(|c| {
+            (0..config.seeds as u64)
+                .flat_map(move |s| (0..config.methods.len()).map(move |m| (c, s, m)))
+        })
         .collect();
-    let seed_runs = run_parallel(
+    let method_runs = run_parallel(
         &seed_jobs,
         config.threads,
-        |&(c, seed)| {
+        |&(c, seed, m)| {
             let cond = &conditions[c];
             let map = &config.worlds[cond.world].map;
             let data = seed_data(config, map, cond.slip, config.dataset, config.split, seed)?;
-            let mut runs = Vec::new();
-            for (m, method) in config.methods.iter().enumerate() {
-                let chosen = tuning[c][m].chosen_config();
-                let (scores, first_task_actions) =
-                    fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
-                runs.push(MethodRun {
-                    method: *method,
-                    scores,
-                    first_task_actions,
-                });
-            }
-            Ok(SeedRun {
+            let chosen = tuning[c][m].chosen_config();
+            let (scores, first_task_actions) =
+                fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
+            let run = MethodRun {
+                method: config.methods[m],
+                scores,
+                first_task_actions,
+            };
+            let seed_run = (m == 0).then(|| SeedRun {
                 seed,
                 transitions: data.dataset.transitions.len(),
                 coverage: data.dataset.coverage(),
                 tasks: data.tasks,
-                runs,
-            })
+                runs: Vec::new(),
+            });
+            Ok((run, seed_run))
         },
         &progress,
     )?;
     let mut seeds: Vec<Vec<SeedRun>> = vec![Vec::new(); conditions.len()];
-    for ((c, _), run) in seed_jobs.iter().zip(seed_runs) {
-        seeds[*c].push(run);
+    for (&(c, _, _), (run, seed_run)) in seed_jobs.iter().zip(method_runs) {
+        if let Some(seed_run) = seed_run {
+            seeds[c].push(seed_run);
+        }
+        if let Some(last) = seeds[c].last_mut() {
+            last.runs.push(run);
+        }
     }
     // Ablations: PSM's chosen configuration on the first world at slip 0, one factor varied.
     let psm_config = config
@@ -754,4 +761,86 @@ fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
         }
     }
     jobs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> StudyConfig {
+        StudyConfig {
+            worlds: vec![WorldSpec {
+                name: "open8".into(),
+                map: GridMap::builtin("open8").unwrap(),
+            }],
+            slips: vec![0.0, 0.2],
+            seeds: 3,
+            tuning_seeds: 1,
+            k: 16,
+            gamma: 0.95,
+            dataset: DatasetSpec::Enumerated,
+            split: SplitSize {
+                goals: 8,
+                validation_share: 0.5,
+                weighted: 1,
+                hazards: 1,
+                dense: 1,
+            },
+            methods: vec![
+                Method::LaplacianSf,
+                Method::UniformSrGreedy,
+                Method::ModelBased,
+            ],
+            resamples: 200,
+            threads: 2,
+            ablations: AblationConfig::default(),
+        }
+    }
+
+    #[test]
+    fn a_tiny_study_tunes_on_validation_tasks_and_planning_on_enumerated_data_is_the_oracle() {
+        let config = tiny();
+        let calls = AtomicUsize::new(0);
+        let runs = run(&config, || {
+            calls.fetch_add(1, Ordering::Relaxed);
+        })
+        .unwrap();
+        assert_eq!(calls.into_inner(), job_count(&config));
+        let keys: Vec<&str> = runs.conditions.iter().map(|c| c.key.as_str()).collect();
+        assert_eq!(keys, ["open8", "open8_slip0.2"]);
+        for (c, seeds) in runs.seeds.iter().enumerate() {
+            assert_eq!(seeds.len(), 3);
+            for seed in seeds {
+                // 4 test goals and one task of each other kind.
+                assert_eq!(seed.tasks.len(), 7);
+                assert_eq!(seed.runs.len(), 3);
+                for s in &seed.runs[2].scores {
+                    assert!((s.normalized_return - 1.0).abs() < 1e-9, "{s:?}");
+                    assert!(s.q_error < 1e-6, "{s:?}");
+                }
+            }
+            // Laplacian + SF: four candidates, the chosen one has the best validation return.
+            let t = &runs.tuning[c][0];
+            assert_eq!(t.candidates.len(), 4);
+            let best = t
+                .candidates
+                .iter()
+                .map(|c| c.validation_normalized_return[0])
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(t.candidates[t.chosen].validation_normalized_return[0], best);
+            assert_eq!(runs.tuning[c][1].candidates.len(), 1);
+        }
+        let results = report::summarize(&config, &runs, "test", 0.0);
+        let mb = &results.methods["model_based"].conditions["open8_slip0.2"];
+        assert!((mb.normalized_return.mean - 1.0).abs() < 1e-9);
+        let usr = &results.methods["uniform_sr_greedy"].conditions["open8"];
+        let e = usr.normalized_return;
+        assert!(
+            e.ci_low <= e.mean && e.mean <= e.ci_high && e.mean < 1.0,
+            "{e:?}"
+        );
+        assert_eq!(report::csv(&results).lines().count(), 1 + 3 * 2 * 3);
+        // No PSM in the study: nothing to compare.
+        assert!(results.comparisons.is_empty());
+    }
 }
