@@ -254,7 +254,7 @@ impl StudyConfig {
                 episode_len: 50,
             },
             split: SplitSize {
-                goals: 12,
+                goals: 9,
                 validation_share: 1.0 / 3.0,
                 weighted: 1,
                 hazards: 1,

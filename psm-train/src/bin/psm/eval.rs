@@ -62,7 +62,7 @@ pub struct EvalArgs {
     /// receives results.json, results.csv, results.md and the PNG figures.
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
-    /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 7 validation and 11 test tasks); it fails
+    /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 6 validation and 9 test tasks); it fails
     /// (exit 3) if PSM falls below uniform-SR greedy's lower CI bound.
     #[arg(long)]
     quick: bool,
