@@ -355,10 +355,10 @@ pub fn train(setting: &Setting, config: &Config) -> Fb {
 
 #[cfg(test)]
 mod tests {
-    use super::super::zcond::testing::{relative_error, suite_scores, world};
     use super::*;
     use crate::dataset::Dataset;
     use crate::env::{GridMap, GridWorld};
+    use crate::methods::testing::{relative_error, suite_scores, world};
     use crate::model::Policy;
     use crate::oracle::successor_measure;
 
@@ -432,15 +432,5 @@ mod tests {
         assert_eq!(a.len(), w.n_states() * 5);
         assert_eq!(a, b);
         assert_ne!(a, c);
-    }
-
-    #[test]
-    fn tuning_grid_has_the_budget_and_the_default() {
-        let grid = tuning_grid();
-        assert_eq!(grid.len(), TUNING_BUDGET);
-        assert_eq!(grid[0], Config::default());
-        for (i, x) in grid.iter().enumerate() {
-            assert!(grid[i + 1..].iter().all(|y| y != x), "duplicate {x:?}");
-        }
     }
 }

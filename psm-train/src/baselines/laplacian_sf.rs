@@ -205,10 +205,10 @@ impl ZeroShot for LaplacianSf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::baselines::{uniform_sr, TUNING_BUDGET};
+    use crate::baselines::uniform_sr;
     use crate::env::{GridMap, GridWorld};
-    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum};
-    use crate::tasks::{generate, SuiteSize};
+    use crate::methods::testing::suite_scores_of;
+    use crate::tasks::SuiteSize;
 
     fn setting(data: &Dataset, k: usize) -> Setting<'_> {
         Setting {
@@ -255,14 +255,12 @@ mod tests {
             let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs());
             assert!(err.fold(0.0, f64::max) < 1e-8, "{config:?}");
         }
-        assert_eq!(tuning_grid().len(), TUNING_BUDGET);
     }
 
     #[test]
     fn more_smooth_features_reach_more_goals_on_open8() {
         let world = GridWorld::new(GridMap::builtin("open8").unwrap(), 0.0).unwrap();
         let data = Dataset::enumerate(&world);
-        let model = world.model();
         let size = SuiteSize {
             goals: 12,
             weighted: 0,
@@ -271,14 +269,8 @@ mod tests {
         let mut by_k = Vec::new();
         for k in [8, 32] {
             let lap = train(&setting(&data, k), &Config::default());
-            let mut sum = ScoreSum::default();
-            for task in generate(&world, size, 3) {
-                let optimal = optimal_policy(&model, &task, 0.95);
-                let h = horizons(&world, &optimal, &task);
-                let policy = lap.policy(&task.dense(64));
-                sum.add(score(&world, &model, &policy, &task, 0.95, &h));
-            }
-            by_k.push(sum.mean().normalized_return);
+            let scores = suite_scores_of(&world, &lap, 0.95, size, 3);
+            by_k.push(scores.normalized_return);
         }
         // A goal is a spike the smooth features blur: the fit, and with it the policy, gets
         // better with more features (measured 0.17 at k = 8, 0.72 at k = 32 on 30 tasks).

@@ -373,56 +373,6 @@ impl ZNet {
     }
 }
 
-/// Helpers of the FB and HILP tests.
-#[cfg(test)]
-pub(crate) mod testing {
-    use crate::baselines::ZeroShot;
-    use crate::env::{GridMap, GridWorld};
-    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
-    use crate::tasks::{generate, SuiteSize};
-
-    /// A builtin map without slip.
-    pub fn world(name: &str) -> GridWorld {
-        GridWorld::new(GridMap::builtin(name).unwrap(), 0.0).unwrap()
-    }
-
-    /// Mean scores of the greedy policies of `method` on a seeded suite of 10 goal, 5 weighted
-    /// and 5 hazard tasks of `world`, against the optimum of the true model.
-    pub fn suite_scores(world: &GridWorld, method: &dyn ZeroShot, gamma: f64) -> Scores {
-        let model = world.model();
-        let size = SuiteSize {
-            goals: 10,
-            weighted: 5,
-            hazards: 5,
-        };
-        let mut sum = ScoreSum::default();
-        for task in generate(world, size, 0) {
-            let optimal = optimal_policy(&model, &task, gamma);
-            let h = horizons(world, &optimal, &task);
-            let policy = method.policy(&task.dense(model.n_states));
-            sum.add(score(world, &model, &policy, &task, gamma, &h));
-        }
-        sum.mean()
-    }
-
-    /// Pearson correlation of `x` and `y`.
-    pub fn correlation(x: &[f64], y: &[f64]) -> f64 {
-        let n = x.len() as f64;
-        let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-        let cov: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-        let vx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
-        let vy: f64 = y.iter().map(|b| (b - my).powi(2)).sum();
-        cov / (vx * vy).sqrt()
-    }
-
-    /// `‖x − y‖ / ‖y‖`.
-    pub fn relative_error(x: &[f64], y: &[f64]) -> f64 {
-        let d: f64 = x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum();
-        let n: f64 = y.iter().map(|b| b * b).sum();
-        (d / n).sqrt()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -183,6 +183,67 @@ impl MethodConfig {
     }
 }
 
+/// Helpers of the methods' unit tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::ZeroShot;
+    use crate::env::{GridMap, GridWorld};
+    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
+    use crate::tasks::{generate, SuiteSize};
+
+    /// A builtin map without slip.
+    pub fn world(name: &str) -> GridWorld {
+        GridWorld::new(GridMap::builtin(name).unwrap(), 0.0).unwrap()
+    }
+
+    /// Mean scores of the greedy policies of `method` on a seeded suite of 10 goal, 5 weighted
+    /// and 5 hazard tasks of `world`, against the optimum of the true model.
+    pub fn suite_scores(world: &GridWorld, method: &dyn ZeroShot, gamma: f64) -> Scores {
+        let size = SuiteSize {
+            goals: 10,
+            weighted: 5,
+            hazards: 5,
+        };
+        suite_scores_of(world, method, gamma, size, 0)
+    }
+
+    /// Mean scores of the greedy policies of `method` on the suite `size` drawn with `seed`.
+    pub fn suite_scores_of(
+        world: &GridWorld,
+        method: &dyn ZeroShot,
+        gamma: f64,
+        size: SuiteSize,
+        seed: u64,
+    ) -> Scores {
+        let model = world.model();
+        let mut sum = ScoreSum::default();
+        for task in generate(world, size, seed) {
+            let optimal = optimal_policy(&model, &task, gamma);
+            let h = horizons(world, &optimal, &task);
+            let policy = method.policy(&task.dense(model.n_states));
+            sum.add(score(world, &model, &policy, &task, gamma, &h));
+        }
+        sum.mean()
+    }
+
+    /// Pearson correlation of `x` and `y`.
+    pub fn correlation(x: &[f64], y: &[f64]) -> f64 {
+        let n = x.len() as f64;
+        let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+        let cov: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+        let vx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+        let vy: f64 = y.iter().map(|b| (b - my).powi(2)).sum();
+        cov / (vx * vy).sqrt()
+    }
+
+    /// `‖x − y‖ / ‖y‖`.
+    pub fn relative_error(x: &[f64], y: &[f64]) -> f64 {
+        let d: f64 = x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum();
+        let n: f64 = y.iter().map(|b| b * b).sum();
+        (d / n).sqrt()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,6 +257,22 @@ mod tests {
             assert!(grid.iter().all(|c| c.method() == m));
         }
         assert_eq!(Method::parse("nope"), None);
+        // The default comes first and no candidate is tried twice.
+        let defaults = [
+            MethodConfig::Psm(psm::Config::default()),
+            MethodConfig::Fb(fb::Config::default()),
+            MethodConfig::LaplacianSf(laplacian_sf::Config::default()),
+            MethodConfig::Hilp(hilp::Config::default()),
+            MethodConfig::UniformSrGreedy(uniform_sr::Config::default()),
+            MethodConfig::ModelBased(model_based::Config::default()),
+        ];
+        for (m, default) in Method::ALL.into_iter().zip(defaults) {
+            let grid = m.tuning_grid();
+            assert_eq!(grid[0], default, "{m:?}");
+            for (i, x) in grid.iter().enumerate() {
+                assert!(grid[i + 1..].iter().all(|y| y != x), "duplicate {x:?}");
+            }
+        }
         // Every method that has something to tune gets the whole budget.
         assert_eq!(Method::Psm.tuning_grid().len(), TUNING_BUDGET);
         for m in [Method::Fb, Method::LaplacianSf, Method::Hilp] {

@@ -217,8 +217,8 @@ mod tests {
     use super::*;
     use crate::dataset::Dataset;
     use crate::env::{GridMap, GridWorld};
-    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum};
-    use crate::tasks::{generate, SuiteSize};
+    use crate::methods::testing::suite_scores_of;
+    use crate::tasks::SuiteSize;
 
     #[test]
     fn int16_rounding_is_within_half_a_step_of_each_rows_scale() {
@@ -245,16 +245,11 @@ mod tests {
             gamma: 0.95,
             seed: 1,
         };
-        let model = world.model();
-        let tasks = generate(
-            &world,
-            SuiteSize {
-                goals: 6,
-                weighted: 2,
-                hazards: 2,
-            },
-            5,
-        );
+        let size = SuiteSize {
+            goals: 6,
+            weighted: 2,
+            hazards: 2,
+        };
         let mut means = Vec::new();
         for quantization in [Quantization::Int8, Quantization::F32] {
             let config = Config {
@@ -265,14 +260,7 @@ mod tests {
             };
             let psm = train(&setting, &map, &config).unwrap();
             assert_eq!(psm.n_actions(), 5);
-            let mut sum = ScoreSum::default();
-            for task in &tasks {
-                let optimal = optimal_policy(&model, task, 0.95);
-                let h = horizons(&world, &optimal, task);
-                let policy = psm.policy(&task.dense(64));
-                sum.add(score(&world, &model, &policy, task, 0.95, &h));
-            }
-            means.push(sum.mean().normalized_return);
+            means.push(suite_scores_of(&world, &psm, 0.95, size, 5).normalized_return);
         }
         assert!(means.iter().all(|&m| m > 0.8), "{means:?}");
         assert!((means[0] - means[1]).abs() < 0.05, "{means:?}");

@@ -479,15 +479,6 @@ fn fit_and_score(
     Ok((scores, first_actions))
 }
 
-fn mean_score(scores: &[TaskScore]) -> TaskScore {
-    let n = scores.len().max(1) as f64;
-    TaskScore {
-        normalized_return: scores.iter().map(|s| s.normalized_return).sum::<f64>() / n,
-        success_rate: scores.iter().map(|s| s.success_rate).sum::<f64>() / n,
-        q_error: scores.iter().map(|s| s.q_error).sum::<f64>() / n,
-    }
-}
-
 /// Jobs of a study, for the progress bar.
 pub fn job_count(config: &StudyConfig) -> usize {
     let n_conditions = config.worlds.len() * config.slips.len();
@@ -512,7 +503,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
     let conditions = conditions(config);
     // Tuning: every candidate of every method with more than one, on every tuning seed.
     let mut tuning_jobs = Vec::new();
-    for (c, cond) in conditions.iter().enumerate() {
+    for c in 0..conditions.len() {
         for (m, method) in config.methods.iter().enumerate() {
             let grid = method.tuning_grid();
             if grid.len() > 1 {
@@ -522,7 +513,6 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                     }
                 }
             }
-            let _ = cond;
         }
     }
     let tuned = run_parallel(
@@ -534,7 +524,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             let data = seed_data(config, map, cond.slip, config.dataset, config.split, *seed)?;
             let (scores, _) =
                 fit_and_score(config, &data, config.k, candidate, &data.validation, *seed)?;
-            Ok(mean_score(&scores).normalized_return)
+            Ok(TaskScore::mean(scores).normalized_return)
         },
         &progress,
     )?;
@@ -647,7 +637,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                     let data = seed_data(config, map, slip, dataset, split, seed)?;
                     let (scores, _) =
                         fit_and_score(config, &data, k, &method_config, &data.test, seed)?;
-                    Ok(mean_score(&scores))
+                    Ok(TaskScore::mean(scores))
                 })
                 .collect::<Result<Vec<_>, String>>()?;
             Ok(AblationRun {

@@ -198,23 +198,6 @@ fn qe(s: &TaskScore) -> f64 {
     s.q_error
 }
 
-fn mean_of(scores: impl Iterator<Item = TaskScore>) -> TaskScore {
-    let mut n = 0.0;
-    let mut sum = TaskScore::default();
-    for s in scores {
-        sum.normalized_return += s.normalized_return;
-        sum.success_rate += s.success_rate;
-        sum.q_error += s.q_error;
-        n += 1.0;
-    }
-    let n: f64 = if n > 0.0 { n } else { f64::NAN };
-    TaskScore {
-        normalized_return: sum.normalized_return / n,
-        success_rate: sum.success_rate / n,
-        q_error: sum.q_error / n,
-    }
-}
-
 /// Summarizes the runs of `config` into the report.
 pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed: f64) -> Results {
     let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
@@ -243,14 +226,14 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
             tuned.insert(method.name().to_string(), runs.tuning[c][m].clone());
             let per_seed: Vec<TaskScore> = seeds
                 .iter()
-                .map(|s| mean_of(s.runs[m].scores.iter().copied()))
+                .map(|s| TaskScore::mean(s.runs[m].scores.iter().copied()))
                 .collect();
             let mut by_kind = BTreeMap::new();
             for kind in TaskKind::ALL {
                 let of_kind: Vec<TaskScore> = seeds
                     .iter()
                     .map(|s| {
-                        mean_of(
+                        TaskScore::mean(
                             s.tasks
                                 .iter()
                                 .zip(&s.runs[m].scores)

@@ -23,6 +23,26 @@ pub struct TaskScore {
     pub q_error: f64,
 }
 
+impl TaskScore {
+    /// The mean of each metric over `scores` (NaN for none).
+    pub fn mean(scores: impl IntoIterator<Item = TaskScore>) -> TaskScore {
+        let mut n = 0.0;
+        let mut sum = TaskScore::default();
+        for s in scores {
+            sum.normalized_return += s.normalized_return;
+            sum.success_rate += s.success_rate;
+            sum.q_error += s.q_error;
+            n += 1.0;
+        }
+        let n: f64 = if n > 0.0 { n } else { f64::NAN };
+        TaskScore {
+            normalized_return: sum.normalized_return / n,
+            success_rate: sum.success_rate / n,
+            q_error: sum.q_error / n,
+        }
+    }
+}
+
 /// What the oracle knows about one task, computed once and shared by every method.
 #[derive(Clone, Debug)]
 pub struct TaskOracle {
