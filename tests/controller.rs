@@ -1,8 +1,8 @@
 //! Core ↔ loop: the plant simulator against the world model, the controller on the plant.
 
-use firmware_sim::controller::Controller;
+use firmware_sim::controller::{Controller, SolvePhase};
 use firmware_sim::plant::GridPlant;
-use psm_core::{Artifact, RewardError, SolveError, SolverConfig};
+use psm_core::{Artifact, RewardError, SolveError, SolveStatus, SolverConfig};
 use psm_integration::fourrooms;
 use psm_train::env::grid::GridWorld;
 use psm_train::env::maps::GridMap;
@@ -45,10 +45,19 @@ fn a_bad_task_is_rejected_and_the_old_policy_stays() {
         assert!(tick.passes <= 50);
         ticks += 1;
     }
-    assert_eq!(
-        ticks,
-        SolverConfig::DEFAULT.total_passes().div_ceil(50) as usize
+    // The solve stops at its certified gap, well inside its pass budget.
+    assert!(ticks >= 1);
+    assert!(
+        ticks <= SolverConfig::DEFAULT.max_passes.div_ceil(50) as usize,
+        "{ticks} ticks"
     );
+    assert!(matches!(
+        controller.phase(),
+        SolvePhase::Solved {
+            status: SolveStatus::Converged,
+            ..
+        }
+    ));
     let before = *controller.weights().unwrap();
     let n = artifact.n_states() as u16;
     assert_eq!(

@@ -30,6 +30,16 @@ fn blank_flash() -> SimFlash {
 }
 
 fn bench<'w>(world: &'w GridWorld, flash: SimFlash, wire: Wire<WIRE>, seed: u64) -> Bench<'w> {
+    bench_with(world, flash, wire, seed, Budget::DEFAULT)
+}
+
+fn bench_with<'w>(
+    world: &'w GridWorld,
+    flash: SimFlash,
+    wire: Wire<WIRE>,
+    seed: u64,
+    budget: Budget,
+) -> Bench<'w> {
     let map = &world.map;
     let plant = GridPlant::new(
         map.width,
@@ -39,16 +49,18 @@ fn bench<'w>(world: &'w GridWorld, flash: SimFlash, wire: Wire<WIRE>, seed: u64)
         map.cells[0],
         seed,
     );
-    let app = App::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
+    let app = App::boot(flash, SolverConfig::DEFAULT, budget);
     Rig::new(app, wire, plant)
 }
 
 /// Ticks enough for one solve at the default budget, with room to spare.
 fn solve_ticks() -> u32 {
-    SolverConfig::DEFAULT
-        .total_passes()
-        .div_ceil(Budget::DEFAULT.passes)
-        + 10
+    solve_ticks_at(Budget::DEFAULT.passes)
+}
+
+/// Ticks enough for one solve at `passes` passes per tick, with room to spare.
+fn solve_ticks_at(passes: u32) -> u32 {
+    SolverConfig::DEFAULT.max_passes.div_ceil(passes) + 10
 }
 
 /// Runs the robot from `start` until it stands on `goal` or `horizon` ticks pass; the ticks used.
@@ -131,10 +143,16 @@ fn a_task_switch_mid_solve_and_mid_episode_ends_at_the_last_goal() {
     let fx = fourrooms();
     let world = &fx.world;
     let n = world.n_states();
-    let mut rig = uploaded(fx, 1);
+    // Four passes per tick, so that a solve (about 30 passes) spans several ticks.
+    let slow = Budget {
+        passes: 4,
+        ..Budget::DEFAULT
+    };
+    let mut rig = bench_with(world, blank_flash(), Wire::new(), 1, slow);
+    rig.upload(1, &fx.trained.artifact).unwrap();
     let (a, b, c) = (0, n / 2, n - 1);
     rig.set_task(1, &[(a as u16, 1.0)]).unwrap();
-    assert!(rig.wait_solved(solve_ticks()));
+    assert!(rig.wait_solved(solve_ticks_at(slow.passes)));
     let weights_a = *rig.app.controller().weights().unwrap();
     // Start walking toward A from the far corner, then switch to B after a few steps.
     rig.plant.reset(world.map.cells[c]);
@@ -149,7 +167,7 @@ fn a_task_switch_mid_solve_and_mid_episode_ends_at_the_last_goal() {
     // Mid-solve, switch again to C; it is solved from a warm start and the robot gets there.
     rig.set_task(3, &[(c as u16, 1.0)]).unwrap();
     assert_eq!(rig.app.task().map(|(id, _)| id), Some(3));
-    assert!(rig.wait_solved(solve_ticks()));
+    assert!(rig.wait_solved(solve_ticks_at(slow.passes)));
     assert_ne!(rig.app.controller().weights(), Some(&weights_a));
     let target = world.map.cells[c];
     let far = world
@@ -168,6 +186,7 @@ fn a_task_switch_mid_solve_and_mid_episode_ends_at_the_last_goal() {
     }
     assert!(arrived, "robot at {:?}, goal {target:?}", rig.plant.sense());
     assert_budgets(&rig);
+    assert!(rig.stats().max_passes <= slow.passes, "{:?}", rig.stats());
 }
 
 #[test]

@@ -126,7 +126,12 @@ fn device_reference_cases_match_the_host() {
             "{}: gap {:.2e}, reached from {}/{n} starts",
             c.name, c.gap, c.reached
         );
-        assert!(c.gap <= 0.01, "{}: gap {}", c.name, c.gap);
+        assert!(
+            c.gap <= f64::from(SolverConfig::DEFAULT.gap_tol),
+            "{}: gap {}",
+            c.name,
+            c.gap
+        );
         // Hazard tasks are PSM's weak spot (README); goal tasks must work from nearly everywhere.
         if !c.name.contains("hazards") {
             assert!(

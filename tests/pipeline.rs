@@ -1,7 +1,7 @@
 //! Host ↔ artifact ↔ core: the device solver against the exact reference, and the demo's
 //! acceptance figures on `fourrooms`.
 
-use psm_core::{Artifact, SolverConfig};
+use psm_core::{Artifact, SolveStatus, SolverConfig};
 use psm_integration::{fourrooms, fourrooms_slip};
 use psm_train::demo;
 use psm_train::device;
@@ -21,6 +21,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
     };
     let tasks = generate(&fx.world, size, 12345);
     let (mut max_gap, mut max_violation, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
+    let mut max_passes = 0;
     for (i, task) in tasks.iter().enumerate() {
         let problem = WeightProblem::new(
             &basis,
@@ -45,9 +46,11 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         let w: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();
         max_gap = max_gap.max(problem.relative_gap(&exact, &w));
         max_violation = max_violation.max(problem.max_violation(&w));
-        assert_eq!(solved.passes, SolverConfig::DEFAULT.total_passes());
+        assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
+        assert!(solved.passes <= 60, "task {i}: {} passes", solved.passes);
+        max_passes = max_passes.max(solved.passes);
         // The device's dual bound is a valid upper bound on the exact optimum (up to f32
-        // rounding). It is loose (about 15 times the true gap on these tasks) but certified.
+        // rounding), and the solve stops once it is within the gap tolerance.
         let optimum = problem.linear_objective(&exact.w);
         let bound = solved.objective_bound as f64;
         assert!(
@@ -57,10 +60,14 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         max_bound_gap = max_bound_gap.max((bound - solved.objective as f64) / optimum);
     }
     eprintln!(
-        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), max violation {max_violation:.2e}"
+        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), max violation {max_violation:.2e}, at most {max_passes} passes"
     );
-    assert!(max_bound_gap <= 0.1, "certified gap bound {max_bound_gap}");
-    assert!(max_gap <= 0.01, "max gap {max_gap}");
+    let tol = SolverConfig::DEFAULT.gap_tol as f64;
+    assert!(
+        max_bound_gap <= tol * 1.01,
+        "certified gap bound {max_bound_gap}"
+    );
+    assert!(max_gap <= tol, "max gap {max_gap}");
     assert!(
         max_violation <= SolverConfig::DEFAULT.violation_tol as f64 * 1.01,
         "violation {max_violation}"

@@ -24,7 +24,8 @@ use psm_core::{Artifact, SolveError, SolverConfig};
 /// How much of each kind of work one tick may do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Budget {
-    /// Most solver passes per tick.
+    /// Most solver passes per tick, counted in row operations (one pass is one per basis row,
+    /// see [`psm_core::Solver::step`]).
     pub passes: u32,
     /// Most link bytes read per tick.
     pub link_bytes: usize,

@@ -60,6 +60,23 @@ impl QuantScheme {
     }
 }
 
+/// An `f32` field as its four little-endian bytes, which postcard writes as they are: the same
+/// bytes as postcard's own `f32`, read without its fixed-width copy, whose length check is not
+/// optimized away at `opt-level = "s"` and would leave a panicking branch in the device build.
+mod le_f32 {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// Writes `x` as `[u8; 4]`.
+    pub fn serialize<S: Serializer>(x: &f32, serializer: S) -> Result<S::Ok, S::Error> {
+        x.to_le_bytes().serialize(serializer)
+    }
+
+    /// Reads an `[u8; 4]` as an `f32`.
+    pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f32, D::Error> {
+        <[u8; 4]>::deserialize(deserializer).map(f32::from_le_bytes)
+    }
+}
+
 #[derive(Serialize, Deserialize)]
 struct Prefix {
     magic: [u8; 4],
@@ -105,10 +122,13 @@ pub struct Header<'a> {
     /// Basis dimension.
     pub k: u16,
     /// Discount factor.
+    #[serde(with = "le_f32")]
     pub gamma: f32,
     /// Radius `R` of the weight ball.
+    #[serde(with = "le_f32")]
     pub radius: f32,
     /// Bound on the matrix norm of the dequantized basis.
+    #[serde(with = "le_f32")]
     pub norm_bound: f32,
     /// Quantization scheme code (see [`QuantScheme::code`]).
     pub quant: u8,
@@ -151,7 +171,8 @@ pub struct ArtifactParts<'a> {
     pub gamma: f32,
     /// Radius `R` of the ball constraint `‖w‖ ≤ R`.
     pub radius: f32,
-    /// Upper bound on `λ_max(AᵀA)` of the dequantized basis rows (the solver's step size).
+    /// Upper bound on `λ_max(AᵀA)` of the dequantized basis rows (a step-size bound for
+    /// first-order solvers; the current solver does not need it).
     pub norm_bound: f32,
     /// Quantization scheme of `phi`.
     pub quant: QuantScheme,
@@ -200,7 +221,10 @@ impl Row<'_> {
     }
 
     /// Returns `φᵀw` (without the offset).
-    #[inline]
+    ///
+    /// Never inlined: the solver calls it from a dozen places, and one copy keeps the device's
+    /// flash small for a call per row of `k` multiply-adds.
+    #[inline(never)]
     pub fn dot(&self, w: &[f32]) -> f32 {
         let mut acc = glam::Vec4::ZERO;
         let mut qc = self.q.chunks_exact(4);
@@ -226,7 +250,6 @@ impl Row<'_> {
     }
 
     /// Returns `‖φ‖²`.
-    #[inline]
     pub fn norm_squared(&self) -> f32 {
         let sum: i32 = self
             .q
@@ -236,8 +259,8 @@ impl Row<'_> {
         self.scale * self.scale * sum as f32
     }
 
-    /// Adds `alpha · φ` to `acc`.
-    #[inline]
+    /// Adds `alpha · φ` to `acc` (never inlined, as [`Row::dot`]).
+    #[inline(never)]
     pub fn add_scaled_to(&self, alpha: f32, acc: &mut [f32]) {
         let a = alpha * self.scale;
         for (x, &q) in acc.iter_mut().zip(self.q) {
@@ -605,11 +628,23 @@ impl<'a> Artifact<'a> {
 
     /// All rows in order, streamed from the blob.
     pub fn rows(&self) -> impl Iterator<Item = Row<'a>> + 'a {
+        self.rows_from(0)
+    }
+
+    /// The rows from index `start` on, streamed (none when `start` is past the last row).
+    pub fn rows_from(&self, start: usize) -> impl Iterator<Item = Row<'a>> + 'a {
+        let k = self.k().max(1);
+        let tail = |bytes: &'a [u8], width: usize| {
+            start
+                .checked_mul(width)
+                .and_then(|at| bytes.get(at..))
+                .unwrap_or(&[])
+        };
         Rows {
-            phi: self.parts.phi,
-            scales: Words(self.parts.phi_scales),
-            b: Words(self.parts.b),
-            k: self.k().max(1),
+            phi: tail(self.parts.phi, k),
+            scales: Words(tail(self.parts.phi_scales, 4)),
+            b: Words(tail(self.parts.b, 4)),
+            k,
         }
     }
 
@@ -775,6 +810,13 @@ pub(crate) mod tests {
         let row = art.row(art.row_index(0, 0, 1).unwrap()).unwrap();
         assert_eq!(row.value(&[0.5, -0.25]), 1.25);
         assert_eq!(art.rows().count(), 4);
+        assert_eq!(art.rows_from(3).count(), 1);
+        assert_eq!(
+            art.rows_from(3).next().map(|r| r.q),
+            art.row(3).map(|r| r.q)
+        );
+        assert_eq!(art.rows_from(5).count(), 0);
+        assert_eq!(art.rows_from(usize::MAX).count(), 0);
         for (i, streamed) in art.rows().enumerate() {
             let indexed = art.row(i).unwrap();
             assert_eq!(

@@ -1,66 +1,83 @@
-//! The reward-weight problem solved on the device by accelerated projected gradient.
+//! The reward-weight problem solved on the device by cutting planes over a small working set.
 //!
 //! For a reward `r`, the core maximizes `cᵀw` with `c = Σ_{s⁺} r(s⁺) φ̄(s⁺)` subject to
-//! `φᵢᵀw + bᵢ ≥ 0` for every row `i = (s,a,s⁺)` and `‖w‖₂ ≤ R`. It minimizes the
-//! row-normalized quadratic penalty `−ĉᵀw + (μ/2) Σᵢ min(0, φᵢᵀw + bᵢ)² / ‖φᵢ‖²` over the ball
-//! (`ĉ = c/‖c‖`; each term is the squared distance to the row's half-space, the diagonal row
-//! preconditioning first-order LP solvers such as PDLP apply). Each of `stages` stages runs
-//! `stage_passes` steps of adaptive projected gradient descent (Malitsky & Mishchenko, "Adaptive
-//! gradient descent without descent", 2020), whose step follows the local curvature
-//! `‖Δw‖ / 2‖Δ∇‖` of the rows violated *now* rather than a global bound over all rows; between
-//! stages `μ` grows by `mu_growth` (continuation), warm-started. A repair pass then shrinks `w`
-//! toward the shipped feasible anchor `w_f` until no row is violated by more than
-//! `violation_tol`, and a last pass measures the result. The budget is fixed:
-//! `stages · stage_passes + 2` passes.
+//! `φᵢᵀw + bᵢ ≥ 0` for every row `i = (s,a,s⁺)` and `‖w‖₂ ≤ R`. Few rows bind at the optimum
+//! (on `fourrooms` with `k = 32`: 32 of 23 120), so the solver keeps a working set of at most
+//! `2K` ([`Solver::WORKING_SET`]) row indices with their multipliers, re-reads those rows from
+//! the artifact by index, and alternates two kinds of work:
 //!
-//! Every pass streams the rows from the artifact, so RAM is a handful of `[f32; K]` arrays,
-//! independent of the number of rows: see [`Solver::WORKSPACE_BYTES`].
+//! * **Restricted solve.** The problem restricted to the working set, the ball and a box trust
+//!   region `|wⱼ − oⱼ| ≤ δ` around the best feasible point `o` is solved by a few steps of the
+//!   proximal method of multipliers on the row-normalized constraints (`ĉ = c/‖c‖`): each step
+//!   minimizes the augmented Lagrangian plus `‖y − z‖²/2τ` by semismooth Newton steps whose
+//!   systems are solved by conjugate gradients, and then updates the multipliers. A Newton
+//!   step costs a few sweeps over the working set, not a pass over the basis.
+//! * **Separation.** One streaming pass over every row at the restricted solution `y` finds the
+//!   rows it violates. The segment from `o` to `y` is cut back at the first row it crosses,
+//!   which gives the next `o` (feasible and better); the violated rows crossed first join the
+//!   working set in place of rows whose multiplier is zero.
+//!
+//! Any multipliers `λ ≥ 0` of working-set rows give the Lagrangian dual bound
+//! `R‖ĉ + Φ̂ᵀλ‖ + λᵀb̂ ≥ ĉᵀw*`, so each restricted solve certifies an upper bound. The solve stops
+//! once `o` is within the relative gap `gap_tol` of the best bound, or when the pass budget
+//! runs out; a last pass measures the returned `o` (and shrinks it toward the shipped anchor
+//! `w_f` should rounding have left a row violated beyond the tolerance).
+//!
+//! Work is counted in row operations: a dot product or an update of one basis row (or of one
+//! `k`-vector) with a `k`-vector, `k` multiply-adds; a pass over the basis is `rows` of them.
+//! [`Solver::step`] does at most `max_passes · rows` row operations. RAM is a few `[f32; K]`
+//! vectors and the working set, independent of the number of rows: see
+//! [`Solver::WORKSPACE_BYTES`].
 
-use crate::artifact::Artifact;
+use crate::artifact::{Artifact, Row};
 use crate::error::SolveError;
 use crate::reward::Reward;
 
 /// Tuning of the device solver; [`SolverConfig::DEFAULT`] is what the project ships.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SolverConfig {
-    /// Number of penalty stages.
-    pub stages: u32,
-    /// Gradient passes over the basis per stage.
-    pub stage_passes: u32,
-    /// Penalty weight of the first stage.
-    pub mu_start: f32,
-    /// Factor by which `μ` grows between stages.
-    pub mu_growth: f32,
+    /// Certified relative gap `(bound − cᵀw)/cᵀw` at which the solve stops.
+    pub gap_tol: f32,
     /// Largest violation `−(φᵢᵀw + bᵢ)` tolerated in the returned `w`.
     pub violation_tol: f32,
+    /// Most passes one solve may use (then it returns its best feasible point).
+    pub max_passes: u32,
+    /// Half-width `δ` of the first trust region, as a fraction of `R`.
+    pub trust_radius: f32,
+    /// Penalty weight `ρ` of the augmented Lagrangian (rows are normalized to unit length).
+    pub penalty: f32,
+    /// Weight `1/τ` of the proximal term `‖y − z‖²/2τ` of each subproblem.
+    pub prox: f32,
+    /// Multiplier updates per restricted solve.
+    pub updates: u32,
+    /// Newton steps per multiplier update at most.
+    pub newton: u32,
 }
 
 impl SolverConfig {
-    /// The shipped configuration: 1002 passes. Tuned on 40 `fourrooms` tasks (`k = 32`), where
-    /// the largest relative gap to the exact optimum fell as about `1/passes`.
+    /// The shipped configuration, tuned on 40 `fourrooms` tasks (`k = 32`): 29 passes per
+    /// solve on average, 41 at most, relative gap to the optimum at most 4e-4.
     pub const DEFAULT: SolverConfig = SolverConfig {
-        stages: 4,
-        stage_passes: 250,
-        mu_start: 1.0,
-        mu_growth: 10.0,
+        gap_tol: 1.0e-3,
         violation_tol: 1.0e-5,
+        max_passes: 200,
+        trust_radius: 0.25,
+        penalty: 30.0,
+        prox: 0.1,
+        updates: 2,
+        newton: 6,
     };
-
-    /// Passes over the basis one solve takes: the stages, the repair and the check.
-    pub const fn total_passes(&self) -> u32 {
-        self.stages
-            .saturating_mul(self.stage_passes)
-            .saturating_add(2)
-    }
 
     fn is_valid(&self) -> bool {
         let positive = |x: f32| x.is_finite() && x > 0.0;
-        self.stages > 0
-            && self.stage_passes > 0
-            && positive(self.mu_start)
-            && self.mu_growth.is_finite()
-            && self.mu_growth >= 1.0
+        positive(self.gap_tol)
             && positive(self.violation_tol)
+            && positive(self.trust_radius)
+            && positive(self.penalty)
+            && positive(self.prox)
+            && self.max_passes >= 4
+            && self.updates > 0
+            && self.newton > 0
     }
 }
 
@@ -73,9 +90,10 @@ impl Default for SolverConfig {
 /// How a solve ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SolveStatus {
-    /// All stages ran and the repair kept at least 99% of the step from the anchor.
+    /// The certified relative gap reached `gap_tol`.
     Converged,
-    /// The repair had to shrink `w` by more than 1% toward the anchor: more passes would help.
+    /// The pass budget ran out, or no round could tighten the gap further, or the last pass
+    /// had to shrink `w` toward the anchor: `w` is feasible, but its gap is not certified.
     Repaired,
     /// The objective does not depend on `w` (e.g. a zero reward); `w` is the anchor.
     Trivial,
@@ -86,19 +104,22 @@ pub enum SolveStatus {
 pub struct Solution<const K: usize> {
     /// The reward weights.
     pub w: [f32; K],
-    /// Passes over the basis used, including repair and check.
+    /// Passes over the basis used, `⌈row_ops / rows⌉`.
     pub passes: u32,
+    /// Row operations used (`k` multiply-adds each).
+    pub row_ops: u64,
     /// How the solve ended.
     pub status: SolveStatus,
     /// `cᵀw`, the part of the objective that depends on `w`.
     pub objective: f32,
     /// Largest `−(φᵢᵀw + bᵢ)` over the rows (≤ 0 when every row is satisfied).
     pub max_violation: f32,
-    /// Fraction `t` of the step from the anchor kept by the repair (`1` = no repair).
+    /// Fraction `t` of the step from the anchor kept by the last pass (`1` = no repair).
     pub repair_scale: f32,
-    /// A certified upper bound on the exact optimum `cᵀw*` of the device's LP (up to `f32`
-    /// rounding): the Lagrangian dual bound `R‖c + Φᵀλ‖ + λᵀb` at the penalty's multipliers
-    /// `λᵢ = μ·max(0, −(φᵢᵀw + bᵢ))/‖φᵢ‖²`, the smallest over all descent passes.
+    /// A certified upper bound on the exact optimum `cᵀw*` of the device's LP, up to `f32`
+    /// rounding (about `1e-6` relative): the smallest Lagrangian dual bound `R‖c + Φᵀλ‖ + λᵀb`
+    /// over the rounds. Rounding and the tolerated violation can put `objective` a little above
+    /// it.
     pub objective_bound: f32,
 }
 
@@ -119,7 +140,7 @@ impl<const K: usize> Solution<K> {
 pub enum Progress<const K: usize> {
     /// More passes are needed.
     Running {
-        /// Passes used so far.
+        /// Passes used so far, `⌈row_ops / rows⌉`.
         passes: u32,
     },
     /// The solve is finished.
@@ -129,37 +150,140 @@ pub enum Progress<const K: usize> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Phase {
     Idle,
-    Descent,
-    Repair,
+    /// Streaming pass at `y`: violated rows, the cut-back step toward `o`, new rows.
+    Separate,
+    /// Sweep over the working set: `F(y)` and `−∇F(y)`.
+    Gradient,
+    /// One conjugate-gradient iteration on the Newton system.
+    Cg,
+    /// One backtracking trial of the Newton step.
+    LineSearch,
+    /// Multiplier update of the augmented Lagrangian.
+    Update,
+    /// Dual bound of the working set's multipliers.
+    Bound,
+    /// Streaming pass at the final `o`: its violation and the repair toward the anchor.
     Check,
     Done,
 }
 
-/// Projected-gradient solver with `O(K)` state; `K` must equal the artifact's `k`.
+/// One row of the working set: its index, its multiplier and `1/‖φᵢ‖`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Entry {
+    /// The row's index; its top bit ([`ACTIVE`]) marks a positive penalty term at `y`.
+    key: u32,
+    /// The multiplier; during a separation pass, the replacement key of a row after `kept`.
+    lambda: f32,
+    inv_norm: f32,
+}
+
+/// The bit of [`Entry::key`] that marks a row whose penalty term is positive at `y`.
+const ACTIVE: u32 = 1 << 31;
+
+impl Entry {
+    const EMPTY: Entry = Entry {
+        key: 0,
+        lambda: 0.0,
+        inv_norm: 0.0,
+    };
+
+    fn row(&self) -> usize {
+        (self.key & !ACTIVE) as usize
+    }
+
+    fn active(&self) -> bool {
+        self.key & ACTIVE != 0
+    }
+}
+
+/// Relative residual at which conjugate gradients stop.
+const CG_TOL: f32 = 1.0e-3;
+/// Conjugate-gradient iterations per Newton step, as a multiple of `K`.
+const CG_PER_K: usize = 2;
+/// Gradient norm, relative to the sum of the magnitudes of its terms, at which a subproblem
+/// counts as solved (`f32` rounding leaves about `1e-7` of that sum).
+const GRAD_TOL: f32 = 1.0e-5;
+/// Largest normalized violation of a working-set row, and largest proximal step, at which a
+/// restricted solve counts as solved.
+const SOLVED_TOL: f32 = 1.0e-5;
+/// Multiplier updates of a restricted solve after a pass that found nothing to cut, as a
+/// multiple of [`SolverConfig::updates`].
+const SETTLE: u32 = 8;
+/// Armijo constant of the line search.
+const ARMIJO: f32 = 1.0e-4;
+/// Passes kept for the final check (and a repair and its check).
+const CHECK_RESERVE: u32 = 3;
+
+/// Cutting-plane solver with `O(K)` state and a fixed working set; `K` must equal the
+/// artifact's `k`.
 #[derive(Clone, Debug)]
 pub struct Solver<const K: usize> {
-    w: [f32; K],
-    w_prev: [f32; K],
-    g: [f32; K],
-    g_prev: [f32; K],
+    /// The restricted iterate.
+    y: [f32; K],
+    /// The best feasible point, centre of the trust region.
+    o: [f32; K],
+    /// `ĉ`.
     c: [f32; K],
-    anchor: [f32; K],
+    /// Centre of the proximal term.
+    z: [f32; K],
+    /// Newton direction (the anchor during the check pass).
+    d: [f32; K],
+    /// Conjugate-gradient residual.
+    r: [f32; K],
+    /// Conjugate-gradient direction.
+    p: [f32; K],
+    /// `Hp`, then scratch.
+    q: [f32; K],
+    /// The working set, `2K` entries of which the first `len` are in use.
+    set: [[Entry; K]; 2],
+    len: usize,
+    /// Rows of the working set with a positive penalty term at `y`.
+    active: u64,
     c_norm: f32,
-    step: f32,
-    theta: f32,
-    mu: f32,
     radius: f32,
-    norm_bound: f32,
+    delta: f32,
+    /// Multiplier of the ball and its penalty term at `y`.
+    nu_ball: f32,
+    pen_ball: f32,
+    /// `F(y)`, the last `‖∇F‖`, `∇Fᵀd`, the step length and the conjugate-gradient scalars.
+    f_y: f32,
+    g_prev: f32,
+    slope: f32,
+    alpha: f32,
+    rr: f32,
+    rr0: f32,
+    cg_iter: usize,
+    newton: u32,
+    updates: u32,
+    /// Whether the restricted solution lies on the trust region's boundary.
+    bounded: bool,
+    /// Whether the last pass cut nothing: the next restricted solve runs longer.
+    settle: bool,
+    /// Whether the last restricted solve met its tolerances.
+    solved: bool,
+    /// Whether the last subproblem met its gradient tolerance.
+    minimized: bool,
+    /// Whether the current pass added a row to the working set.
+    added: bool,
+    /// `ĉᵀo` and the certified upper bound, in units of `‖c‖`.
+    lower: f32,
+    upper: f32,
+    /// Pass state: smallest cut position, largest violation, replaceable rows from `kept`,
+    /// the one to replace first, the next row.
+    t_min: f32,
+    max_violation: f32,
+    kept: usize,
+    worst: usize,
+    cursor: usize,
     repair_scale: f32,
-    dual_bound: f32,
-    passes: u32,
-    stage: u32,
-    stage_pass: u32,
+    repaired: bool,
+    row_ops: u64,
+    /// Rows of the basis.
+    rows: u64,
     warm: bool,
     status: SolveStatus,
     phase: Phase,
     config: SolverConfig,
-    last: Option<Solution<K>>,
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -168,6 +292,26 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 fn norm(a: &[f32]) -> f32 {
     libm::sqrtf(dot(a, a))
+}
+
+/// `y += alpha · x`.
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += alpha * x;
+    }
+}
+
+/// `‖a − b‖²`.
+fn distance2(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// `⌈row_ops / rows⌉` in 32-bit arithmetic, the device's (saturating beyond it).
+fn passes(row_ops: u64, rows: u64) -> u32 {
+    match (u32::try_from(row_ops), u32::try_from(rows)) {
+        (Ok(ops), Ok(rows)) if rows > 0 => ops.div_ceil(rows),
+        _ => u32::MAX,
+    }
 }
 
 fn project_ball(w: &mut [f32], radius: f32) {
@@ -188,42 +332,68 @@ impl<const K: usize> Solver<K> {
     /// Bytes of RAM the solver needs (its whole state), independent of the number of rows.
     pub const WORKSPACE_BYTES: usize = core::mem::size_of::<Self>();
 
+    /// Rows the working set holds at most: twice the rows of a vertex.
+    pub const WORKING_SET: usize = 2 * K;
+
     /// A solver with no warm start.
     pub const fn new() -> Self {
         Solver {
-            w: [0.0; K],
-            w_prev: [0.0; K],
-            g: [0.0; K],
-            g_prev: [0.0; K],
+            y: [0.0; K],
+            o: [0.0; K],
             c: [0.0; K],
-            anchor: [0.0; K],
+            z: [0.0; K],
+            d: [0.0; K],
+            r: [0.0; K],
+            p: [0.0; K],
+            q: [0.0; K],
+            set: [[Entry::EMPTY; K]; 2],
+            len: 0,
+            active: 0,
             c_norm: 0.0,
-            step: 0.0,
-            theta: 0.0,
-            mu: 0.0,
             radius: 0.0,
-            norm_bound: 1.0,
+            delta: 0.0,
+            nu_ball: 0.0,
+            pen_ball: 0.0,
+            f_y: 0.0,
+            g_prev: 0.0,
+            slope: 0.0,
+            alpha: 0.0,
+            rr: 0.0,
+            rr0: 0.0,
+            cg_iter: 0,
+            newton: 0,
+            updates: 0,
+            bounded: false,
+            settle: false,
+            solved: false,
+            minimized: false,
+            added: false,
+            lower: 0.0,
+            upper: f32::INFINITY,
+            t_min: 1.0,
+            max_violation: 0.0,
+            kept: 0,
+            worst: 0,
+            cursor: 0,
             repair_scale: 1.0,
-            dual_bound: f32::INFINITY,
-            passes: 0,
-            stage: 0,
-            stage_pass: 0,
+            repaired: false,
+            row_ops: 0,
+            rows: 1,
             warm: false,
             status: SolveStatus::Converged,
             phase: Phase::Idle,
             config: SolverConfig::DEFAULT,
-            last: None,
         }
     }
 
-    /// The current iterate (the last solution once a solve is done).
+    /// The best feasible point so far (the solution once a solve is done).
     pub fn w(&self) -> &[f32; K] {
-        &self.w
+        &self.o
     }
 
-    /// The last finished solution, if any.
-    pub fn last_solution(&self) -> Option<&Solution<K>> {
-        self.last.as_ref()
+    /// The last finished solution, if the solver holds one.
+    pub fn last_solution(&self) -> Option<Solution<K>> {
+        (self.phase == Phase::Done).then(|| self.solution())
     }
 
     /// Forgets the warm start, so the next solve starts from the anchor.
@@ -232,7 +402,8 @@ impl<const K: usize> Solver<K> {
         self.phase = Phase::Idle;
     }
 
-    /// Starts a solve for `reward`, warm-starting from the previous `w` when there is one.
+    /// Starts a solve for `reward`, from the previous solution when there is one (it stays
+    /// feasible for the same basis), else from the anchor.
     pub fn start(
         &mut self,
         artifact: &Artifact<'_>,
@@ -250,8 +421,8 @@ impl<const K: usize> Solver<K> {
         }
         reward.validate(artifact.n_states())?;
         self.config = *config;
+        self.rows = artifact.n_rows().max(1) as u64;
         self.radius = artifact.radius();
-        self.norm_bound = artifact.norm_bound();
         self.c = [0.0; K];
         let c = &mut self.c;
         reward.for_each_nonzero(|cell, r| {
@@ -260,50 +431,63 @@ impl<const K: usize> Solver<K> {
             }
         });
         self.c_norm = norm(&self.c);
-        self.anchor = [0.0; K];
-        for (a, v) in self.anchor.iter_mut().zip(artifact.w_feasible()) {
-            *a = v;
-        }
         if !self.warm {
-            self.w = self.anchor;
+            self.load_anchor(artifact);
         }
-        project_ball(&mut self.w, self.radius);
-        self.mu = config.mu_start;
-        self.stage = 0;
-        self.stage_pass = 0;
-        self.passes = 0;
+        project_ball(&mut self.o, self.radius);
+        self.len = 0;
+        self.delta = config.trust_radius * self.radius;
+        self.nu_ball = 0.0;
+        self.settle = false;
+        self.solved = false;
+        self.upper = f32::INFINITY;
+        self.row_ops = 0;
         self.repair_scale = 1.0;
-        self.dual_bound = f32::INFINITY;
+        self.repaired = false;
         self.status = SolveStatus::Converged;
-        self.phase = if self.c_norm > f32::MIN_POSITIVE {
+        let c_max = self.c.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        if self.c_norm > f32::MIN_POSITIVE && c_max > 0.0 {
             let inv = 1.0 / self.c_norm;
             self.c.iter_mut().for_each(|x| *x *= inv);
-            Phase::Descent
+            self.lower = dot(&self.c, &self.o);
+            // The restricted problem without rows: where the ray along ĉ leaves the box.
+            self.y = self.o;
+            axpy(self.delta / (c_max * inv), &self.c, &mut self.y);
+            project_ball(&mut self.y, self.radius);
+            self.bounded = true;
+            self.begin_separation(artifact);
         } else {
-            self.w = self.anchor;
+            self.load_anchor(artifact);
             self.status = SolveStatus::Trivial;
-            self.dual_bound = 0.0;
-            Phase::Check
-        };
+            self.lower = 0.0;
+            self.upper = 0.0;
+            self.begin_check(artifact);
+        }
         Ok(())
     }
 
-    /// Runs at most `max_passes` passes over the basis and reports where the solve stands.
+    /// Runs at most `max_passes · rows` row operations and reports where the solve stands.
+    ///
+    /// The work is cut into units of at most two working-set sweeps (or one row of a pass);
+    /// a unit that does not fit what is left of the budget waits for the next call, except
+    /// the first unit of a call, so that bases of fewer rows than two working sets progress.
     pub fn step(&mut self, artifact: &Artifact<'_>, max_passes: u32) -> Progress<K> {
-        for _ in 0..max_passes {
-            match self.phase {
-                Phase::Idle => return Progress::Running { passes: 0 },
-                Phase::Done => break,
-                Phase::Descent => self.descent_pass(artifact),
-                Phase::Repair => self.repair_pass(artifact),
-                Phase::Check => self.check_pass(artifact),
+        let budget = u64::from(max_passes).saturating_mul(self.rows);
+        let start = self.row_ops;
+        while budget > 0 && !matches!(self.phase, Phase::Idle | Phase::Done) {
+            let used = self.row_ops - start;
+            let left = budget.saturating_sub(used);
+            let cost = self.unit_cost();
+            if cost > left && used > 0 {
+                break;
             }
-            self.passes += 1;
+            self.unit(artifact, left.max(cost));
         }
-        match (self.phase, self.last) {
-            (Phase::Done, Some(solution)) => Progress::Done(solution),
+        match self.phase {
+            Phase::Done => Progress::Done(self.solution()),
+            Phase::Idle => Progress::Running { passes: 0 },
             _ => Progress::Running {
-                passes: self.passes,
+                passes: passes(self.row_ops, self.rows),
             },
         }
     }
@@ -323,146 +507,605 @@ impl<const K: usize> Solver<K> {
         }
     }
 
-    /// `g = −ĉ + μ Σᵢ min(0, φᵢᵀw + bᵢ) φᵢ / ‖φᵢ‖²`, one streaming pass.
-    ///
-    /// With `λᵢ = −μ min(0, φᵢᵀw + bᵢ)/‖φᵢ‖² ≥ 0` this is `g = −(ĉ + Φᵀλ)`, so the same pass
-    /// yields the dual bound `max_{‖w‖≤R} ĉᵀw + λᵀ(Φw + b) = R‖g‖ + λᵀb ≥ ĉᵀw*`.
-    fn gradient(&mut self, artifact: &Artifact<'_>) {
-        let mu = self.mu;
-        for (g, c) in self.g.iter_mut().zip(&self.c) {
-            *g = -c;
-        }
-        let mut lambda_b = 0.0f32;
-        for row in artifact.rows() {
-            let v = row.value(&self.w);
-            if v < 0.0 {
-                let norm2 = row.norm_squared();
-                if norm2 > 0.0 {
-                    let lambda = -mu * v / norm2;
-                    row.add_scaled_to(-lambda, &mut self.g);
-                    lambda_b += lambda * row.b;
-                }
-            }
-        }
-        let bound = self.radius * norm(&self.g) + lambda_b;
-        if bound < self.dual_bound {
-            self.dual_bound = bound;
+    fn solution(&self) -> Solution<K> {
+        Solution {
+            w: self.o,
+            passes: passes(self.row_ops, self.rows),
+            row_ops: self.row_ops,
+            status: self.status,
+            objective: dot(&self.c, &self.o) * self.c_norm,
+            max_violation: self.max_violation,
+            repair_scale: self.repair_scale,
+            objective_bound: self.upper * self.c_norm,
         }
     }
 
-    fn descent_pass(&mut self, artifact: &Artifact<'_>) {
-        self.gradient(artifact);
-        if self.stage_pass == 0 {
-            // First step of a stage: a small step sets up the curvature estimate.
-            self.step = 1.0e-3 / (self.mu * self.norm_bound);
-            self.theta = f32::INFINITY;
-        } else {
-            let mut dx2 = 0.0;
-            let mut dg2 = 0.0;
-            for (((w, wp), g), gp) in self
-                .w
-                .iter()
-                .zip(&self.w_prev)
-                .zip(&self.g)
-                .zip(&self.g_prev)
-            {
-                dx2 += (w - wp) * (w - wp);
-                dg2 += (g - gp) * (g - gp);
+    fn load_anchor(&mut self, artifact: &Artifact<'_>) {
+        self.o = [0.0; K];
+        for (o, v) in self.o.iter_mut().zip(artifact.w_feasible()) {
+            *o = v;
+        }
+    }
+
+    /// Upper bound on the row operations of the next unit of work.
+    fn unit_cost(&self) -> u64 {
+        match self.phase {
+            Phase::Separate | Phase::Check => 3,
+            _ => 2 * (self.len as u64 + 8),
+        }
+    }
+
+    fn unit(&mut self, artifact: &Artifact<'_>, left: u64) {
+        match self.phase {
+            Phase::Idle | Phase::Done => {}
+            Phase::Separate | Phase::Check => self.scan(artifact, left),
+            Phase::Gradient => self.gradient(artifact),
+            Phase::Cg => self.cg(artifact),
+            Phase::LineSearch => self.line_search(artifact),
+            Phase::Update => self.update(artifact),
+            Phase::Bound => self.bound(artifact),
+        }
+    }
+
+    /// The working set's entries with their rows.
+    fn rows_of<'s, 'a>(
+        &'s self,
+        artifact: &'s Artifact<'a>,
+    ) -> impl Iterator<Item = (Entry, Row<'a>)> + 's {
+        self.set
+            .as_flattened()
+            .iter()
+            .take(self.len)
+            .filter_map(|e| artifact.row(e.row()).map(|row| (*e, row)))
+    }
+
+    /// `(R² − ‖x‖²)/2R`, the slack of the ball at `x`.
+    fn ball_slack(&self, x: &[f32; K]) -> f32 {
+        (self.radius * self.radius - dot(x, x)) / (2.0 * self.radius)
+    }
+
+    /// The subproblem's objective at `x` (without constant terms), the number of rows with a
+    /// positive penalty term and the sum of the magnitudes of the gradient's terms; with `grad`,
+    /// also the gradient, and the rows with a positive penalty term are marked [`ACTIVE`]. The
+    /// objective is the augmented Lagrangian `−ĉᵀx + Σ max(0, λᵢ − ρŝᵢ)²/2ρ` with
+    /// `ŝᵢ = φ̂ᵢᵀx + b̂ᵢ`, the ball's term, the trust region's penalty
+    /// `ρ Σ max(0, |xⱼ − oⱼ| − δ)²/2` and `‖x − z‖²/2τ`.
+    fn merit(
+        &mut self,
+        artifact: &Artifact<'_>,
+        x: &[f32; K],
+        mut grad: Option<&mut [f32; K]>,
+    ) -> (f32, u64, f32) {
+        let rho = self.config.penalty;
+        let prox = self.config.prox;
+        let mut f = -dot(&self.c, x);
+        let mut active = 0;
+        let mut scale = 1.0f32;
+        if let Some(g) = grad.as_deref_mut() {
+            for (g, c) in g.iter_mut().zip(&self.c) {
+                *g = -c;
             }
-            let grow = libm::sqrtf(1.0 + self.theta) * self.step;
-            let local = if dg2 > 0.0 {
-                0.5 * libm::sqrtf(dx2) / libm::sqrtf(dg2)
-            } else {
-                2.0 * self.step
+        }
+        let len = self.len;
+        for e in self.set.as_flattened_mut().iter_mut().take(len) {
+            let Some(row) = artifact.row(e.row()) else {
+                continue;
             };
-            let step = grow.min(local);
-            self.theta = step / self.step;
-            self.step = step;
+            let p = e.lambda - rho * row.value(x) * e.inv_norm;
+            if let Some(g) = grad.as_deref_mut() {
+                e.key = if p > 0.0 {
+                    e.key | ACTIVE
+                } else {
+                    e.key & !ACTIVE
+                };
+                if p > 0.0 {
+                    row.add_scaled_to(-p * e.inv_norm, g);
+                }
+            }
+            if p > 0.0 {
+                f += p * p / (2.0 * rho);
+                scale += p;
+                active += 1;
+            }
         }
-        self.w_prev = self.w;
-        self.g_prev = self.g;
-        for (w, g) in self.w.iter_mut().zip(&self.g) {
-            *w -= self.step * g;
+        let pb = (self.nu_ball - rho * self.ball_slack(x)).max(0.0);
+        f += pb * pb / (2.0 * rho);
+        scale += pb;
+        let delta = self.delta;
+        for (j, ((x, o), z)) in x.iter().zip(&self.o).zip(&self.z).enumerate() {
+            let v = x - o;
+            let e = v.abs() - delta;
+            let mut gj = pb / self.radius * x + prox * (x - z);
+            if e > 0.0 {
+                f += rho * e * e / 2.0;
+                gj += rho * e.copysign(v);
+                scale += rho * e;
+            }
+            f += prox * (x - z) * (x - z) / 2.0;
+            if let Some(g) = grad.as_deref_mut().and_then(|g| g.get_mut(j)) {
+                *g += gj;
+            }
         }
-        project_ball(&mut self.w, self.radius);
-        self.stage_pass += 1;
-        if self.stage_pass >= self.config.stage_passes {
-            self.stage_pass = 0;
-            self.stage += 1;
-            self.mu *= self.config.mu_growth;
-            if self.stage >= self.config.stages {
-                self.phase = Phase::Repair;
+        (f, active, scale)
+    }
+
+    /// `F(y)` and `∇F(y)`; a Newton step on it unless the subproblem is solved.
+    fn gradient(&mut self, artifact: &Artifact<'_>) {
+        let mut g = [0.0; K];
+        let y = self.y;
+        let (f, active, scale) = self.merit(artifact, &y, Some(&mut g));
+        self.active = active;
+        self.row_ops += self.len as u64 + active + 4;
+        self.pen_ball = (self.nu_ball - self.config.penalty * self.ball_slack(&self.y)).max(0.0);
+        self.f_y = f;
+        for (r, g) in self.r.iter_mut().zip(&g) {
+            *r = -g;
+        }
+        self.rr = dot(&self.r, &self.r);
+        // Usually a subproblem is solved at `GRAD_TOL`. A settling one goes on until it is
+        // accurate enough for the certificate (a residual `‖ĉ + Φ̂ᵀλ‖` costs `R` times as much in
+        // the bound) or until Newton stalls at the floor of f32 rounding.
+        let g = libm::sqrtf(self.rr);
+        let near = g <= GRAD_TOL * scale;
+        let wanted = 0.25 * self.config.gap_tol * self.lower.max(0.0) / self.radius;
+        let stalled = self.newton > 0 && g > 0.5 * self.g_prev;
+        self.minimized = if self.settle {
+            g <= wanted || (near && stalled)
+        } else {
+            near
+        };
+        self.g_prev = g;
+        if self.minimized || self.newton >= self.config.newton || self.out_of_budget() {
+            self.phase = Phase::Update;
+        } else {
+            self.rr0 = self.rr;
+            self.d = [0.0; K];
+            self.p = self.r;
+            self.slope = 0.0;
+            self.cg_iter = 0;
+            self.phase = Phase::Cg;
+        }
+    }
+
+    /// `q = Hp` with the generalized Hessian `H` of `F` at `y`.
+    fn hessian_times_p(&mut self, artifact: &Artifact<'_>) {
+        let rho = self.config.penalty;
+        let mut q = self.p;
+        let mut curvature = self.config.prox;
+        if self.pen_ball > 0.0 {
+            curvature += self.pen_ball / self.radius;
+        }
+        q.iter_mut().for_each(|x| *x *= curvature);
+        for (e, row) in self.rows_of(artifact) {
+            if e.active() {
+                let t = row.dot(&self.p) * e.inv_norm;
+                row.add_scaled_to(rho * t * e.inv_norm, &mut q);
+            }
+        }
+        if self.pen_ball > 0.0 {
+            let a = rho * dot(&self.y, &self.p) / (self.radius * self.radius);
+            axpy(a, &self.y, &mut q);
+        }
+        let delta = self.delta;
+        for (((q, p), y), o) in q.iter_mut().zip(&self.p).zip(&self.y).zip(&self.o) {
+            if (y - o).abs() > delta {
+                *q += rho * p;
+            }
+        }
+        self.q = q;
+        self.row_ops += 2 * self.active + 10;
+    }
+
+    /// One conjugate-gradient iteration on `H d = −∇F`; `slope` accumulates `∇Fᵀd`.
+    fn cg(&mut self, artifact: &Artifact<'_>) {
+        self.hessian_times_p(artifact);
+        let pq = dot(&self.p, &self.q);
+        let mut done = !(pq > 0.0 && pq.is_finite());
+        if !done {
+            let a = self.rr / pq;
+            axpy(a, &self.p, &mut self.d);
+            self.slope -= a * self.rr;
+            axpy(-a, &self.q, &mut self.r);
+            let rr = dot(&self.r, &self.r);
+            self.cg_iter += 1;
+            done =
+                libm::sqrtf(rr) <= CG_TOL * libm::sqrtf(self.rr0) || self.cg_iter >= CG_PER_K * K;
+            let beta = rr / self.rr;
+            for (p, r) in self.p.iter_mut().zip(&self.r) {
+                *p = r + beta * *p;
+            }
+            self.rr = rr;
+        }
+        if done {
+            let cap = 2.0 * self.delta;
+            let n = norm(&self.d);
+            if n > cap {
+                let s = cap / n;
+                self.d.iter_mut().for_each(|x| *x *= s);
+                self.slope *= s;
+            }
+            self.alpha = 1.0;
+            self.phase = Phase::LineSearch;
+        }
+    }
+
+    /// Backtracking (Armijo) along the Newton direction.
+    fn line_search(&mut self, artifact: &Artifact<'_>) {
+        let mut x = self.y;
+        axpy(self.alpha, &self.d, &mut x);
+        let (f, _, _) = self.merit(artifact, &x, None);
+        self.row_ops += self.len as u64 + 4;
+        let slope = self.alpha * self.slope;
+        // Allow for the rounding of F in f32, far above the decrease near the end.
+        let slack = 8.0 * f32::EPSILON * (1.0 + self.f_y.abs());
+        if slope < 0.0 && f <= self.f_y + ARMIJO * slope + slack {
+            self.y = x;
+            self.newton += 1;
+            self.phase = Phase::Gradient;
+        } else if slope < 0.0 && self.alpha > 1.0 / 1024.0 {
+            self.alpha *= 0.5;
+        } else {
+            self.minimized = false;
+            self.phase = Phase::Update;
+        }
+    }
+
+    /// `λᵢ ← max(0, λᵢ − ρŝᵢ(y))`, the ball's too, and the proximal centre moves to `y`.
+    fn update(&mut self, artifact: &Artifact<'_>) {
+        let rho = self.config.penalty;
+        let mut violation = 0.0f32;
+        let len = self.len;
+        for e in self.set.as_flattened_mut().iter_mut().take(len) {
+            if let Some(row) = artifact.row(e.row()) {
+                let s = row.value(&self.y) * e.inv_norm;
+                e.lambda = (e.lambda - rho * s).max(0.0);
+                violation = violation.max(-s);
+            }
+        }
+        let gb = self.ball_slack(&self.y);
+        self.nu_ball = (self.nu_ball - rho * gb).max(0.0);
+        violation = violation.max(-gb);
+        let step = libm::sqrtf(distance2(&self.y, &self.z));
+        self.z = self.y;
+        self.row_ops += len as u64 + 3;
+        self.updates += 1;
+        self.newton = 0;
+        self.solved = self.minimized && violation <= SOLVED_TOL && step <= SOLVED_TOL;
+        let limit = if self.settle { SETTLE } else { 1 } * self.config.updates;
+        self.phase = if self.solved || self.updates >= limit || self.out_of_budget() {
+            Phase::Bound
+        } else {
+            Phase::Gradient
+        };
+    }
+
+    /// The dual bound `R‖ĉ + Σλᵢφ̂ᵢ‖ + Σλᵢb̂ᵢ` of the working set's multipliers.
+    fn bound(&mut self, artifact: &Artifact<'_>) {
+        let mut q = self.c;
+        let mut lb = 0.0f32;
+        for (e, row) in self.rows_of(artifact) {
+            if e.lambda > 0.0 {
+                row.add_scaled_to(e.lambda * e.inv_norm, &mut q);
+                lb += e.lambda * row.b * e.inv_norm;
+            }
+        }
+        self.row_ops += self.len as u64 + 2;
+        self.upper = self.upper.min(self.radius * norm(&q) + lb);
+        let delta = self.delta * (1.0 - 1.0e-3);
+        self.bounded = self
+            .y
+            .iter()
+            .zip(&self.o)
+            .any(|(y, o)| (y - o).abs() >= delta);
+        if self.certified() {
+            self.finish(artifact, SolveStatus::Converged);
+        } else if self.out_of_budget() {
+            self.finish(artifact, SolveStatus::Repaired);
+        } else {
+            self.begin_separation(artifact);
+        }
+    }
+
+    fn certified(&self) -> bool {
+        self.upper - self.lower <= self.config.gap_tol * self.lower.max(0.0)
+    }
+
+    /// Whether the budget left is only the final check's.
+    fn out_of_budget(&self) -> bool {
+        let limit = self.config.max_passes.saturating_sub(CHECK_RESERVE);
+        self.row_ops >= u64::from(limit).saturating_mul(self.rows)
+    }
+
+    /// Prepares the working set for a pass: rows with a positive multiplier first, then those
+    /// whose multiplier is zero, replaceable by violated rows (the slackest first).
+    fn begin_separation(&mut self, artifact: &Artifact<'_>) {
+        let capacity = Self::WORKING_SET;
+        let mut kept = 0;
+        for j in 0..self.len {
+            if self
+                .set
+                .as_flattened()
+                .get(j)
+                .is_some_and(|e| e.lambda > 0.0)
+            {
+                self.swap(j, kept);
+                kept += 1;
+            }
+        }
+        // A quarter of the slots stays open for new rows: the smallest multipliers step back.
+        while kept > capacity - capacity / 4 {
+            let smallest = self
+                .set
+                .as_flattened()
+                .iter()
+                .take(kept)
+                .enumerate()
+                .fold((0, f32::INFINITY), |m, (j, e)| {
+                    if e.lambda < m.1 {
+                        (j, e.lambda)
+                    } else {
+                        m
+                    }
+                })
+                .0;
+            kept -= 1;
+            self.swap(smallest, kept);
+        }
+        let len = self.len;
+        for e in self.set.as_flattened_mut().iter_mut().take(len).skip(kept) {
+            let s = artifact
+                .row(e.row())
+                .map_or(0.0, |row| row.value(&self.y) * e.inv_norm);
+            e.lambda = 1.0 + s.max(0.0);
+        }
+        self.row_ops += (len - kept.min(len)) as u64;
+        self.kept = kept;
+        self.added = false;
+        self.find_worst();
+        self.cursor = 0;
+        self.t_min = 1.0;
+        self.max_violation = f32::NEG_INFINITY;
+        self.phase = Phase::Separate;
+    }
+
+    /// Swaps working-set entries `a` and `b` (through disjoint borrows: a copy through
+    /// indices would be compiled to `memmove`, a kilobyte and a half of flash).
+    fn swap(&mut self, a: usize, b: usize) {
+        let (a, b) = (a.min(b), a.max(b));
+        if let Some((low, high)) = self.set.as_flattened_mut().split_at_mut_checked(b) {
+            if let (Some(x), Some(y)) = (low.get_mut(a), high.first_mut()) {
+                core::mem::swap(x, y);
             }
         }
     }
 
-    fn repair_pass(&mut self, artifact: &Artifact<'_>) {
-        // Aim at half the tolerance so that f32 rounding cannot push a row past it.
+    /// The replaceable row with the largest key.
+    fn find_worst(&mut self) {
+        let mut worst = (self.kept, f32::NEG_INFINITY);
+        let entries = self.set.as_flattened().iter().enumerate();
+        for (j, e) in entries.take(self.len).skip(self.kept) {
+            if e.lambda > worst.1 {
+                worst = (j, e.lambda);
+            }
+        }
+        self.worst = worst.0;
+    }
+
+    /// Offers violated row `index`, which the segment from `o` to `y` crosses at `t`, to the
+    /// working set: it replaces the row with the largest key if its key `t` is smaller.
+    fn offer(&mut self, index: usize, t: f32, row: &Row<'_>) {
+        let Some(key) = u32::try_from(index).ok().filter(|k| k & ACTIVE == 0) else {
+            return;
+        };
+        let (kept, len) = (self.kept, self.len);
+        let entries = self.set.as_flattened_mut().iter_mut().enumerate();
+        if let Some((j, e)) = entries.take(len).find(|(_, e)| e.row() == index) {
+            if j >= kept && t < e.lambda {
+                e.lambda = t;
+                self.find_worst();
+            }
+            return;
+        }
+        let norm2 = row.norm_squared();
+        if !(norm2 > 0.0 && norm2.is_finite()) {
+            return;
+        }
+        let entry = Entry {
+            key,
+            lambda: t,
+            inv_norm: 1.0 / libm::sqrtf(norm2),
+        };
+        let capacity = Self::WORKING_SET;
+        let slot = if len < capacity {
+            self.len += 1;
+            len
+        } else if self
+            .set
+            .as_flattened()
+            .get(self.worst)
+            .is_some_and(|w| t < w.lambda)
+        {
+            self.worst
+        } else {
+            return;
+        };
+        if let Some(e) = self.set.as_flattened_mut().get_mut(slot) {
+            *e = entry;
+        }
+        self.added = true;
+        if self.len == capacity {
+            self.find_worst();
+        }
+    }
+
+    /// Rows of a streaming pass, as many as `left` row operations allow. Separating, it finds
+    /// the rows `y` violates and where the segment from `o` to `y` crosses them; checking, the
+    /// violation of `o` and the largest step from the anchor `d` toward `o` that keeps every row
+    /// within half the tolerance.
+    fn scan(&mut self, artifact: &Artifact<'_>, left: u64) {
         let tol = 0.5 * self.config.violation_tol;
-        let mut t = 1.0f32;
-        for row in artifact.rows() {
-            let v = row.value(&self.w);
-            if v < -tol {
-                let va = row.value(&self.anchor);
-                let denominator = va - v;
-                if denominator > 0.0 {
-                    t = t.min(((va + tol) / denominator).max(0.0));
+        let separating = self.phase == Phase::Separate;
+        let (at, from, limit) = if separating {
+            (self.y, self.o, -tol)
+        } else {
+            (self.o, self.d, -2.0 * tol)
+        };
+        let mut spent = 0u64;
+        let mut index = self.cursor;
+        for row in artifact.rows_from(self.cursor) {
+            if spent + 3 > left {
+                break;
+            }
+            let v = row.value(&at);
+            spent += 1;
+            self.max_violation = self.max_violation.max(-v);
+            if v < limit {
+                let vf = row.value(&from);
+                spent += 1;
+                let den = vf - v;
+                let t = if den > 0.0 {
+                    ((vf + tol) / den).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                if separating {
+                    self.t_min = self.t_min.min(t);
+                    self.offer(index, t, &row);
+                    spent += 1;
+                } else if den > 0.0 {
+                    self.t_min = self.t_min.min(t);
                 }
             }
+            index += 1;
         }
-        if t < 1.0 {
-            for (w, a) in self.w.iter_mut().zip(&self.anchor) {
-                *w = a + t * (*w - a);
+        self.row_ops += spent;
+        self.cursor = index;
+        if index >= artifact.n_rows() {
+            if separating {
+                self.end_separation(artifact);
+            } else {
+                self.end_check();
             }
         }
-        self.repair_scale = t;
-        if t < 0.99 && self.status == SolveStatus::Converged {
-            self.status = SolveStatus::Repaired;
+    }
+
+    /// The cut-back step, the trust region, and the next restricted solve or the check.
+    fn end_separation(&mut self, artifact: &Artifact<'_>) {
+        // The segment also stops at the sphere: ‖o + t(y − o)‖ = R at the positive root.
+        let (oo, oy, yy) = (
+            dot(&self.o, &self.o),
+            dot(&self.o, &self.y),
+            dot(&self.y, &self.y),
+        );
+        let (a, b, c) = (yy - 2.0 * oy + oo, oy - oo, oo - self.radius * self.radius);
+        if a > 0.0 && a + 2.0 * b + c > 0.0 {
+            let root = (-b + libm::sqrtf((b * b - a * c).max(0.0))) / a;
+            self.t_min = self.t_min.min(root.max(0.0));
         }
+        let t = self.t_min;
+        let mut x = self.o;
+        for ((x, y), o) in x.iter_mut().zip(&self.y).zip(&self.o) {
+            *x = o + t * (y - o);
+        }
+        let lower = dot(&self.c, &x);
+        if lower >= self.lower {
+            self.lower = lower;
+            self.o = x;
+        }
+        let (kept, len) = (self.kept, self.len);
+        for e in self.set.as_flattened_mut().iter_mut().take(len).skip(kept) {
+            e.lambda = 0.0;
+        }
+        if t >= 1.0 && self.bounded {
+            self.delta = (2.0 * self.delta).min(2.0 * self.radius);
+        }
+        self.row_ops += 4;
+        let stuck = !self.added && t >= 1.0 && !self.bounded;
+        if self.certified() {
+            self.finish(artifact, SolveStatus::Converged);
+        } else if stuck && self.settle && self.solved {
+            // Nothing is cut, the trust region does not bind and the restricted problem is
+            // solved: another round would change nothing.
+            self.finish(artifact, SolveStatus::Repaired);
+        } else {
+            self.settle = stuck;
+            let delta = self.delta;
+            for (y, o) in self.y.iter_mut().zip(&self.o) {
+                // Not `clamp`, which panics when a bound is NaN.
+                *y = y.max(o - delta).min(o + delta);
+            }
+            self.z = self.y;
+            self.updates = 0;
+            self.newton = 0;
+            self.phase = Phase::Gradient;
+        }
+    }
+
+    fn finish(&mut self, artifact: &Artifact<'_>, status: SolveStatus) {
+        self.status = status;
+        self.begin_check(artifact);
+    }
+
+    /// The anchor goes to `d` for the repair.
+    fn begin_check(&mut self, artifact: &Artifact<'_>) {
+        self.d = [0.0; K];
+        for (a, v) in self.d.iter_mut().zip(artifact.w_feasible()) {
+            *a = v;
+        }
+        self.cursor = 0;
+        self.t_min = 1.0;
+        self.max_violation = f32::NEG_INFINITY;
         self.phase = Phase::Check;
     }
 
-    fn check_pass(&mut self, artifact: &Artifact<'_>) {
-        let max_violation = artifact
-            .rows()
-            .map(|row| -row.value(&self.w))
-            .fold(f32::NEG_INFINITY, f32::max);
-        let solution = Solution {
-            w: self.w,
-            passes: self.passes + 1,
-            status: self.status,
-            objective: dot(&self.c, &self.w) * self.c_norm,
-            max_violation,
-            repair_scale: self.repair_scale,
-            objective_bound: self.dual_bound * self.c_norm,
-        };
-        self.last = Some(solution);
-        self.warm = true;
-        self.phase = Phase::Done;
+    /// After the last pass: done, or the repair toward the anchor and another pass.
+    fn end_check(&mut self) {
+        let t = self.t_min;
+        if t < 1.0 && !self.repaired {
+            for (o, a) in self.o.iter_mut().zip(&self.d) {
+                *o = a + t * (*o - a);
+            }
+            self.repair_scale = t;
+            self.repaired = true;
+            if self.status == SolveStatus::Converged {
+                self.status = SolveStatus::Repaired;
+            }
+            self.cursor = 0;
+            self.t_min = 1.0;
+            self.max_violation = f32::NEG_INFINITY;
+        } else {
+            self.warm = true;
+            self.phase = Phase::Done;
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
-    use crate::artifact::tests::box_artifact;
+    use crate::artifact::tests::{box_artifact, Owned};
     use crate::policy::{greedy_action, q_value};
+    use std::vec::Vec;
 
-    const WORKSPACE_32: usize = 988;
+    const WORKSPACE_32: usize = 1976;
 
     #[test]
-    fn workspace_is_a_few_vectors_of_k() {
-        // Six [f32; K] vectors, the last solution (one more) and a few scalars.
+    fn workspace_is_a_few_vectors_of_k_and_the_working_set() {
+        // Eight [f32; K] vectors, 2K working-set entries of 12 bytes and a few scalars.
         assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
         const { assert!(Solver::<32>::WORKSPACE_BYTES <= 2048) };
-        const { assert!(Solver::<64>::WORKSPACE_BYTES < 2 * Solver::<32>::WORKSPACE_BYTES) };
-        assert_eq!(SolverConfig::DEFAULT.total_passes(), 1002);
+        assert_eq!(Solver::<32>::WORKING_SET, 64);
+        // It grows with K only; nothing grows with the number of rows.
+        assert_eq!(
+            Solver::<64>::WORKSPACE_BYTES - Solver::<32>::WORKSPACE_BYTES,
+            32 * (8 * 4 + 2 * 12)
+        );
     }
 
     #[test]
     fn finds_the_vertex_of_a_box() {
-        let owned = box_artifact();
-        let bytes = owned.encode();
+        let bytes = box_artifact().encode();
         let art = Artifact::decode(&bytes).unwrap();
         let mut solver = Solver::<2>::new();
         // c = φ̄(0) + 0.5 φ̄(1) = (1, 0.5): the optimum is the corner (1, 1), objective 1.5.
@@ -470,21 +1113,28 @@ mod tests {
         let solution = solver
             .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
             .unwrap();
+        assert_eq!(solution.status, SolveStatus::Converged, "{solution:?}");
         assert!((solution.objective - 1.5).abs() < 1.5e-3, "{solution:?}");
-        // The dual bound certifies the optimum from above, and closely.
+        // The dual bound certifies the optimum from above, within the gap tolerance.
         assert!(
             solution.objective_bound >= 1.5 * (1.0 - 1e-6),
             "{solution:?}"
         );
-        assert!(solution.relative_gap_bound() < 2e-3, "{solution:?}");
+        assert!(
+            solution.relative_gap_bound() <= SolverConfig::DEFAULT.gap_tol,
+            "{solution:?}"
+        );
         assert!(
             solution.max_violation <= SolverConfig::DEFAULT.violation_tol,
             "{solution:?}"
         );
-        assert_eq!(solution.passes, SolverConfig::DEFAULT.total_passes());
-        assert_eq!(solution.status, SolveStatus::Converged);
+        assert!(
+            solution.passes <= SolverConfig::DEFAULT.max_passes,
+            "{solution:?}"
+        );
+        // At the corner both rows of (0, 0) are active: Q(0, 0) = Σ r·(φᵀw + b) vanishes.
         let q = q_value(&art, &solution.w, &Reward::Sparse(&reward), 0, 0).unwrap();
-        assert!(q > 0.0);
+        assert!(q.abs() < 2e-3, "{q}");
         assert_eq!(
             greedy_action(&art, &solution.w, &Reward::Sparse(&reward), 1),
             Some(0)
@@ -492,33 +1142,121 @@ mod tests {
     }
 
     #[test]
-    fn stepping_in_slices_gives_the_same_answer_as_solving() {
+    fn the_ball_binds_when_it_is_inside_the_box() {
         let owned = box_artifact();
-        let bytes = owned.encode();
-        let art = Artifact::decode(&bytes).unwrap();
-        let reward = [(0u16, 1.0f32), (1, -0.3)];
-        let whole = Solver::<2>::new()
+        let mut parts = owned.parts();
+        parts.radius = 0.5;
+        let mut bytes = std::vec![0u8; parts.max_encoded_len()];
+        let n = parts.encode_into(&mut bytes).unwrap();
+        let art = Artifact::decode(&bytes[..n]).unwrap();
+        let reward = [(0u16, 1.0f32), (1, 0.5)];
+        let solution = Solver::<2>::new()
             .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
             .unwrap();
-        let mut solver = Solver::<2>::new();
+        // The optimum is R·c/‖c‖, objective R‖c‖ = 0.5·√1.25.
+        let optimum = 0.5 * libm::sqrtf(1.25);
+        assert_eq!(solution.status, SolveStatus::Converged, "{solution:?}");
+        assert!(solution.objective <= optimum * (1.0 + 1e-5), "{solution:?}");
+        assert!(solution.objective >= optimum * (1.0 - 1e-3), "{solution:?}");
+        assert!(
+            solution.objective_bound >= optimum * (1.0 - 1e-6),
+            "{solution:?}"
+        );
+        assert!(norm(&solution.w) <= 0.5 * (1.0 + 1e-6), "{solution:?}");
+    }
+
+    /// A random basis of `n` states, 2 actions and `k = 4` with `b > 0`: `w = 0` is feasible.
+    fn random_artifact(n: u16, seed: u64) -> Owned {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let rows = n as usize * 2 * n as usize;
+        let q: Vec<i8> = (0..rows * 4).map(|_| (next() % 255) as i8).collect();
+        let b: Vec<f32> = (0..rows)
+            .map(|_| 0.05 + (next() % 1000) as f32 / 1000.0)
+            .collect();
+        let phibar: Vec<f32> = (0..n as usize * 4)
+            .map(|_| (next() % 2001) as f32 / 1000.0 - 1.0)
+            .collect();
+        Owned::new(n, 2, 4, &q, &b, &phibar)
+    }
+
+    #[test]
+    fn random_problems_are_certified_within_the_gap() {
+        for seed in 0..8 {
+            let bytes = random_artifact(12, seed).encode();
+            let art = Artifact::decode(&bytes).unwrap();
+            let reward = [(0u16, 1.0f32), (5, 0.5), (7, -1.0)];
+            let s = Solver::<4>::new()
+                .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
+                .unwrap();
+            assert_eq!(s.status, SolveStatus::Converged, "seed {seed}: {s:?}");
+            assert!(s.relative_gap_bound() <= 1e-3, "seed {seed}: {s:?}");
+            assert!(s.max_violation <= 1e-5, "seed {seed}: {s:?}");
+            assert!(s.passes <= 60, "seed {seed}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn a_small_budget_still_returns_a_feasible_point() {
+        let bytes = random_artifact(12, 3).encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        let reward = [(0u16, 1.0f32), (5, 0.5)];
+        let config = SolverConfig {
+            max_passes: 4,
+            ..SolverConfig::DEFAULT
+        };
+        let s = Solver::<4>::new()
+            .solve(&art, &Reward::Sparse(&reward), &config)
+            .unwrap();
+        assert!(s.passes <= 6, "{s:?}");
+        assert!(s.max_violation <= 1e-5, "{s:?}");
+        assert!(s.objective >= 0.0, "{s:?}");
+    }
+
+    #[test]
+    fn stepping_in_slices_gives_the_same_answer_as_solving() {
+        let bytes = random_artifact(12, 5).encode();
+        let art = Artifact::decode(&bytes).unwrap();
+        let reward = [(0u16, 1.0f32), (1, -0.3)];
+        let whole = Solver::<4>::new()
+            .solve(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
+            .unwrap();
+        let mut solver = Solver::<4>::new();
         solver
             .start(&art, &Reward::Sparse(&reward), &SolverConfig::DEFAULT)
             .unwrap();
         let mut ticks = 0;
+        let mut last = 0;
         let sliced = loop {
             ticks += 1;
-            if let Progress::Done(s) = solver.step(&art, 7) {
-                break s;
+            let before = solver.row_ops;
+            let progress = solver.step(&art, 1);
+            // One pass of row operations per call, at most.
+            assert!(solver.row_ops - before <= art.n_rows() as u64);
+            match progress {
+                Progress::Done(s) => break s,
+                Progress::Running { passes } => {
+                    assert!(passes - last <= 1, "{last} → {passes}");
+                    last = passes;
+                }
             }
         };
         assert_eq!(whole, sliced);
-        assert_eq!(ticks, SolverConfig::DEFAULT.total_passes().div_ceil(7));
+        assert!(
+            ticks >= whole.passes,
+            "{ticks} ticks, {} passes",
+            whole.passes
+        );
     }
 
     #[test]
     fn rejects_bad_input_with_typed_errors() {
-        let owned = box_artifact();
-        let bytes = owned.encode();
+        let bytes = box_artifact().encode();
         let art = Artifact::decode(&bytes).unwrap();
         let mut wrong_k = Solver::<3>::new();
         assert_eq!(
@@ -536,7 +1274,7 @@ mod tests {
             }))
         );
         let bad = SolverConfig {
-            mu_start: f32::NAN,
+            penalty: f32::NAN,
             ..SolverConfig::DEFAULT
         };
         assert_eq!(

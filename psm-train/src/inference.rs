@@ -1,11 +1,12 @@
 //! The reward-weight problem (DESIGN.md §3) on the host, solved exactly with `clarabel`:
 //! maximize `cᵀw` subject to `Φw + b ≥ 0` (nonnegative cone) and `‖w‖₂ ≤ R` (second-order cone).
 //!
-//! It is the reference the device's projected-gradient solver is measured against. Only a few
+//! It is the reference the device's cutting-plane solver is measured against. Only a few
 //! hundred of the `nS·nA·nS` rows are active at the optimum, so [`WeightProblem::solve_exact`]
 //! generates constraints: it solves on a growing set of rows until `w` satisfies all of them,
 //! which is the optimum of the whole problem. [`WeightProblem::solve_exact_all_rows`] hands every
-//! row to clarabel at once, as a check and as the benchmark's reference.
+//! row to clarabel at once, as a check; [`WeightProblem::solve_all_rows_to`] does so to given
+//! tolerances, as the benchmark's reference.
 
 use crate::basis::Basis;
 use clarabel::algebra::CscMatrix;
@@ -43,6 +44,25 @@ pub struct ExactSolution {
     /// Constraint rows in the last interior-point solve.
     pub rows_used: usize,
 }
+
+/// Clarabel's stopping tolerances: it stops once the duality gap is below `gap_abs` or below
+/// `gap_rel` relative to the objective, and the primal and dual residuals below `feasibility`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tolerances {
+    /// Absolute duality gap.
+    pub gap_abs: f64,
+    /// Relative duality gap.
+    pub gap_rel: f64,
+    /// Primal and dual feasibility.
+    pub feasibility: f64,
+}
+
+/// The tolerances of the exact solves.
+pub const EXACT: Tolerances = Tolerances {
+    gap_abs: 1e-9,
+    gap_rel: 1e-9,
+    feasibility: 1e-9,
+};
 
 /// Violation above which a row joins the constraint set; the final `w` violates no row by more.
 pub const ROW_TOLERANCE: f64 = 1e-9;
@@ -159,7 +179,7 @@ impl<'a> WeightProblem<'a> {
         }
         let mut iterations = 0;
         for _ in 0..MAX_ROUNDS {
-            let Ok(solution) = self.solve_rows(&set) else {
+            let Ok(solution) = self.solve_rows(&set, &EXACT) else {
                 break;
             };
             iterations += solution.iterations;
@@ -185,12 +205,24 @@ impl<'a> WeightProblem<'a> {
 
     /// Solves the problem exactly with clarabel on every row at once.
     pub fn solve_exact_all_rows(&self) -> Result<ExactSolution, InferenceError> {
+        self.solve_all_rows_to(&EXACT)
+    }
+
+    /// Solves the problem with clarabel on every row at once, to the given tolerances.
+    pub fn solve_all_rows_to(
+        &self,
+        tolerances: &Tolerances,
+    ) -> Result<ExactSolution, InferenceError> {
         let all: Vec<usize> = (0..self.phi.nrows()).collect();
-        self.solve_rows(&all)
+        self.solve_rows(&all, tolerances)
     }
 
     /// Solves the problem restricted to the constraint rows `set` with clarabel.
-    fn solve_rows(&self, set: &[usize]) -> Result<ExactSolution, InferenceError> {
+    fn solve_rows(
+        &self,
+        set: &[usize],
+        tolerances: &Tolerances,
+    ) -> Result<ExactSolution, InferenceError> {
         let (rows, k) = (set.len(), self.phi.ncols());
         // Constraints A x + s = h: s = Φw + b ≥ 0 and s = (R, w) in the second-order cone.
         let mut colptr = Vec::with_capacity(k + 1);
@@ -218,9 +250,9 @@ impl<'a> WeightProblem<'a> {
         let cones = [NonnegativeConeT(rows), SecondOrderConeT(k + 1)];
         let settings = DefaultSettingsBuilder::default()
             .verbose(std::env::var_os("PSM_CLARABEL_VERBOSE").is_some())
-            .tol_gap_abs(1e-9)
-            .tol_gap_rel(1e-9)
-            .tol_feas(1e-9)
+            .tol_gap_abs(tolerances.gap_abs)
+            .tol_gap_rel(tolerances.gap_rel)
+            .tol_feas(tolerances.feasibility)
             // On every row, refinement costs a quarter of the solve time and changed no
             // objective by more than 1e-12 (relative) on the fourrooms tasks; the small
             // constraint-generation solves need it to reach 1e-9 on some hazard tasks.
@@ -276,6 +308,16 @@ mod tests {
             assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
             let gap = problem.relative_gap(&full, &generated.w);
             assert!(gap < 1e-7, "seed {seed}: gap {gap}");
+            // Clarabel to a relative gap of 1e-3 stops earlier, within that gap.
+            let loose = Tolerances {
+                gap_abs: 1e-9,
+                gap_rel: 1e-3,
+                feasibility: 1e-3,
+            };
+            let quick = problem.solve_all_rows_to(&loose).unwrap();
+            assert!(quick.iterations < full.iterations, "seed {seed}");
+            let quick_gap = problem.relative_gap(&full, &quick.w);
+            assert!(quick_gap < 1e-3, "seed {seed}: gap {quick_gap}");
             // The ball is not the binding constraint: rows are.
             let norm = generated.w.iter().map(|w| w * w).sum::<f64>().sqrt();
             assert!(norm < 9.9, "seed {seed}: ‖w‖ = {norm}");

@@ -505,10 +505,11 @@ fn solve_draws_arrows_that_point_at_the_goal() {
     assert_eq!(json["actions"][7 * 8 + 2], "left");
     assert_eq!(json["actions"][6 * 8 + 1], "down");
     assert!(json["passes"].as_u64().unwrap() > 0, "{json}");
-    assert!(
-        f(&json["objective_bound"]) >= f(&json["objective"]),
-        "{json}"
-    );
+    // The certified bound is tight, so it holds up to f32 rounding (and the 1e-5 tolerance of
+    // the rows the returned `w` may violate): within a relative 1e-5.
+    let (bound, objective) = (f(&json["objective_bound"]), f(&json["objective"]));
+    assert!(bound >= objective * (1.0 - 1e-5), "{json}");
+    assert!(bound <= objective * (1.0 + 1e-3), "{json}");
 
     let bad = "solve {} --task goal=3,4;goal=3,9";
     psm_fails(&argv(bad, &[art]), &["--task", "'goal=3,9'", "outside"]);

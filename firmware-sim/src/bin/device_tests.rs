@@ -22,8 +22,9 @@ use psm_core::{
     SolverConfig,
 };
 
-/// Largest relative objective gap to the exact optimum a device solve may have.
-const MAX_GAP: f64 = 0.01;
+/// Largest relative objective gap to the exact optimum a device solve may have: the solver's
+/// certified gap tolerance.
+const MAX_GAP: f64 = 1.0e-3;
 
 /// Bytes per page of the device's basis flash (two slots of 1 MiB).
 const SLOT_PAGE_BYTES: usize = 4096;
@@ -298,11 +299,20 @@ fn app_loop_test<P: Platform>(
     if let Err(e) = uploaded {
         return runner.check(name.as_str(), Err(line!("upload: {e:?}")));
     }
-    if let Err(e) = rig.set_task(1, case.rewards) {
+    // The tick that answers the task message already runs up to a tick's budget of passes,
+    // so the exchange as a whole (its ticks and the rig's framing) bounds that tick.
+    let before = rig.stats().ticks;
+    let (sent, exchange) = runner.measure(|| rig.set_task(1, case.rewards));
+    if let Err(e) = sent {
         return runner.check(name.as_str(), Err(line!("set task: {e:?}")));
     }
-    // Solve in bounded ticks while standing in cell 0, as the controller does before it moves.
-    let (mut solve_ticks, mut max_passes, mut max_tick) = (0u32, 0u32, 0u64);
+    // Then solve in bounded ticks while standing in cell 0, as the controller does before it
+    // moves.
+    let (mut solve_ticks, mut max_passes, mut max_tick) = (
+        rig.stats().ticks - before,
+        rig.stats().max_passes,
+        exchange.unwrap_or(0),
+    );
     while !rig.app.controller().is_solved() && solve_ticks < 10_000 {
         let (tick, instructions) = runner.measure(|| rig.tick());
         solve_ticks += 1;
