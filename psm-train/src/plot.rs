@@ -243,6 +243,13 @@ pub struct ErrorHistogram {
 
 const FONT: &str = "sans-serif";
 const CHART_SIZE: (u32, u32) = (900, 520);
+
+/// Approximate height of the plot area of a [`CHART_SIZE`] chart, in pixels.
+const PLOT_HEIGHT_PX: f64 = 420.0;
+
+/// Approximate height of one legend entry, in pixels.
+const LEGEND_ROW_PX: f64 = 20.0;
+
 const WALL: RGBColor = RGBColor(45, 45, 45);
 const GRID_LINE: RGBColor = RGBColor(215, 215, 215);
 const GOAL: RGBColor = RGBColor(255, 90, 0);
@@ -881,7 +888,11 @@ pub fn eval_bars(path: &Path, data: &EvalBars) -> Result<(), PlotError> {
     let lo = values().map(|v| v.low.min(v.mean)).fold(0.0, f64::min);
     let hi = values().map(|v| v.high.max(v.mean)).fold(0.0, f64::max);
     let span = (hi - lo).max(1e-9);
-    let y = AxisSpec::linear(lo, hi + 0.3 * span);
+    // Headroom above the tallest bar and its label for the legend in the upper right corner:
+    // it takes about `LEGEND_ROW_PX` per method of the plot area's `PLOT_HEIGHT_PX`.
+    let legend_share = ((nb as f64 + 1.0) * LEGEND_ROW_PX / PLOT_HEIGHT_PX).min(0.6);
+    let top = hi + 0.08 * span;
+    let y = AxisSpec::linear(lo, (top - legend_share * lo) / (1.0 - legend_share));
     let x = AxisSpec {
         range: 0.0..nm as f64,
         ticks: (0..nm)

@@ -778,6 +778,20 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
         md.contains("| psm | ") && md.contains("psm eval --quick"),
         "{md}"
     );
+    // One row per method and condition in the by-kind table: a number for each of the 4 kinds.
+    let by_kind = md
+        .lines()
+        .find(|l| l.starts_with("| fourrooms | psm | "))
+        .unwrap_or_else(|| panic!("{md}"));
+    let cells: Vec<f64> = by_kind
+        .split('|')
+        .filter_map(|c| c.trim().parse().ok())
+        .collect();
+    assert_eq!(cells.len(), 4, "{by_kind}");
+    assert!(
+        md.contains("**Q error against Q* on the greedy actions**"),
+        "{md}"
+    );
     for png in [
         "comparison_return",
         "comparison_success",

@@ -603,16 +603,24 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             last.runs.push(run);
         }
     }
-    // Ablations: PSM's chosen configuration on the first world at slip 0, one factor varied.
-    let psm_config = config
-        .methods
+    // Ablations: each method's configuration chosen on the first world at slip 0 (its default
+    // when the method is not in the study), one factor varied.
+    let base = conditions
         .iter()
-        .position(|&m| m == Method::Psm)
-        .and_then(|m| match tuning[0][m].chosen_config() {
-            MethodConfig::Psm(c) => Some(c.clone()),
-            _ => None,
-        })
-        .unwrap_or_default();
+        .position(|c| c.world == 0 && c.slip == 0.0)
+        .unwrap_or(0);
+    let chosen = |method: Method| {
+        config
+            .methods
+            .iter()
+            .position(|&m| m == method)
+            .map(|m| tuning[base][m].chosen_config().clone())
+            .unwrap_or_else(|| method.tuning_grid().swap_remove(0))
+    };
+    let psm_config = match chosen(Method::Psm) {
+        MethodConfig::Psm(c) => c,
+        _ => psm::Config::default(),
+    };
     let jobs = ablation_jobs(config);
     let ablations = run_parallel(
         &jobs,
@@ -626,7 +634,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                     quantization: job.quantization.unwrap_or(psm_config.quantization),
                     ..psm_config.clone()
                 }),
-                other => other.tuning_grid().swap_remove(0),
+                other => chosen(other),
             };
             let k = job.k.unwrap_or(config.k);
             let dataset = job.dataset.unwrap_or(config.dataset);
@@ -832,5 +840,96 @@ mod tests {
         assert_eq!(report::csv(&results).lines().count(), 1 + 3 * 2 * 3);
         // No PSM in the study: nothing to compare.
         assert!(results.comparisons.is_empty());
+    }
+
+    #[test]
+    fn every_ablation_varies_its_factor_and_reaches_the_report_and_the_k_curve() {
+        let mut config = tiny();
+        config.slips = vec![0.0];
+        config.seeds = 1;
+        config.methods = vec![Method::LaplacianSf, Method::UniformSrGreedy];
+        config.ablations = AblationConfig {
+            kinds: Ablation::ALL.to_vec(),
+            seeds: 2,
+            k_values: vec![8, 32],
+            codes: vec![32, 64],
+            coverage: vec![
+                DatasetSpec::Enumerated,
+                DatasetSpec::Walks {
+                    transitions: 2_000,
+                    episode_len: 50,
+                },
+            ],
+            slips: vec![0.0, 0.2],
+            split: SplitSize {
+                goals: 6,
+                validation_share: 0.0,
+                weighted: 1,
+                hazards: 1,
+                dense: 1,
+            },
+        };
+        let runs = run(&config, || {}).unwrap();
+        // k: PSM and Laplacian + SF at 2 values; 2 codebooks, 2 datasets, 3 precisions,
+        // 2 slips, 2 bases.
+        assert_eq!(runs.ablations.len(), 4 + 2 + 2 + 3 + 2 + 2);
+        for r in &runs.ablations {
+            assert_eq!(r.per_seed.len(), 2, "{} {}", r.ablation.name(), r.value);
+        }
+        let results = report::summarize(&config, &runs, "test", 0.0);
+        let names: Vec<&str> = results.ablations.keys().map(|k| k.as_str()).collect();
+        assert_eq!(
+            names,
+            ["basis", "codebook", "coverage", "k", "quantization", "slip"]
+        );
+        let get = |ablation: &str, value: &str, method: Method| {
+            results.ablations[ablation]
+                .iter()
+                .find(|r| r.value == value && r.method == method)
+                .map(|r| r.normalized_return.mean)
+                .unwrap()
+        };
+        // Eight Laplacian eigenvectors cannot express goals on open8; 32 nearly can.
+        let (lap8, lap32) = (
+            get("k", "8", Method::LaplacianSf),
+            get("k", "32", Method::LaplacianSf),
+        );
+        assert!(
+            lap32 > lap8 + 0.2,
+            "Laplacian + SF: k=8 {lap8}, k=32 {lap32}"
+        );
+        // PSM at k = 32 is near-optimal, and the int8 artifact costs little against f32.
+        let psm32 = get("k", "32", Method::Psm);
+        assert!(psm32 > 0.8, "PSM k=32: {psm32}");
+        let (f32_return, int8) = (
+            get("quantization", "f32", Method::Psm),
+            get("quantization", "int8", Method::Psm),
+        );
+        assert!(
+            (f32_return - int8).abs() < 0.05,
+            "f32 {f32_return}, int8 {int8}"
+        );
+        assert!(get("coverage", "walks 2000x50", Method::Psm) > 0.0);
+        assert!(get("basis", "closed_form", Method::Psm) > 0.8);
+        let slip = &results.ablations["slip"];
+        assert_eq!(
+            slip.iter().filter_map(|r| r.x).collect::<Vec<_>>(),
+            [0.0, 0.2]
+        );
+        let table = report::ablation_markdown(&results);
+        assert!(
+            table.contains("**Ablation: quantization** (2 seeds, open8)"),
+            "{table}"
+        );
+        assert_eq!(table.matches("| psm |").count(), 2 + 2 + 2 + 3 + 2 + 2);
+
+        let dir = std::env::temp_dir().join(format!("psm-study-ablations-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = figures::write(&dir, &config, &runs, &results).unwrap();
+        assert!(
+            files.iter().any(|f| f.ends_with("ablation_k.png")),
+            "{files:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -419,6 +419,7 @@ pub fn markdown(results: &Results) -> String {
     for (title, pick) in [
         ("Normalized return", nr_of as fn(&MethodResult) -> Estimate),
         ("Goal success", sr_of),
+        ("Q error against Q* on the greedy actions", qe_of),
     ] {
         let _ = writeln!(out, "**{title}**\n");
         let _ = writeln!(out, "| method | {} |", conds.join(" | "));
@@ -438,6 +439,34 @@ pub fn markdown(results: &Results) -> String {
         }
         out.push('\n');
     }
+    let kinds: Vec<&str> = TaskKind::ALL.iter().map(|k| k.name()).collect();
+    let _ = writeln!(
+        out,
+        "**Normalized return by task kind** (mean over seeds)\n"
+    );
+    let _ = writeln!(out, "| condition | method | {} |", kinds.join(" | "));
+    let _ = writeln!(out, "|---|---|{}", "---|".repeat(kinds.len()));
+    for key in conds {
+        for method in &results.order.methods {
+            let Some(r) = results
+                .methods
+                .get(method)
+                .and_then(|m| m.conditions.get(key))
+            else {
+                continue;
+            };
+            let row: Vec<String> = kinds
+                .iter()
+                .map(|k| {
+                    r.by_kind
+                        .get(*k)
+                        .map_or("–".into(), |m| format!("{:.3}", m.normalized_return.mean))
+                })
+                .collect();
+            let _ = writeln!(out, "| {key} | {method} | {} |", row.join(" | "));
+        }
+    }
+    out.push('\n');
     let _ = writeln!(
         out,
         "**PSM − baseline, normalized return** (paired by seed; sign-flip permutation p-value)\n"
@@ -485,6 +514,10 @@ fn nr_of(r: &MethodResult) -> Estimate {
 
 fn sr_of(r: &MethodResult) -> Estimate {
     r.success_rate
+}
+
+fn qe_of(r: &MethodResult) -> Estimate {
+    r.q_error
 }
 
 /// Validation tasks per seed of a split on a world of `n_states` cells.
