@@ -1,13 +1,15 @@
-//! The device solver (`psm-core`) against clarabel on every row, on `fourrooms` with `k = 32`.
+//! The device solver (`psm-core`) against clarabel on every row, per world and per `k`.
 //!
-//! Setup, untimed: the enumerated `fourrooms` dataset, the default `TrainConfig` (seed 0), its
-//! int8 artifact, the demo's 20 tasks (seed 0) and the exact optimum of each on the dequantized
-//! artifact (clarabel by constraint generation, tolerances 1e-9). It prints psm-core's relative
-//! gap to the optimum, its certified gap, its passes and multiply-adds per solve over the 20
-//! tasks. Timed by criterion: three of the tasks (a goal, weighted goals, a goal with hazards),
-//! solved by psm-core (certified relative gap 1e-3) and by clarabel with every row (relative
-//! duality gap 1e-3, feasibility 1e-3, absolute gap 1e-6 so that the relative one decides); it
-//! prints the ratio of their median times, measured in the same run.
+//! Cases: `open8`, `fourrooms` and `maze` at `k = 32`, and `fourrooms` at `k = 16` and `64`.
+//! Setup of each, untimed: the world's enumerated dataset, the default `TrainConfig` (seed 0)
+//! at that `k`, its int8 artifact, 20 tasks (seed 0) and the exact optimum of each on the
+//! dequantized artifact (clarabel by constraint generation, tolerances 1e-9). It prints
+//! psm-core's relative gap to the optimum, its certified gap, its passes and multiply-adds per
+//! solve over the 20 tasks. Timed by criterion: three of the tasks (a goal, weighted goals, a
+//! goal with hazards), solved by psm-core (certified relative gap 1e-3) and by clarabel with
+//! every row (relative duality gap 1e-3, feasibility 1e-3, absolute gap 1e-6 so that the
+//! relative one decides). It ends with a table of the ratio of their median times, each
+//! measured in the same run. `fourrooms` at `k = 128` is reported untimed (gap and passes).
 //!
 //! `cargo bench -p psm-train --bench solver`
 
@@ -19,6 +21,7 @@ use psm_train::env::maps::GridMap;
 use psm_train::export::dequantize;
 use psm_train::inference::{Tolerances, WeightProblem};
 use psm_train::tasks::{generate, SuiteSize};
+use psm_train::td::TdConfig;
 use psm_train::training::{self, TrainConfig};
 use std::cell::RefCell;
 use std::hint::black_box;
@@ -34,29 +37,48 @@ const CLARABEL: Tolerances = Tolerances {
 /// The timed tasks, by index in the suite: a goal, weighted goals, a goal with hazards.
 const TIMED: [usize; 3] = [0, 10, 15];
 
+/// One case's measurements, for the closing table.
+struct Row {
+    case: String,
+    rows: usize,
+    mean_passes: f64,
+    max_gap: f64,
+    ours_ms: f64,
+    theirs_ms: f64,
+}
+
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-fn main() {
-    let world = GridWorld::new(GridMap::builtin("fourrooms").unwrap(), 0.0).unwrap();
+/// Trains the world's basis at `K`, checks psm-core against the exact optimum on 20 tasks and,
+/// when `timed`, times both solvers on the three timed tasks.
+fn case<const K: usize>(c: &mut Criterion, world_name: &str, timed: bool) -> Row {
+    let world = GridWorld::new(GridMap::builtin(world_name).unwrap(), 0.0).unwrap();
     let dataset = Dataset::enumerate(&world);
+    let defaults = TrainConfig::default();
     let config = TrainConfig {
         held_out_codes: 0,
-        ..TrainConfig::default()
+        td: TdConfig {
+            k: K,
+            ..defaults.td
+        },
+        ..defaults
     };
     let trained = training::train(&dataset, &world.map, &config, |_, _| {}).unwrap();
     let artifact = Artifact::decode(&trained.artifact).unwrap();
     let basis = dequantize(&artifact);
-    let (rows, k) = (artifact.n_rows(), artifact.k());
+    let rows = artifact.n_rows();
+    let name = format!("{world_name} k={K}");
+    let same = trained.artifact == firmware_sim::reference::ARTIFACT;
     println!(
-        "fourrooms, k = {k}: {rows} rows, artifact {} bytes (the device tests' basis.psm: {})",
+        "{name}: {rows} rows, artifact {} bytes{}",
         trained.artifact.len(),
-        if trained.artifact == firmware_sim::reference::ARTIFACT {
-            "identical"
+        if same {
+            " (the device tests' basis.psm)"
         } else {
-            "different"
+            ""
         }
     );
     let radius = artifact.radius() as f64;
@@ -78,7 +100,7 @@ fn main() {
     let (mut sum_passes, mut max_passes) = (0.0f64, 0.0f64);
     for (problem, reward) in problems.iter().zip(&rewards) {
         let exact = problem.solve_exact().unwrap();
-        let s = Solver::<32>::new()
+        let s = Solver::<K>::new()
             .solve(&artifact, &Reward::Sparse(reward), &solver)
             .unwrap();
         let w: Vec<f64> = s.w.iter().map(|&x| f64::from(x)).collect();
@@ -92,32 +114,38 @@ fn main() {
     }
     let n = tasks.len() as f64;
     println!(
-        "psm-core over {} tasks: relative gap max {max_gap:.2e} mean {:.2e} (certified max \
-         {max_cert:.2e}); passes per solve mean {:.1} max {max_passes:.1}; multiply-adds per \
-         solve (passes · rows · k) mean {:.3e}",
+        "{name}, psm-core over {} tasks: relative gap max {max_gap:.2e} mean {:.2e} (certified \
+         max {max_cert:.2e}); passes per solve mean {:.1} max {max_passes:.1}; multiply-adds \
+         per solve (passes · rows · k) mean {:.3e}",
         tasks.len(),
         sum_gap / n,
         sum_passes / n,
-        sum_passes / n * rows as f64 * k as f64
+        sum_passes / n * (rows * K) as f64
     );
+    let mut row = Row {
+        case: name.clone(),
+        rows,
+        mean_passes: sum_passes / n,
+        max_gap,
+        ours_ms: f64::NAN,
+        theirs_ms: f64::NAN,
+    };
+    if !timed {
+        return row;
+    }
     for &i in &TIMED {
         let exact = problems[i].solve_exact().unwrap();
         let loose = problems[i].solve_all_rows_to(&CLARABEL).unwrap();
         println!(
-            "clarabel on all rows, task {i}: relative gap {:.2e}, {} iterations",
+            "{name}, clarabel on all rows, task {i}: relative gap {:.2e}, {} iterations",
             problems[i].relative_gap(&exact, &loose.w),
             loose.iterations
         );
     }
 
-    let mut c = Criterion::default()
-        .sample_size(10)
-        .warm_up_time(Duration::from_millis(100))
-        .measurement_time(Duration::from_secs(1))
-        .configure_from_args();
     let ours = RefCell::new(Vec::new());
     let theirs = RefCell::new(Vec::new());
-    let mut group = c.benchmark_group("fourrooms k=32, 3 tasks");
+    let mut group = c.benchmark_group(format!("{name}, 3 tasks"));
     group.bench_function("psm-core, certified gap 1e-3", |b| {
         b.iter_custom(|iters| {
             let start = Instant::now();
@@ -125,7 +153,7 @@ fn main() {
                 for &i in &TIMED {
                     let reward = Reward::Sparse(&rewards[i]);
                     black_box(
-                        Solver::<32>::new()
+                        Solver::<K>::new()
                             .solve(&artifact, &reward, &solver)
                             .unwrap(),
                     );
@@ -152,12 +180,42 @@ fn main() {
         })
     });
     group.finish();
+    row.ours_ms = median(ours.into_inner()) * 1e3;
+    row.theirs_ms = median(theirs.into_inner()) * 1e3;
+    row
+}
+
+fn main() {
+    let mut c = Criterion::default()
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(100))
+        .measurement_time(Duration::from_secs(1))
+        .configure_from_args();
+    let rows = [
+        case::<32>(&mut c, "open8", true),
+        case::<32>(&mut c, "fourrooms", true),
+        case::<32>(&mut c, "maze", true),
+        case::<16>(&mut c, "fourrooms", true),
+        case::<64>(&mut c, "fourrooms", true),
+        case::<128>(&mut c, "fourrooms", false),
+    ];
     c.final_summary();
-    let (ours, theirs) = (median(ours.into_inner()), median(theirs.into_inner()));
-    println!(
-        "median time for the 3 tasks: psm-core {:.1} ms, clarabel {:.0} ms: psm-core is {:.1}x faster",
-        ours * 1e3,
-        theirs * 1e3,
-        theirs / ours
-    );
+    println!("\n| case | rows | passes per solve | max gap to the optimum | psm-core, 3 tasks | clarabel, 3 tasks | ratio |");
+    println!("|---|---|---|---|---|---|---|");
+    for r in &rows {
+        let times = if r.ours_ms.is_nan() {
+            "untimed | untimed | – |".to_string()
+        } else {
+            format!(
+                "{:.1} ms | {:.0} ms | {:.1}x |",
+                r.ours_ms,
+                r.theirs_ms,
+                r.theirs_ms / r.ours_ms
+            )
+        };
+        println!(
+            "| {} | {} | {:.1} | {:.1e} | {times}",
+            r.case, r.rows, r.mean_passes, r.max_gap
+        );
+    }
 }
