@@ -1,12 +1,24 @@
-//! The simulated gridworld plant: walls, slip, and a position sensor.
+//! The simulated plants: the gridworld (walls, slip, a position sensor), and in the submodules
+//! the continuous [`pointmass`] and [`pendulum`] with the [`bins`] their sensors map to cells.
 //!
-//! It is `no_std` (walls are borrowed, the noise is a seeded ChaCha8 stream), so the QEMU
-//! binary drives the same plant as the host tests.
+//! They are `no_std` (walls are borrowed, the noise is a seeded ChaCha8 stream), so the QEMU
+//! binary drives the same plants as the host tests and the host's data collection.
+
+pub mod bins;
+pub mod pendulum;
+pub mod pointmass;
 
 use crate::hal::{Actuator, Sensor};
 use crate::MOVES;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// A standard normal sample (Box–Muller) from `rng`.
+pub fn gaussian(rng: &mut impl Rng) -> f64 {
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(core::f64::consts::TAU * u2)
+}
 
 /// A robot on a grid: with probability `slip` an action is replaced by a uniformly random one;
 /// a move into a wall or off the grid leaves it in place.
