@@ -36,6 +36,18 @@ pub enum DatasetSource {
         /// Seed of the `ChaCha8Rng`.
         seed: u64,
     },
+    /// Exploration of a continuous plant, recorded as transitions between its cells (see
+    /// [`crate::continuous::explore`]).
+    Exploration {
+        /// The exploration scheme and its parameters, e.g. `random, repeat 1..=8`.
+        scheme: String,
+        /// Number of episodes.
+        episodes: usize,
+        /// Ticks per episode.
+        episode_len: usize,
+        /// Seed of the `ChaCha8Rng`.
+        seed: u64,
+    },
 }
 
 /// A dataset of transitions of one environment.

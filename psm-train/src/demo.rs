@@ -63,6 +63,16 @@ pub struct SolverStats {
     pub max_passes: u32,
 }
 
+impl SolverStats {
+    /// One line of the demo tables: gap, violation and passes.
+    pub fn line(&self) -> String {
+        format!(
+            "device solver: max gap {:.2e}, max violation {:.1e}, mean passes {:.0}\n",
+            self.max_gap, self.max_violation, self.mean_passes
+        )
+    }
+}
+
 /// One method's scores over the whole suite and per task kind.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct MethodScores {
@@ -348,10 +358,7 @@ pub fn table(report: &DemoReport) -> String {
         );
     }
     let c = &report.controller;
-    out += &format!(
-        "device solver: max gap {:.2e}, max violation {:.1e}, mean passes {:.0}\n",
-        report.solver.max_gap, report.solver.max_violation, report.solver.mean_passes
-    );
+    out += &report.solver.line();
     out += &format!(
         "controller loop: {}/{} episodes reached the goal, steps/optimal {:.3}, max {} passes per tick\n",
         c.reached,

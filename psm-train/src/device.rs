@@ -3,7 +3,7 @@
 
 use crate::env::grid::GridWorld;
 use crate::model::Policy;
-use firmware_sim::controller::Controller;
+use firmware_sim::controller::{Controller, Tick};
 use firmware_sim::episode;
 use firmware_sim::plant::GridPlant;
 use psm_core::{greedy_action, Artifact, Reward, SolveError, SolveStatus, Solver, SolverConfig};
@@ -144,6 +144,43 @@ macro_rules! dispatch_k {
             other => Err(SolveError::DimensionMismatch { artifact_k: other, solver_k: 0 }),
         }
     };
+}
+
+/// The firmware controller of any supported `k` behind one interface, for host loops that learn
+/// `k` only from the artifact.
+pub trait AnyController {
+    /// [`Controller::set_task`].
+    fn set_task(&mut self, artifact: &Artifact<'_>, task: &[(u16, f32)]) -> Result<(), SolveError>;
+    /// [`Controller::tick`].
+    fn tick(&mut self, artifact: &Artifact<'_>, sensor: (u16, u16)) -> Tick;
+    /// [`Controller::is_solved`].
+    fn is_solved(&self) -> bool;
+}
+
+impl<const K: usize> AnyController for Controller<K> {
+    fn set_task(&mut self, artifact: &Artifact<'_>, task: &[(u16, f32)]) -> Result<(), SolveError> {
+        Controller::set_task(self, artifact, task)
+    }
+
+    fn tick(&mut self, artifact: &Artifact<'_>, sensor: (u16, u16)) -> Tick {
+        Controller::tick(self, artifact, sensor)
+    }
+
+    fn is_solved(&self) -> bool {
+        Controller::is_solved(self)
+    }
+}
+
+fn boxed_k<const K: usize>() -> Result<Box<dyn AnyController>, SolveError> {
+    Ok(Box::new(Controller::<K>::new(
+        SolverConfig::DEFAULT,
+        PASSES_PER_TICK,
+    )))
+}
+
+/// A controller for basis dimension `k` running [`PASSES_PER_TICK`] passes per tick.
+pub fn controller(k: usize) -> Result<Box<dyn AnyController>, SolveError> {
+    dispatch_k!(k, boxed_k::<K>())
 }
 
 /// Solves a task with the core's solver for the artifact's `k` (one of [`SUPPORTED_K`]).

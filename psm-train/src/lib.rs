@@ -31,6 +31,7 @@ pub mod basis;
 pub mod closed_form;
 pub mod codebook;
 pub mod config;
+pub mod continuous;
 pub mod dataset;
 pub mod demo;
 pub mod device;

@@ -72,6 +72,23 @@ pub fn value_iteration(
                 .collect()
         })
         .collect();
+    sparse_value_iteration(&rows, na, reward, gamma, tol)
+}
+
+/// Value iteration on sparse rows: `rows[s * n_actions + a]` lists the `(s', P(s'|s,a))` of each
+/// `(s, a)`; otherwise as [`value_iteration`], which it serves (models too large to be dense,
+/// such as the fine reference discretization of a continuous plant, call it directly).
+///
+/// # Panics
+/// If a row names a state `>= reward.len()`.
+pub fn sparse_value_iteration(
+    rows: &[Vec<(usize, f64)>],
+    n_actions: usize,
+    reward: &[f64],
+    gamma: f64,
+    tol: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let (ns, na) = (reward.len(), n_actions);
     let mut q = vec![0.0; ns * na];
     let mut v = vec![0.0; ns];
     let mut target = vec![0.0; ns];
@@ -79,7 +96,7 @@ pub fn value_iteration(
         for s2 in 0..ns {
             target[s2] = (1.0 - gamma) * reward[s2] + gamma * v[s2];
         }
-        for (qi, row) in q.iter_mut().zip(&rows) {
+        for (qi, row) in q.iter_mut().zip(rows) {
             *qi = row.iter().map(|&(s2, p)| p * target[s2]).sum();
         }
         let mut change: f64 = 0.0;

@@ -372,7 +372,7 @@ pub struct StudyRuns {
 }
 
 /// Runs `jobs` on `threads` workers, calling `progress()` after each; results in job order.
-fn run_parallel<J: Sync, R: Send>(
+pub(crate) fn run_parallel<J: Sync, R: Send>(
     jobs: &[J],
     threads: usize,
     work: impl Fn(&J) -> Result<R, String> + Sync,

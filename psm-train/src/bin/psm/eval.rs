@@ -4,6 +4,9 @@
 use super::{
     artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_json, ConfigArg, Failure,
 };
+use psm_train::continuous::study::{
+    self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
+};
 use psm_train::env::grid::GridWorld;
 use psm_train::env::maps::GridMap;
 use psm_train::harness::{self, EvalConfig};
@@ -66,7 +69,9 @@ pub struct EvalArgs {
     /// (exit 3) if PSM falls below uniform-SR greedy's lower CI bound.
     #[arg(long)]
     quick: bool,
-    /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms).
+    /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms);
+    /// the continuous plants pointmass and pendulum run their own study into
+    /// DIR/continuous.json and DIR/continuous.md (--seeds, --k, --methods, --threads apply).
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     worlds: Vec<String>,
     /// Study: slip probabilities, comma-separated (default 0,0.2; --quick 0).
@@ -175,10 +180,14 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
     } else {
         StudyConfig::full()
     };
-    if !args.worlds.is_empty() {
-        c.worlds = args
-            .worlds
-            .iter()
+    let grid_worlds: Vec<&String> = args
+        .worlds
+        .iter()
+        .filter(|w| !CONTINUOUS_WORLDS.contains(&w.as_str()))
+        .collect();
+    if !grid_worlds.is_empty() {
+        c.worlds = grid_worlds
+            .into_iter()
             .map(|name| {
                 Ok(WorldSpec {
                     name: name.clone(),
@@ -227,19 +236,7 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
     c.split.hazards = args.hazards.unwrap_or(c.split.hazards);
     c.split.dense = args.dense.unwrap_or(c.split.dense);
     if !args.methods.is_empty() {
-        c.methods = args
-            .methods
-            .iter()
-            .map(|name| {
-                Method::parse(name).ok_or_else(|| {
-                    let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
-                    format!(
-                        "--methods: unknown method '{name}' (known: {})",
-                        known.join(", ")
-                    )
-                })
-            })
-            .collect::<Result<_, _>>()?;
+        c.methods = parse_methods(&args.methods)?;
     }
     for name in &args.ablations {
         if name == "all" {
@@ -266,11 +263,33 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
 }
 
 fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
-    let config = study_config(args)?;
     let dir = args
         .out
         .clone()
         .ok_or("the study writes its results into a directory: give --out DIR")?;
+    let continuous: Vec<String> = args
+        .worlds
+        .iter()
+        .filter(|w| CONTINUOUS_WORLDS.contains(&w.as_str()))
+        .cloned()
+        .collect();
+    let grid =
+        continuous.len() < args.worlds.len() || args.worlds.is_empty() || !args.map.is_empty();
+    if !continuous.is_empty() {
+        if args.quick {
+            return Err(
+                "--quick runs the grid-world study only: drop pointmass and pendulum from --worlds"
+                    .into(),
+            );
+        }
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        eval_continuous(args, continuous, &dir)?;
+        if !grid {
+            return Ok(ExitCode::SUCCESS);
+        }
+    }
+    let config = study_config(args)?;
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let command = std::iter::once("psm".to_string())
         .chain(std::env::args().skip(1))
@@ -305,6 +324,62 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
         return Ok(quick_check(&results));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The continuous study of `worlds` (`--seeds`, `--k`, `--methods`, `--threads`,
+/// `--resamples` apply), written to DIR/continuous.json and DIR/continuous.md.
+fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(), Failure> {
+    let mut config = ContinuousStudyConfig {
+        worlds,
+        ..ContinuousStudyConfig::default()
+    };
+    config.seeds = args.seeds.unwrap_or(config.seeds);
+    config.k = args.k.unwrap_or(config.k);
+    config.threads = args.threads.unwrap_or(config.threads).max(1);
+    config.resamples = args.resamples;
+    if config.seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
+    if !args.methods.is_empty() {
+        config.methods = parse_methods(&args.methods)?;
+    }
+    let start = Instant::now();
+    let bar = progress::bar(continuous_study::job_count(&config) as u64, "eval");
+    let results = continuous_study::run(&config, || bar.inc(1))?;
+    bar.finish_and_clear();
+    write_json(&dir.join("continuous.json"), &results)?;
+    let markdown = continuous_study::markdown(&results);
+    let path = dir.join("continuous.md");
+    std::fs::write(&path, &markdown)
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        print!("{markdown}");
+        println!(
+            "wrote {}/continuous.json and continuous.md ({:.0} s)",
+            dir.display(),
+            start.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// `--methods` names as methods.
+fn parse_methods(names: &[String]) -> Result<Vec<Method>, Failure> {
+    names
+        .iter()
+        .map(|name| {
+            Method::parse(name).ok_or_else(|| {
+                let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!(
+                    "--methods: unknown method '{name}' (known: {})",
+                    known.join(", ")
+                )
+                .into()
+            })
+        })
+        .collect()
 }
 
 /// The CI check: PSM's mean normalized return on fourrooms at or above uniform-SR greedy's lower

@@ -2,6 +2,8 @@
 
 use super::{write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use psm_core::Artifact;
+use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
+use psm_train::continuous::{self, PendulumEnv, PointMassEnv};
 use psm_train::dataset::{Dataset, DatasetSource};
 use psm_train::demo::{self, DemoConfig};
 use psm_train::env::grid::GridWorld;
@@ -156,9 +158,36 @@ fn demo_config(
 
 /// Runs `psm demo`: the whole pipeline and its table.
 pub fn demo(args: DemoArgs) -> Result<ExitCode, Failure> {
+    match args.world.env.as_deref() {
+        Some("pointmass") => return continuous_demo(&PointMassEnv::standard(), &args),
+        Some("pendulum") => return continuous_demo(&PendulumEnv::standard(), &args),
+        _ => {}
+    }
     let (world, config) = demo_config(&args.world, &args.learn, args.seed)?;
     let report = demo::run(&world, &config, |line| eprintln!("{line}"))?;
     print!("{}", demo::table(&report));
+    if let Some(path) = &args.report {
+        write_json(path, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `psm demo --env pointmass|pendulum`: the continuous pipeline and its table.
+fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, Failure> {
+    if args.world.slip != 0.0 {
+        return Err("--slip applies to grid worlds; the continuous plants have no slip".into());
+    }
+    let mut config = match env.name() {
+        "pendulum" => ContinuousDemoConfig::pendulum(),
+        _ => ContinuousDemoConfig::pointmass(),
+    };
+    config.seed = args.seed;
+    config.td.k = args.learn.k;
+    if let Some(steps) = args.learn.steps {
+        config.td.steps = steps;
+    }
+    let report = continuous::demo::run(env, &config, |line| eprintln!("{line}"))?;
+    print!("{}", continuous::demo::table(&report));
     if let Some(path) = &args.report {
         write_json(path, &report)?;
     }
@@ -279,6 +308,12 @@ pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
             episode_len,
             seed,
         } => format!("{episodes} random walks of up to {episode_len} steps, seed {seed}"),
+        DatasetSource::Exploration {
+            scheme,
+            episodes,
+            episode_len,
+            seed,
+        } => format!("{episodes} {scheme} exploration runs of {episode_len} ticks, seed {seed}"),
     };
     println!(
         "wrote {}: {} transitions ({source}) on {} (slip {}), {} cells × {} actions",

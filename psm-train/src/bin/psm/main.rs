@@ -83,8 +83,9 @@ struct ConfigArg {
 /// The world of the subcommands that build one: a built-in map or a map file, and slip.
 #[derive(clap::Args)]
 struct WorldArgs {
-    /// Built-in environment [default: open8].
-    #[arg(long, conflicts_with = "map", value_parser = clap::builder::PossibleValuesParser::new(BUILTIN_MAPS))]
+    /// Built-in environment [default: open8]; `psm demo` also runs the continuous plants
+    /// pointmass and pendulum.
+    #[arg(long, conflicts_with = "map", value_parser = clap::builder::PossibleValuesParser::new(BUILTIN_MAPS.iter().chain(&CONTINUOUS_ENVS)))]
     env: Option<String>,
     /// A map file to use instead of a built-in environment (`#` wall, `.` floor).
     #[arg(long, value_name = "FILE")]
@@ -130,9 +131,18 @@ fn parse_slip(text: &str) -> Result<f64, String> {
     }
 }
 
+/// The continuous plants `psm demo --env` and `psm eval --worlds` run.
+const CONTINUOUS_ENVS: [&str; 2] = ["pointmass", "pendulum"];
+
 impl WorldArgs {
     /// The map named by `--map` or `--env` (open8 when neither is given).
     fn map(&self) -> Result<GridMap, Failure> {
+        if let Some(env) = self.env.as_deref().filter(|e| CONTINUOUS_ENVS.contains(e)) {
+            return Err(format!(
+                "--env {env} is a continuous plant: only `psm demo` and `psm eval --worlds` run it"
+            )
+            .into());
+        }
         Ok(match &self.map {
             Some(path) => GridMap::load(path)?,
             None => GridMap::builtin(self.env.as_deref().unwrap_or("open8"))?,

@@ -1,0 +1,443 @@
+//! The continuous part of `psm eval` (`--worlds pointmass,pendulum`): every method learned from
+//! the same seeded exploration data of the plant, its greedy cell policy rolled out in the
+//! continuous simulator on the seed's tasks, normalized between random actions and the fine
+//! value-iteration reference, over several seeds with 95% bootstrap intervals and paired
+//! tests of PSM against each baseline.
+//!
+//! Unlike the grid-world study there is no tuning here: every method runs its default
+//! configuration (the first of its tuning grid).
+
+use super::demo::{actions_of, ScoreList, TaskSource};
+use super::explore::{explore, ExploreConfig};
+use super::reference::{Reference, ReferenceConfig};
+use super::rollout::{evaluate_cells, evaluate_random, starts, Runs};
+use super::tasks::ContinuousKind;
+use super::{PendulumEnv, PointMassEnv};
+use crate::methods::{Method, Setting};
+use crate::stats::{bootstrap, paired_test, PairedComparison};
+use crate::study::report::{Estimate, CONFIDENCE};
+use crate::study::run_parallel;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::error::Error;
+use std::fmt::Write;
+
+/// Mixed into a seed for the exploration data, the tasks and the starts.
+const DATA_SEED: u64 = 0xC047_DA7A;
+const TASK_SEED: u64 = 0xC047_7A5C;
+const START_SEED: u64 = 0xC047_57A7;
+
+/// The continuous plants the study knows, by name.
+pub const CONTINUOUS_WORLDS: [&str; 2] = ["pointmass", "pendulum"];
+
+/// Settings of the continuous study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ContinuousStudyConfig {
+    /// Plants, in report order (names of [`CONTINUOUS_WORLDS`]).
+    pub worlds: Vec<String>,
+    /// Evaluation seeds `0..seeds`.
+    pub seeds: usize,
+    /// Representation size of every method.
+    pub k: usize,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Exploration ticks per seed: point mass, pendulum.
+    pub transitions: (usize, usize),
+    /// Tasks per seed: point mass (reach, reach-avoid), pendulum (swing-up, hold).
+    pub tasks: ((usize, usize), (usize, usize)),
+    /// Rollouts (start states) per task.
+    pub starts: usize,
+    /// Methods, in report order.
+    pub methods: Vec<Method>,
+    /// The reference's fine model.
+    pub reference: ReferenceConfig,
+    /// Bootstrap resamples per interval.
+    pub resamples: usize,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+impl Default for ContinuousStudyConfig {
+    fn default() -> Self {
+        ContinuousStudyConfig {
+            worlds: CONTINUOUS_WORLDS.iter().map(|w| w.to_string()).collect(),
+            seeds: 10,
+            k: 32,
+            gamma: 0.95,
+            transitions: (20_000, 40_000),
+            tasks: ((6, 3), (1, 3)),
+            starts: 50,
+            methods: Method::ALL.to_vec(),
+            reference: ReferenceConfig::default(),
+            resamples: 2000,
+            threads: 2,
+        }
+    }
+}
+
+/// One method on one seed: its mean scores over the seed's tasks.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SeedScores {
+    /// The seed.
+    pub seed: u64,
+    /// Mean normalized return over all tasks.
+    pub normalized_return: f64,
+    /// Mean success rate over all tasks.
+    pub success_rate: f64,
+    /// `(kind, normalized return, success rate)` per task kind.
+    pub per_kind: Vec<(ContinuousKind, f64, f64)>,
+}
+
+/// Means over seeds of one task kind.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct KindEstimate {
+    /// The task kind.
+    pub kind: ContinuousKind,
+    /// Normalized return.
+    pub normalized_return: Estimate,
+    /// Success rate.
+    pub success_rate: Estimate,
+}
+
+/// One method on one plant.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodSummary {
+    /// The method.
+    pub method: Method,
+    /// Normalized return over all tasks.
+    pub normalized_return: Estimate,
+    /// Success rate over all tasks.
+    pub success_rate: Estimate,
+    /// The same per task kind.
+    pub per_kind: Vec<KindEstimate>,
+    /// PSM minus this method on normalized return, paired by seed (absent for PSM).
+    pub psm_minus_this: Option<PairedComparison>,
+    /// Per-seed scores, in seed order.
+    pub per_seed: Vec<SeedScores>,
+}
+
+/// One plant's results.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WorldSummary {
+    /// The plant.
+    pub world: String,
+    /// Cells (states of every method).
+    pub n_cells: usize,
+    /// Actions.
+    pub n_actions: usize,
+    /// Fine cells of the reference.
+    pub reference_cells: usize,
+    /// Mean success rate of the reference over seeds and tasks.
+    pub reference_success_rate: f64,
+    /// Mean dataset coverage of `(cell, action)` pairs over seeds.
+    pub coverage: f64,
+    /// The methods.
+    pub methods: Vec<MethodSummary>,
+}
+
+/// The continuous study's results (`continuous.json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ContinuousResults {
+    /// The settings.
+    pub config: ContinuousStudyConfig,
+    /// Per plant.
+    pub worlds: Vec<WorldSummary>,
+}
+
+/// One seed of one plant: every method's scores, the reference's success and the coverage.
+struct SeedRun {
+    methods: Vec<SeedScores>,
+    reference_success: f64,
+    coverage: f64,
+}
+
+fn run_seed<E: TaskSource>(
+    env: &E,
+    reference: &Reference<E>,
+    config: &ContinuousStudyConfig,
+    (transitions, counts): (usize, (usize, usize)),
+    seed: u64,
+) -> Result<SeedRun, String> {
+    let dataset = explore(env, &ExploreConfig::novelty(transitions, seed ^ DATA_SEED));
+    let setting = Setting {
+        dataset: &dataset,
+        k: config.k,
+        gamma: config.gamma,
+        seed,
+    };
+    let tasks = env.tasks(counts, seed ^ TASK_SEED);
+    let trained = config
+        .methods
+        .iter()
+        .map(|m| {
+            m.tuning_grid()[0]
+                .train(&setting, env.layout())
+                .map_err(|e| format!("{} on {}, seed {seed}: {e}", m.name(), env.name()))
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let mut lists = vec![ScoreList::default(); trained.len()];
+    let mut reference_success = 0.0;
+    for (i, task) in tasks.iter().enumerate() {
+        let from = starts(env, config.starts, seed ^ START_SEED ^ ((i as u64) << 24));
+        let runs = Runs {
+            starts: &from,
+            seed: seed.wrapping_mul(7919).wrapping_add(i as u64 * 1000),
+            sensor_noise: 0.0,
+        };
+        let random = evaluate_random(env, task, config.gamma, &runs).mean_return;
+        let best_actions = reference.plan(task, config.gamma);
+        let best = evaluate_cells(
+            env,
+            &reference.fine,
+            task,
+            config.gamma,
+            &runs,
+            &best_actions,
+        );
+        reference_success += best.success_rate / tasks.len() as f64;
+        let reward = task.cell_reward(env);
+        for (method, list) in trained.iter().zip(&mut lists) {
+            let actions = actions_of(&method.policy(&reward));
+            let outcome = evaluate_cells(env, env, task, config.gamma, &runs, &actions);
+            list.push(task, outcome, random, best.mean_return);
+        }
+    }
+    let methods = lists
+        .iter()
+        .map(|list| {
+            let mean = list.mean();
+            SeedScores {
+                seed,
+                normalized_return: mean.normalized_return,
+                success_rate: mean.success_rate,
+                per_kind: mean
+                    .per_kind
+                    .iter()
+                    .map(|k| (k.kind, k.normalized_return, k.success_rate))
+                    .collect(),
+            }
+        })
+        .collect();
+    Ok(SeedRun {
+        methods,
+        reference_success,
+        coverage: dataset.coverage(),
+    })
+}
+
+fn run_world<E: TaskSource>(
+    env: &E,
+    config: &ContinuousStudyConfig,
+    data: (usize, (usize, usize)),
+    progress: &(impl Fn() + Sync),
+) -> Result<WorldSummary, Box<dyn Error>> {
+    let reference = Reference::build(env, &config.reference);
+    let seeds: Vec<u64> = (0..config.seeds as u64).collect();
+    let runs = run_parallel(
+        &seeds,
+        config.threads,
+        |&seed| run_seed(env, &reference, config, data, seed),
+        progress,
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0xC047_B007);
+    let mut estimate =
+        |xs: &[f64]| Estimate::from(bootstrap(xs, config.resamples, CONFIDENCE, &mut rng));
+    let per_method: Vec<Vec<SeedScores>> = (0..config.methods.len())
+        .map(|m| runs.iter().map(|r| r.methods[m].clone()).collect())
+        .collect();
+    let returns =
+        |m: usize| -> Vec<f64> { per_method[m].iter().map(|s| s.normalized_return).collect() };
+    let psm = config.methods.iter().position(|&m| m == Method::Psm);
+    let mut methods = Vec::new();
+    for (m, &method) in config.methods.iter().enumerate() {
+        let seeds = &per_method[m];
+        let kinds: Vec<ContinuousKind> = seeds
+            .first()
+            .map(|s| s.per_kind.iter().map(|k| k.0).collect())
+            .unwrap_or_default();
+        let per_kind = kinds
+            .iter()
+            .enumerate()
+            .map(|(j, &kind)| {
+                let ret: Vec<f64> = seeds.iter().map(|s| s.per_kind[j].1).collect();
+                let suc: Vec<f64> = seeds.iter().map(|s| s.per_kind[j].2).collect();
+                KindEstimate {
+                    kind,
+                    normalized_return: estimate(&ret),
+                    success_rate: estimate(&suc),
+                }
+            })
+            .collect();
+        let ret = returns(m);
+        let suc: Vec<f64> = seeds.iter().map(|s| s.success_rate).collect();
+        let psm_minus_this = psm.filter(|&p| p != m).map(|p| {
+            let mut rng = ChaCha8Rng::seed_from_u64(0xC047_9A1D ^ m as u64);
+            paired_test(&returns(p), &ret, config.resamples, CONFIDENCE, &mut rng)
+        });
+        methods.push(MethodSummary {
+            method,
+            normalized_return: estimate(&ret),
+            success_rate: estimate(&suc),
+            per_kind,
+            psm_minus_this,
+            per_seed: seeds.clone(),
+        });
+    }
+    let n = runs.len().max(1) as f64;
+    Ok(WorldSummary {
+        world: env.name().to_string(),
+        n_cells: env.n_cells(),
+        n_actions: env.n_actions(),
+        reference_cells: reference.fine.n_cells(),
+        reference_success_rate: runs.iter().map(|r| r.reference_success).sum::<f64>() / n,
+        coverage: runs.iter().map(|r| r.coverage).sum::<f64>() / n,
+        methods,
+    })
+}
+
+/// Seed jobs of a study (for a progress bar).
+pub fn job_count(config: &ContinuousStudyConfig) -> usize {
+    config.worlds.len() * config.seeds
+}
+
+/// Runs the study; `progress()` is called after each seed of each plant.
+pub fn run(
+    config: &ContinuousStudyConfig,
+    progress: impl Fn() + Sync,
+) -> Result<ContinuousResults, Box<dyn Error>> {
+    let mut worlds = Vec::new();
+    for name in &config.worlds {
+        worlds.push(match name.as_str() {
+            "pointmass" => run_world(
+                &PointMassEnv::standard(),
+                config,
+                (config.transitions.0, config.tasks.0),
+                &progress,
+            )?,
+            "pendulum" => run_world(
+                &PendulumEnv::standard(),
+                config,
+                (config.transitions.1, config.tasks.1),
+                &progress,
+            )?,
+            other => {
+                return Err(format!(
+                    "unknown continuous world '{other}' (available: {})",
+                    CONTINUOUS_WORLDS.join(", ")
+                )
+                .into())
+            }
+        });
+    }
+    Ok(ContinuousResults {
+        config: config.clone(),
+        worlds,
+    })
+}
+
+fn cell(e: &Estimate) -> String {
+    format!("{:.3} [{:.3}, {:.3}]", e.mean, e.ci_low, e.ci_high)
+}
+
+/// The results as Markdown tables: one per plant, methods by row, with 95% intervals.
+pub fn markdown(results: &ContinuousResults) -> String {
+    let mut out = String::new();
+    for w in &results.worlds {
+        let kinds: Vec<ContinuousKind> = w
+            .methods
+            .first()
+            .map(|m| m.per_kind.iter().map(|k| k.kind).collect())
+            .unwrap_or_default();
+        let _ = writeln!(
+            out,
+            "### {} ({} cells × {} actions, {} seeds, reference: VI on {} fine cells, success {:.3}; coverage {:.3})\n",
+            w.world,
+            w.n_cells,
+            w.n_actions,
+            results.config.seeds,
+            w.reference_cells,
+            w.reference_success_rate,
+            w.coverage
+        );
+        let mut header = "| method | normalized return | success |".to_string();
+        let mut rule = "|---|---|---|".to_string();
+        for k in &kinds {
+            let _ = write!(header, " {} return | {} success |", k.name(), k.name());
+            rule += "---|---|";
+        }
+        header += " PSM − method (p) |";
+        rule += "---|";
+        let _ = writeln!(out, "{header}\n{rule}");
+        for m in &w.methods {
+            let mut row = format!(
+                "| {} | {} | {} |",
+                m.method.name(),
+                cell(&m.normalized_return),
+                cell(&m.success_rate)
+            );
+            for k in &m.per_kind {
+                let _ = write!(
+                    row,
+                    " {} | {} |",
+                    cell(&k.normalized_return),
+                    cell(&k.success_rate)
+                );
+            }
+            match &m.psm_minus_this {
+                Some(c) => {
+                    let _ = write!(row, " {:+.3} (p {:.3}) |", c.difference.mean, c.p_value);
+                }
+                None => row += " — |",
+            }
+            let _ = writeln!(out, "{row}");
+        }
+        out += "\n";
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tiny_continuous_study_reports_every_method_with_intervals() {
+        let config = ContinuousStudyConfig {
+            worlds: vec!["pointmass".into()],
+            seeds: 2,
+            k: 8,
+            transitions: (3000, 3000),
+            tasks: ((2, 1), (1, 1)),
+            starts: 10,
+            methods: vec![Method::Psm, Method::UniformSrGreedy, Method::ModelBased],
+            reference: ReferenceConfig {
+                factor: 2,
+                samples: 8,
+                seed: 0,
+            },
+            resamples: 100,
+            ..ContinuousStudyConfig::default()
+        };
+        let results = run(&config, || {}).unwrap();
+        let w = &results.worlds[0];
+        assert_eq!(
+            (w.world.as_str(), w.n_cells, w.methods.len()),
+            ("pointmass", 30, 3)
+        );
+        for m in &w.methods {
+            assert_eq!(m.per_seed.len(), 2);
+            let e = m.normalized_return;
+            assert!(e.ci_low <= e.mean && e.mean <= e.ci_high, "{m:?}");
+            assert_eq!(m.per_kind.len(), 2);
+            assert_eq!(m.psm_minus_this.is_none(), m.method == Method::Psm);
+        }
+        let table = markdown(&results);
+        assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
+        let bad = ContinuousStudyConfig {
+            worlds: vec!["moon".into()],
+            ..config
+        };
+        assert!(run(&bad, || {}).unwrap_err().to_string().contains("moon"));
+    }
+}
