@@ -1,5 +1,6 @@
 //! Cross-crate integration tests, in one binary so that the trained fixtures are shared.
 
+mod continuous;
 mod controller;
 mod device_loop;
 mod device_reference;

@@ -7,7 +7,8 @@
 //! passes per tick and acts greedily. [`app::App`] ties these together into one loop that is
 //! generic over the hardware traits of [`hal`] and never blocks.
 //!
-//! On the host, [`plant::GridPlant`] plays the physical world (walls, slip), [`link::Wire`]
+//! On the host, [`plant::GridPlant`] plays the physical world (walls, slip), or the continuous
+//! [`plant::pointmass`] and [`plant::pendulum`] with their noisy sensors, [`link::Wire`]
 //! the serial line (with seeded corruption), [`flash::SimFlash`] the flash (with power cuts),
 //! and [`rig::Rig`] the host's end of the protocol. On bare metal (`target_os = "none"`) the
 //! crate is `no_std` and the `device-tests` binary runs the same application, and the

@@ -670,6 +670,38 @@ fn demo_runs_the_pipeline_and_writes_its_report() {
 }
 
 #[test]
+fn demo_runs_the_point_mass_in_continuous_physics_and_reports_the_same_fields() {
+    let dir = TempDir::new("demo-pointmass");
+    let report = dir.0.join("r.json");
+    let line = "demo --env pointmass --k 8 --steps 20 --seed 1 --report {}";
+    let out = psm_ok(&argv(line, &[&report]));
+    assert!(stdout(&out).contains("controller loop"), "{}", stdout(&out));
+    let json: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(
+        (json["env"].as_str(), json["n_states"].as_u64()),
+        (Some("pointmass"), Some(30))
+    );
+    assert!((json["reference"]["normalized_return"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    for method in ["psm_device", "psm_host", "uniform_sr_greedy"] {
+        let r = json[method]["normalized_return"].as_f64().unwrap();
+        let s = json[method]["success_rate"].as_f64().unwrap();
+        assert!(
+            r.is_finite() && (0.0..=1.0).contains(&s),
+            "{method}: {r} {s}"
+        );
+    }
+    assert!(json["controller"]["episodes"].as_u64().unwrap() > 0);
+    psm_fails(
+        &["collect", "--env", "pendulum", "--out", "x.json"],
+        &["pendulum", "continuous plant"],
+    );
+    psm_fails(
+        &["eval", "--worlds", "pointmass", "--quick", "--out", "x"],
+        &["--quick", "pointmass"],
+    );
+}
+
+#[test]
 fn plot_draws_the_readme_figures_from_real_runs() {
     let dir = TempDir::new("plot");
     let out_dir = dir.0.join("figures");

@@ -1,0 +1,111 @@
+//! The continuous plants end to end: the point mass driven by the device application (artifact
+//! uploaded over the framed link into flash, tasks as messages) through its noisy position
+//! sensor, and PSM against the baselines on the pendulum's swing-up, both scored in the
+//! continuous simulator.
+
+use firmware_sim::app::{App, Budget};
+use firmware_sim::flash::SimFlash;
+use firmware_sim::link::Wire;
+use firmware_sim::rig::Rig;
+use psm_core::SolverConfig;
+use psm_train::continuous::explore::{explore, ExploreConfig};
+use psm_train::continuous::reference::{Reference, ReferenceConfig};
+use psm_train::continuous::rollout::{evaluate_cells, evaluate_random, normalize, starts, Runs};
+use psm_train::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks};
+use psm_train::continuous::{ContinuousEnv, PendulumEnv, PointMassEnv};
+use psm_train::methods::{Method, Setting};
+use psm_train::training::{self, TrainConfig};
+
+/// Standard deviation of the position and velocity readings, in cells and cells/s.
+const SENSOR_NOISE: f64 = 0.05;
+
+#[test]
+fn the_device_drives_the_point_mass_to_goals_from_random_starts_through_a_noisy_sensor() {
+    let env = PointMassEnv::standard();
+    let dataset = explore(&env, &ExploreConfig::novelty(20_000, 0));
+    let config = TrainConfig {
+        held_out_codes: 0,
+        ..TrainConfig::default()
+    };
+    let trained = training::train(&dataset, env.layout(), &config, |_, _| {}).unwrap();
+
+    let flash = SimFlash::new(4096, 128).unwrap();
+    let app = App::<_, 32>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
+    let plant = env.plant(env.home(), 5, SENSOR_NOISE);
+    let mut rig: Rig<_, _, 32, 4096> = Rig::new(app, Wire::new(), plant);
+    rig.upload(3, &trained.artifact).unwrap();
+
+    let solve_ticks = SolverConfig::DEFAULT
+        .max_passes
+        .div_ceil(Budget::DEFAULT.passes)
+        + 10;
+    let (mut episodes, mut reached) = (0, 0);
+    for (id, task) in pointmass_tasks(&env, 6, 0, 1).iter().enumerate() {
+        rig.set_task(id as u32, &device_reward(&task.cell_reward(&env)))
+            .unwrap();
+        assert!(rig.wait_solved(solve_ticks), "task {id} not solved");
+        for start in starts(&env, 20, 100 + id as u64) {
+            rig.plant.reset(start);
+            episodes += 1;
+            for _ in 0..task.horizon {
+                rig.tick();
+                if task.in_goal(PointMassEnv::coords(&rig.plant.state())) {
+                    reached += 1;
+                    break;
+                }
+            }
+        }
+    }
+    let rate = f64::from(reached) / f64::from(episodes);
+    eprintln!(
+        "point mass, sensor noise {SENSOR_NOISE}, over the link: {reached}/{episodes} reached, {:?}",
+        rig.stats()
+    );
+    assert!(rate >= 0.9, "success {rate}");
+    assert!(rig.stats().max_passes <= Budget::DEFAULT.passes);
+}
+
+#[test]
+fn psm_beats_uniform_sr_greedy_and_stays_near_fb_on_the_pendulum() {
+    let env = PendulumEnv::standard();
+    let dataset = explore(&env, &ExploreConfig::novelty(40_000, 0));
+    let setting = Setting {
+        dataset: &dataset,
+        k: 32,
+        gamma: 0.95,
+        seed: 0,
+    };
+    let methods = [Method::Psm, Method::Fb, Method::UniformSrGreedy];
+    let trained: Vec<_> = methods
+        .iter()
+        .map(|m| m.tuning_grid()[0].train(&setting, env.layout()).unwrap())
+        .collect();
+    let reference = Reference::build(&env, &ReferenceConfig::default());
+    let mut scores = [0.0; 3];
+    let tasks = pendulum_tasks(&env, 1, 3, 0);
+    for (i, task) in tasks.iter().enumerate() {
+        let from = starts(&env, 40, 7 + i as u64);
+        let runs = Runs {
+            starts: &from,
+            seed: 0,
+            sensor_noise: 0.0,
+        };
+        let random = evaluate_random(&env, task, 0.95, &runs).mean_return;
+        let best = reference.plan(task, 0.95);
+        let best = evaluate_cells(&env, &reference.fine, task, 0.95, &runs, &best).mean_return;
+        let reward = task.cell_reward(&env);
+        for (score, method) in scores.iter_mut().zip(&trained) {
+            let policy = method.policy(&reward);
+            let actions: Vec<usize> = (0..env.n_cells()).map(|s| policy.action(s)).collect();
+            let ret = evaluate_cells(&env, &env, task, 0.95, &runs, &actions).mean_return;
+            *score += normalize(ret, random, best) / tasks.len() as f64;
+        }
+    }
+    eprintln!("pendulum normalized return (swing-up + 3 holds): psm, fb, uniform-SR {scores:?}");
+    // Over the 10 seeds of `psm eval --worlds pendulum`, PSM leads uniform-SR greedy by 0.08
+    // (p 0.02) and FB by 0.065 (p 0.09): on one seed FB can come out ahead.
+    let [psm, fb, uniform] = scores;
+    assert!(psm > 0.7, "{scores:?}");
+    assert!(psm > uniform + 0.03, "{scores:?}");
+    assert!(psm > fb - 0.1, "{scores:?}");
+}
