@@ -2,7 +2,8 @@
 //! one, the replication study (every method, world, slip and seed, tuning and ablations).
 
 use super::{
-    artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_json, ConfigArg, Failure,
+    artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_file, write_json,
+    ConfigArg, Failure,
 };
 use psm_train::continuous::study::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
@@ -301,13 +302,9 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     bar.finish_and_clear();
     let results = report::summarize(&config, &runs, &command, start.elapsed().as_secs_f64());
     write_json(&dir.join("results.json"), &results)?;
-    let write = |name: &str, text: String| {
-        std::fs::write(dir.join(name), text)
-            .map_err(|e| format!("cannot write {}: {e}", dir.join(name).display()))
-    };
-    write("results.csv", report::csv(&results))?;
+    write_file(&dir.join("results.csv"), report::csv(&results))?;
     let markdown = report::markdown(&results) + "\n" + &report::ablation_markdown(&results);
-    write("results.md", markdown.clone())?;
+    write_file(&dir.join("results.md"), &markdown)?;
     let figures = study::figures::write(&dir, &config, &runs, &results)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
@@ -349,9 +346,7 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
     bar.finish_and_clear();
     write_json(&dir.join("continuous.json"), &results)?;
     let markdown = continuous_study::markdown(&results);
-    let path = dir.join("continuous.md");
-    std::fs::write(&path, &markdown)
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    write_file(&dir.join("continuous.md"), &markdown)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
     } else {

@@ -1,6 +1,6 @@
 //! The learning side: `psm demo`, `psm collect`, `psm train` and `psm export`.
 
-use super::{write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
+use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use psm_core::Artifact;
 use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::continuous::{self, PendulumEnv, PointMassEnv};
@@ -233,7 +233,7 @@ pub fn export(args: ExportArgs) -> Result<ExitCode, Failure> {
 fn write_artifact(dir: &Path, artifact: &[u8]) -> Result<PathBuf, Failure> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let path = dir.join("basis.psm");
-    std::fs::write(&path, artifact).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    write_file(&path, artifact)?;
     Ok(path)
 }
 

@@ -182,7 +182,12 @@ fn artifact_world_map(artifact: &Artifact<'_>, map: Option<&Path>) -> Result<Gri
 /// Writes `value` as pretty JSON to `path`.
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), Failure> {
     let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text + "\n")
+    write_file(path, text + "\n")
+}
+
+/// Writes `contents` to `path`; the error names the file.
+fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), Failure> {
+    std::fs::write(path, contents)
         .map_err(|e| format!("cannot write {}: {e}", path.display()).into())
 }
 
