@@ -20,7 +20,8 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         hazards: 6,
     };
     let tasks = generate(&fx.world, size, 12345);
-    let (mut max_gap, mut max_violation, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
+    let allowed = device::allowed_violations(&artifact, &SolverConfig::DEFAULT);
+    let (mut max_gap, mut max_excess, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
     let mut max_passes = 0;
     for (i, task) in tasks.iter().enumerate() {
         let problem = WeightProblem::new(
@@ -45,7 +46,8 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
             device::solve(&artifact, &task.device_reward(), &SolverConfig::DEFAULT).unwrap();
         let w: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();
         max_gap = max_gap.max(problem.relative_gap(&exact, &w));
-        max_violation = max_violation.max(problem.max_violation(&w));
+        // Recomputed in f64 on the dequantized rows, not taken from the device's report.
+        max_excess = max_excess.max(problem.max_excess(&w, &allowed));
         assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
         assert!(solved.passes <= 60, "task {i}: {} passes", solved.passes);
         max_passes = max_passes.max(solved.passes);
@@ -60,7 +62,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         max_bound_gap = max_bound_gap.max((bound - solved.objective as f64) / optimum);
     }
     eprintln!(
-        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), max violation {max_violation:.2e}, at most {max_passes} passes"
+        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), violation beyond tolerance {max_excess:.2e}, at most {max_passes} passes"
     );
     let tol = SolverConfig::DEFAULT.gap_tol as f64;
     assert!(
@@ -68,10 +70,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         "certified gap bound {max_bound_gap}"
     );
     assert!(max_gap <= tol, "max gap {max_gap}");
-    assert!(
-        max_violation <= SolverConfig::DEFAULT.violation_tol as f64 * 1.01,
-        "violation {max_violation}"
-    );
+    assert!(max_excess <= 0.0, "violation beyond tolerance {max_excess}");
 }
 
 #[test]

@@ -23,6 +23,11 @@
 //! runs out; a last pass measures the returned `o` (and shrinks it toward the shipped anchor
 //! `w_f` should rounding have left a row violated beyond the tolerance).
 //!
+//! The tolerance is per row ([`SolverConfig::allowed_violation`]): a fraction of the row's
+//! offset `bᵢ` plus an `f32` rounding floor scaled to the row's range. An absolute tolerance
+//! would be exploited where offsets are tiny: on `maze` the optimum is held by rows with
+//! `bᵢ ≈ 1e-7`, and violating them by 5e-6 triples `cᵀw`.
+//!
 //! Work is counted in row operations: a dot product or an update of one basis row (or of one
 //! `k`-vector) with a `k`-vector, `k` multiply-adds; a pass over the basis is `rows` of them.
 //! [`Solver::step`] does at most `max_passes · rows` row operations. RAM is a few `[f32; K]`
@@ -38,8 +43,16 @@ use crate::reward::Reward;
 pub struct SolverConfig {
     /// Certified relative gap `(bound − cᵀw)/cᵀw` at which the solve stops.
     pub gap_tol: f32,
-    /// Largest violation `−(φᵢᵀw + bᵢ)` tolerated in the returned `w`.
+    /// Rounding part `τ` of the violation `−(φᵢᵀw + bᵢ)` tolerated in the returned `w`, as a
+    /// fraction of the row's range `127·scaleᵢ·√k·R` (a bound on `|φᵢᵀw|` in the ball): row
+    /// `i` may be violated by [`SolverConfig::allowed_violation`].
     pub violation_tol: f32,
+    /// Relative part `ε` of the tolerated violation, as a fraction of the row's offset `bᵢ`.
+    ///
+    /// When `w = 0` is feasible (every `bᵢ ≥ 0`, as in the exported bases), a `w` violating
+    /// no row by more than `ε·bᵢ` has `cᵀw ≤ (1 + ε)·cᵀw*`, since `w/(1 + ε)` is feasible: the
+    /// tolerance buys no objective however small the offsets (the measure of far cells) are.
+    pub relative_violation_tol: f32,
     /// Most passes one solve may use (then it returns its best feasible point).
     pub max_passes: u32,
     /// Half-width `δ` of the first trust region, as a fraction of `R`.
@@ -55,11 +68,13 @@ pub struct SolverConfig {
 }
 
 impl SolverConfig {
-    /// The shipped configuration, tuned on 40 `fourrooms` tasks (`k = 32`): 29 passes per
-    /// solve on average, 41 at most, relative gap to the optimum at most 4e-4.
+    /// The shipped configuration, tuned on 40 `fourrooms` tasks (`k = 32`). On 20 tasks of
+    /// `fourrooms` (`maze`) it takes 27 (46) passes per solve on average, 41 (62) at most, and
+    /// reaches a relative gap to the optimum of at most 7e-5 (3e-4).
     pub const DEFAULT: SolverConfig = SolverConfig {
         gap_tol: 1.0e-3,
         violation_tol: 1.0e-5,
+        relative_violation_tol: 1.0e-4,
         max_passes: 200,
         trust_radius: 0.25,
         penalty: 30.0,
@@ -72,12 +87,27 @@ impl SolverConfig {
         let positive = |x: f32| x.is_finite() && x > 0.0;
         positive(self.gap_tol)
             && positive(self.violation_tol)
+            && positive(self.relative_violation_tol)
             && positive(self.trust_radius)
             && positive(self.penalty)
             && positive(self.prox)
             && self.max_passes >= 4
             && self.updates > 0
             && self.newton > 0
+    }
+
+    /// The violation tolerated in `row` of `artifact`: `ε·max(bᵢ, 0) + τ·127·scaleᵢ·√k·R`.
+    pub fn allowed_violation(&self, artifact: &Artifact<'_>, row: &Row<'_>) -> f32 {
+        self.allowed(row, self.floor(artifact.k(), artifact.radius()))
+    }
+
+    /// `τ·127·√k·R`, the rounding floor of a row per unit of its scale.
+    fn floor(&self, k: usize, radius: f32) -> f32 {
+        self.violation_tol * 127.0 * libm::sqrtf(k as f32) * radius
+    }
+
+    fn allowed(&self, row: &Row<'_>, floor: f32) -> f32 {
+        self.relative_violation_tol * row.b.max(0.0) + floor * row.scale.abs()
     }
 }
 
@@ -114,6 +144,9 @@ pub struct Solution<const K: usize> {
     pub objective: f32,
     /// Largest `−(φᵢᵀw + bᵢ)` over the rows (≤ 0 when every row is satisfied).
     pub max_violation: f32,
+    /// Largest `−(φᵢᵀw + bᵢ)` less the row's [`SolverConfig::allowed_violation`] (≤ 0 when
+    /// every row is within its tolerance).
+    pub max_excess: f32,
     /// Fraction `t` of the step from the anchor kept by the last pass (`1` = no repair).
     pub repair_scale: f32,
     /// A certified upper bound on the exact optimum `cᵀw*` of the device's LP, up to `f32`
@@ -241,6 +274,8 @@ pub struct Solver<const K: usize> {
     active: u64,
     c_norm: f32,
     radius: f32,
+    /// The rounding floor of the tolerance per unit of a row's scale, `τ·127·√k·R`.
+    floor: f32,
     delta: f32,
     /// Multiplier of the ball and its penalty term at `y`.
     nu_ball: f32,
@@ -272,6 +307,7 @@ pub struct Solver<const K: usize> {
     /// the one to replace first, the next row.
     t_min: f32,
     max_violation: f32,
+    max_excess: f32,
     kept: usize,
     worst: usize,
     cursor: usize,
@@ -351,6 +387,7 @@ impl<const K: usize> Solver<K> {
             active: 0,
             c_norm: 0.0,
             radius: 0.0,
+            floor: 0.0,
             delta: 0.0,
             nu_ball: 0.0,
             pen_ball: 0.0,
@@ -372,6 +409,7 @@ impl<const K: usize> Solver<K> {
             upper: f32::INFINITY,
             t_min: 1.0,
             max_violation: 0.0,
+            max_excess: 0.0,
             kept: 0,
             worst: 0,
             cursor: 0,
@@ -423,6 +461,7 @@ impl<const K: usize> Solver<K> {
         self.config = *config;
         self.rows = artifact.n_rows().max(1) as u64;
         self.radius = artifact.radius();
+        self.floor = config.floor(K, self.radius);
         self.c = [0.0; K];
         let c = &mut self.c;
         reward.for_each_nonzero(|cell, r| {
@@ -515,6 +554,7 @@ impl<const K: usize> Solver<K> {
             status: self.status,
             objective: dot(&self.c, &self.o) * self.c_norm,
             max_violation: self.max_violation,
+            max_excess: self.max_excess,
             repair_scale: self.repair_scale,
             objective_bound: self.upper * self.c_norm,
         }
@@ -865,6 +905,7 @@ impl<const K: usize> Solver<K> {
         self.cursor = 0;
         self.t_min = 1.0;
         self.max_violation = f32::NEG_INFINITY;
+        self.max_excess = f32::NEG_INFINITY;
         self.phase = Phase::Separate;
     }
 
@@ -939,16 +980,15 @@ impl<const K: usize> Solver<K> {
     }
 
     /// Rows of a streaming pass, as many as `left` row operations allow. Separating, it finds
-    /// the rows `y` violates and where the segment from `o` to `y` crosses them; checking, the
-    /// violation of `o` and the largest step from the anchor `d` toward `o` that keeps every row
-    /// within half the tolerance.
+    /// the rows `y` violates by more than half their tolerance and where the segment from `o`
+    /// to `y` crosses half of it; checking, the violation of `o` and the largest step from the
+    /// anchor `d` toward `o` that keeps every row within half its tolerance.
     fn scan(&mut self, artifact: &Artifact<'_>, left: u64) {
-        let tol = 0.5 * self.config.violation_tol;
         let separating = self.phase == Phase::Separate;
-        let (at, from, limit) = if separating {
-            (self.y, self.o, -tol)
+        let (at, from, reach) = if separating {
+            (self.y, self.o, 1.0)
         } else {
-            (self.o, self.d, -2.0 * tol)
+            (self.o, self.d, 2.0)
         };
         let mut spent = 0u64;
         let mut index = self.cursor;
@@ -958,8 +998,11 @@ impl<const K: usize> Solver<K> {
             }
             let v = row.value(&at);
             spent += 1;
+            let allowed = self.config.allowed(&row, self.floor);
+            let tol = 0.5 * allowed;
             self.max_violation = self.max_violation.max(-v);
-            if v < limit {
+            self.max_excess = self.max_excess.max(-v - allowed);
+            if v < -reach * tol {
                 let vf = row.value(&from);
                 spent += 1;
                 let den = vf - v;
@@ -1055,6 +1098,7 @@ impl<const K: usize> Solver<K> {
         self.cursor = 0;
         self.t_min = 1.0;
         self.max_violation = f32::NEG_INFINITY;
+        self.max_excess = f32::NEG_INFINITY;
         self.phase = Phase::Check;
     }
 
@@ -1073,6 +1117,7 @@ impl<const K: usize> Solver<K> {
             self.cursor = 0;
             self.t_min = 1.0;
             self.max_violation = f32::NEG_INFINITY;
+            self.max_excess = f32::NEG_INFINITY;
         } else {
             self.warm = true;
             self.phase = Phase::Done;
@@ -1088,7 +1133,7 @@ mod tests {
     use crate::policy::{greedy_action, q_value};
     use std::vec::Vec;
 
-    const WORKSPACE_32: usize = 1976;
+    const WORKSPACE_32: usize = 1984;
 
     #[test]
     fn workspace_is_a_few_vectors_of_k_and_the_working_set() {
@@ -1124,10 +1169,7 @@ mod tests {
             solution.relative_gap_bound() <= SolverConfig::DEFAULT.gap_tol,
             "{solution:?}"
         );
-        assert!(
-            solution.max_violation <= SolverConfig::DEFAULT.violation_tol,
-            "{solution:?}"
-        );
+        assert!(solution.max_excess <= 0.0, "{solution:?}");
         assert!(
             solution.passes <= SolverConfig::DEFAULT.max_passes,
             "{solution:?}"
@@ -1165,6 +1207,35 @@ mod tests {
         assert!(norm(&solution.w) <= 0.5 * (1.0 + 1e-6), "{solution:?}");
     }
 
+    #[test]
+    fn tiny_offsets_buy_no_objective() {
+        // Row 0 of the box becomes w₁·1e-4 ≤ 1e-5 (a cell whose measure is tiny in every
+        // direction), so the optimum of c = (1, 0) is w₁ = 0.1. An absolute tolerance of 5e-6
+        // would let w₁ reach 0.15; the tolerance relative to the row lets it pass 0.1 by at
+        // most 2.4e-9 / 1e-4.
+        let mut owned = box_artifact();
+        owned.scales[..4].copy_from_slice(&(1.0e-4f32 / 127.0).to_le_bytes());
+        owned.b[..4].copy_from_slice(&1.0e-5f32.to_le_bytes());
+        let mut parts = owned.parts();
+        parts.radius = 1.0;
+        let mut bytes = std::vec![0u8; parts.max_encoded_len()];
+        let n = parts.encode_into(&mut bytes).unwrap();
+        let art = Artifact::decode(&bytes[..n]).unwrap();
+        let config = SolverConfig::DEFAULT;
+        let row = art.row(0).unwrap();
+        let allowed = config.allowed_violation(&art, &row);
+        // ε·b + τ·127·scale·√2·R = 1e-9 + 1.41e-9.
+        assert!((allowed - 2.414e-9).abs() < 1e-11, "{allowed}");
+        let s = Solver::<2>::new()
+            .solve(&art, &Reward::Sparse(&[(0, 1.0)]), &config)
+            .unwrap();
+        assert_eq!(s.status, SolveStatus::Converged, "{s:?}");
+        assert!(s.max_excess <= 0.0, "{s:?}");
+        assert!(s.objective <= 0.1 + allowed / 1.0e-4, "{s:?}");
+        assert!(s.objective >= 0.1 * (1.0 - 1e-3), "{s:?}");
+        assert!(s.objective_bound >= 0.1 * (1.0 - 1e-6), "{s:?}");
+    }
+
     /// A random basis of `n` states, 2 actions and `k = 4` with `b > 0`: `w = 0` is feasible.
     fn random_artifact(n: u16, seed: u64) -> Owned {
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
@@ -1196,7 +1267,7 @@ mod tests {
                 .unwrap();
             assert_eq!(s.status, SolveStatus::Converged, "seed {seed}: {s:?}");
             assert!(s.relative_gap_bound() <= 1e-3, "seed {seed}: {s:?}");
-            assert!(s.max_violation <= 1e-5, "seed {seed}: {s:?}");
+            assert!(s.max_excess <= 0.0, "seed {seed}: {s:?}");
             assert!(s.passes <= 60, "seed {seed}: {s:?}");
         }
     }
@@ -1214,7 +1285,7 @@ mod tests {
             .solve(&art, &Reward::Sparse(&reward), &config)
             .unwrap();
         assert!(s.passes <= 6, "{s:?}");
-        assert!(s.max_violation <= 1e-5, "{s:?}");
+        assert!(s.max_excess <= 0.0, "{s:?}");
         assert!(s.objective >= 0.0, "{s:?}");
     }
 

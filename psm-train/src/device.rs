@@ -25,6 +25,9 @@ pub struct DeviceSolve {
     pub status: SolveStatus,
     /// Largest constraint violation of the returned `w`.
     pub max_violation: f32,
+    /// Largest violation beyond the row's tolerance, as the core measured it (≤ 0 when every
+    /// row is within its tolerance).
+    pub max_excess: f32,
     /// `cᵀw` of the returned `w`, as the device computes it.
     pub objective: f32,
     /// The device's certified upper bound on the exact optimum `cᵀw*`.
@@ -72,6 +75,7 @@ fn solve_k<const K: usize>(
         passes: solution.passes,
         status: solution.status,
         max_violation: solution.max_violation,
+        max_excess: solution.max_excess,
         objective: solution.objective,
         objective_bound: solution.objective_bound,
         actions,
@@ -181,6 +185,14 @@ fn boxed_k<const K: usize>() -> Result<Box<dyn AnyController>, SolveError> {
 /// A controller for basis dimension `k` running [`PASSES_PER_TICK`] passes per tick.
 pub fn controller(k: usize) -> Result<Box<dyn AnyController>, SolveError> {
     dispatch_k!(k, boxed_k::<K>())
+}
+
+/// The violation the core's solver tolerates in each row of `artifact` under `config`.
+pub fn allowed_violations(artifact: &Artifact<'_>, config: &SolverConfig) -> Vec<f64> {
+    artifact
+        .rows()
+        .map(|row| f64::from(config.allowed_violation(artifact, &row)))
+        .collect()
 }
 
 /// Solves a task with the core's solver for the artifact's `k` (one of [`SUPPORTED_K`]).

@@ -98,6 +98,8 @@ pub struct SolverRecord {
     pub relative_gap_bound: Option<f64>,
     /// Largest constraint violation of the device's weights.
     pub max_violation: f64,
+    /// Largest violation beyond the row's tolerance (≤ 0 when every row is within it).
+    pub max_excess: f64,
 }
 
 /// One task of the suite and every method's scores on it.
@@ -150,6 +152,8 @@ pub struct SolverSummary {
     pub max_relative_gap_bound: Option<f64>,
     /// Largest constraint violation.
     pub max_violation: f64,
+    /// Largest violation beyond the row's tolerance (≤ 0 when every row is within it).
+    pub max_excess: f64,
     /// Mean passes per solve.
     pub mean_passes: f64,
 }
@@ -225,6 +229,7 @@ pub fn evaluate(
     let radius = f64::from(artifact.radius());
     let model = world.model();
     let tasks = generate(world, config.suite, config.seed);
+    let allowed = device::allowed_violations(artifact, &SolverConfig::DEFAULT);
     let mut records = Vec::with_capacity(tasks.len());
     for (index, task) in tasks.iter().enumerate() {
         let reward = task.dense(ns);
@@ -261,6 +266,7 @@ pub fn evaluate(
                 relative_gap_bound: (objective > 0.0)
                     .then(|| ((bound - objective) / objective).max(0.0)),
                 max_violation: problem.max_violation(&w),
+                max_excess: problem.max_excess(&w, &allowed),
             },
         });
         progress(index + 1);
@@ -315,6 +321,10 @@ pub fn evaluate(
             .iter()
             .map(|r| r.solver.max_violation)
             .fold(f64::NEG_INFINITY, f64::max),
+        max_excess: records
+            .iter()
+            .map(|r| r.solver.max_excess)
+            .fold(f64::NEG_INFINITY, f64::max),
         mean_passes: records
             .iter()
             .map(|r| f64::from(r.solver.passes))
@@ -366,14 +376,17 @@ pub fn table(report: &EvalReport) -> String {
     let bound = s
         .max_relative_gap_bound
         .map_or("none".to_string(), |b| format!("{b:.1e}"));
-    out += &format!(
+    out +=
+        &format!(
         "device solver: relative gap to the exact reference {:.1e} [{:.1e}, {:.1e}], max {:.1e} \
-         (certified bound {bound}), max violation {:.1e}, {:.0} passes per solve\n",
+         (certified bound {bound}), max violation {:.1e} ({} the rows' tolerances), {:.0} \
+         passes per solve\n",
         s.relative_gap.mean,
         s.relative_gap.low,
         s.relative_gap.high,
         s.max_relative_gap,
         s.max_violation,
+        if s.max_excess <= 0.0 { "within" } else { "BEYOND" },
         s.mean_passes
     );
     out

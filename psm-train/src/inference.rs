@@ -130,6 +130,16 @@ impl<'a> WeightProblem<'a> {
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
+    /// The largest violation beyond each row's tolerance, `max_i −(Φ_i w + b_i) − allowed_i`
+    /// (≤ 0 when every row is within its tolerance; see [`crate::device::allowed_violations`]).
+    pub fn max_excess(&self, w: &[f64], allowed: &[f64]) -> f64 {
+        self.slacks(w)
+            .into_iter()
+            .zip(allowed)
+            .map(|(s, a)| -s - a)
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
     /// The part of the objective the weights control, `cᵀw`.
     pub fn linear_objective(&self, w: &[f64]) -> f64 {
         self.c.iter().zip(w).map(|(c, w)| c * w).sum()

@@ -448,6 +448,7 @@ fn eval_scores_the_artifact_with_intervals_that_contain_the_mean() {
     let solver = &report["solver"];
     assert!(f(&solver["max_relative_gap"]) < 0.02, "{solver}");
     assert!(f(&solver["max_violation"]) < 1e-4, "{solver}");
+    assert!(f(&solver["max_excess"]) <= 0.0, "{solver}");
     // Each task's spec is a --task for the same world, and `psm solve` agrees with the record.
     let spec = tasks[0]["spec"].as_str().unwrap();
     let solved = json_of(&psm_ok(&[

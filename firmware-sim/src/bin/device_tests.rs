@@ -220,7 +220,6 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
                     agree += 1;
                 }
             }
-            let tol = SolverConfig::DEFAULT.violation_tol;
             let ok_status = matches!(
                 solution.status,
                 SolveStatus::Converged | SolveStatus::Repaired
@@ -238,7 +237,7 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
             let certified = f64::from(solution.relative_gap_bound()) >= gap - 1e-5;
             if gap <= MAX_GAP
                 && certified
-                && solution.max_violation <= tol
+                && solution.max_excess <= 0.0
                 && identical
                 && agree == case.actions.len()
                 && ok_status
