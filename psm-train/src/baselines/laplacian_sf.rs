@@ -2,6 +2,10 @@
 //! Laplacian of the dataset's transitions as state features `φ(s)`, the uniform policy's
 //! successor features `ψ(s,a) = Σ_{s⁺} m(s,a,s⁺) φ(s⁺)` on the empirical model, reward weights
 //! by least squares `r ≈ φw`, and `Q = ψw`.
+//!
+//! With `k` at least the number of states the features span every reward, the fit is exact and
+//! `Q = ψw = M r` is uniform-SR greedy's Q: the point mass (30 cells) at the study's `k = 32` is
+//! such a case, so there the two methods act alike in every cell and score the same.
 
 use super::{Setting, ZeroShot};
 use crate::dataset::Dataset;
@@ -206,6 +210,9 @@ impl ZeroShot for LaplacianSf {
 mod tests {
     use super::*;
     use crate::baselines::uniform_sr;
+    use crate::continuous::explore::{explore, ExploreConfig};
+    use crate::continuous::tasks::pointmass_tasks;
+    use crate::continuous::{ContinuousEnv, PointMassEnv};
     use crate::env::{GridMap, GridWorld};
     use crate::methods::testing::suite_scores_of;
     use crate::tasks::SuiteSize;
@@ -255,6 +262,41 @@ mod tests {
             let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs());
             assert!(err.fold(0.0, f64::max) < 1e-8, "{config:?}");
         }
+    }
+
+    #[test]
+    fn on_the_point_mass_at_k_32_it_is_uniform_sr_greedy_because_k_exceeds_the_30_cells() {
+        // The continuous study's point-mass data and tasks of seed 0: 30 cells, so `k = 32` is
+        // capped at a complete basis of 30 eigenvectors, the reward fit is exact (residual
+        // 1e-9, the ridge) and Q matches uniform-SR's to 5e-10 (max |Q| 0.53); the greedy
+        // actions agree in all 270 cells of the 9 tasks. With 16 features the fit leaves
+        // residuals of 0.7 and 82 of the 270 greedy actions differ.
+        let env = PointMassEnv::standard();
+        let data = explore(&env, &ExploreConfig::novelty(20_000, 0xC047_DA7A));
+        let tasks = pointmass_tasks(&env, 6, 3, 0xC047_7A5C);
+        let rewards: Vec<Vec<f64>> = tasks.iter().map(|t| t.cell_reward(&env)).collect();
+        let usr = uniform_sr::train(&setting(&data, 32), &uniform_sr::Config::default());
+        let disagreements = |k: usize| {
+            let lap = train(&setting(&data, k), &Config::default());
+            let (mut cells, mut err) = (0, 0.0f64);
+            for reward in &rewards {
+                let (a, b) = (lap.q_values(reward), usr.q_values(reward));
+                err = a.iter().zip(&b).fold(err, |m, (x, y)| m.max((x - y).abs()));
+                let (pa, pb) = (lap.policy(reward), usr.policy(reward));
+                cells += (0..30).filter(|&s| pa.action(s) != pb.action(s)).count();
+            }
+            (lap.phi.ncols(), cells, err)
+        };
+        assert_eq!(env.n_cells(), 30);
+        let (features, cells, err) = disagreements(32);
+        assert_eq!((features, cells), (30, 0), "max Q difference {err}");
+        assert!(err < 1e-8, "{err}");
+        let (features, cells, err) = disagreements(16);
+        assert_eq!(features, 16);
+        assert!(
+            cells > 40 && err > 0.05,
+            "{cells} cells, max Q difference {err}"
+        );
     }
 
     #[test]

@@ -38,7 +38,8 @@ pub struct ContinuousStudyConfig {
     pub worlds: Vec<String>,
     /// Evaluation seeds `0..seeds`.
     pub seeds: usize,
-    /// Representation size of every method.
+    /// Representation size of every method. At the default 32 it exceeds the point mass's 30
+    /// cells, where Laplacian + SF's complete basis makes it uniform-SR greedy exactly.
     pub k: usize,
     /// Discount factor.
     pub gamma: f64,
