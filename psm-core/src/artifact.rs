@@ -8,6 +8,7 @@
 
 use crate::crc::crc32;
 use crate::error::{DecodeError, EncodeError};
+use core::cmp::Ordering;
 use serde::{Deserialize, Serialize};
 
 /// The four bytes every artifact starts with.
@@ -370,6 +371,15 @@ impl<'a> ArtifactParts<'a> {
         if !in_grid {
             return Err(DecodeError::OutOfRange("cells"));
         }
+        // Row-major order, which state numbering follows and `Artifact::state_at` searches by.
+        let mut previous = None;
+        for c in Words(self.cells) {
+            let cell = Some(cell_of(c));
+            if previous >= cell {
+                return Err(DecodeError::UnsortedCells);
+            }
+            previous = cell;
+        }
         Ok(())
     }
 
@@ -670,9 +680,19 @@ impl<'a> Artifact<'a> {
         Some(cell_of(le4(c)))
     }
 
-    /// State at grid position `(row, col)`, or `None` for a wall or outside the grid.
+    /// State at grid position `(row, col)`, or `None` for a wall or outside the grid: a binary
+    /// search over the cells, which decoding checked to be in strictly row-major order.
     pub fn state_at(&self, row: u16, col: u16) -> Option<usize> {
-        (0..self.n_states()).find(|&s| self.cell(s) == Some((row, col)))
+        let (mut lo, mut hi) = (0, self.n_states());
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            match self.cell(mid)?.cmp(&(row, col)) {
+                Ordering::Less => lo = mid + 1,
+                Ordering::Greater => hi = mid,
+                Ordering::Equal => return Some(mid),
+            }
+        }
+        None
     }
 }
 
@@ -882,6 +902,70 @@ pub(crate) mod tests {
             owned.parts().encode_into(&mut out),
             Err(EncodeError::BufferTooSmall)
         );
+    }
+
+    #[test]
+    fn cells_must_be_strictly_row_major_and_state_at_finds_each_one() {
+        let mut owned = Owned::new(5, 1, 2, &[0; 50], &[0.0; 25], &[0.0; 10]);
+        let cells = [(0u16, 1u16), (0, 3), (1, 0), (2, 2), (2, 3)];
+        owned.cells = cells
+            .iter()
+            .flat_map(|&(r, c)| [r, c].into_iter().flat_map(u16::to_le_bytes))
+            .collect();
+        let grid = |owned: &Owned| -> Vec<u8> {
+            let parts = ArtifactParts {
+                width: 4,
+                height: 3,
+                ..owned.parts()
+            };
+            let mut out = vec![0u8; parts.max_encoded_len()];
+            let len = parts.encode_into(&mut out).unwrap();
+            out.truncate(len);
+            out
+        };
+        let bytes = grid(&owned);
+        let art = Artifact::decode(&bytes).unwrap();
+        for row in 0..4 {
+            for col in 0..5 {
+                let linear = cells.iter().position(|&c| c == (row, col));
+                assert_eq!(art.state_at(row, col), linear, "({row}, {col})");
+            }
+        }
+        // Swapping two cells, or repeating one, in otherwise valid bytes (CRC recomputed).
+        let at = bytes
+            .windows(owned.cells.len())
+            .position(|w| w == owned.cells.as_slice())
+            .unwrap();
+        let with_cells = |order: [usize; 5]| {
+            let mut bad = bytes.clone();
+            for (i, &j) in order.iter().enumerate() {
+                let src = owned.cells[4 * j..4 * j + 4].to_vec();
+                bad[at + 4 * i..at + 4 * i + 4].copy_from_slice(&src);
+            }
+            let body = bad.len() - 4;
+            let crc = crc32(&bad[..body]);
+            bad[body..].copy_from_slice(&crc.to_le_bytes());
+            bad
+        };
+        for order in [[0, 1, 3, 2, 4], [0, 0, 2, 3, 4], [4, 3, 2, 1, 0]] {
+            let bad = with_cells(order);
+            assert_eq!(
+                Artifact::decode(&bad).err(),
+                Some(DecodeError::UnsortedCells)
+            );
+            assert_eq!(
+                Artifact::decode_trusting_crc(&bad).err(),
+                Some(DecodeError::UnsortedCells)
+            );
+        }
+        assert!(Artifact::decode(&with_cells([0, 1, 2, 3, 4])).is_ok());
+        owned.cells[..8].rotate_left(4);
+        let parts = ArtifactParts {
+            width: 4,
+            height: 3,
+            ..owned.parts()
+        };
+        assert_eq!(parts.validate(), Err(DecodeError::UnsortedCells));
     }
 
     proptest::proptest! {

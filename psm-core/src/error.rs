@@ -27,6 +27,8 @@ pub enum DecodeError {
     OutOfRange(&'static str),
     /// A stored floating-point value (scale, offset, parameter) is NaN or infinite.
     NonFinite(&'static str),
+    /// The cells are not in strictly increasing row-major order (one repeats or is out of order).
+    UnsortedCells,
 }
 
 /// Why an artifact could not be encoded into the given buffer.
@@ -102,6 +104,7 @@ impl fmt::Display for DecodeError {
             }
             DecodeError::OutOfRange(field) => write!(f, "field `{field}` is out of range"),
             DecodeError::NonFinite(field) => write!(f, "field `{field}` holds a non-finite value"),
+            DecodeError::UnsortedCells => write!(f, "cells are not in strictly row-major order"),
         }
     }
 }
