@@ -1,7 +1,7 @@
 //! The continuous plants end to end: the point mass driven by the device application (artifact
 //! uploaded over the framed link into flash, tasks as messages) through its noisy position
-//! sensor, and PSM against the baselines on the pendulum's swing-up, both scored in the
-//! continuous simulator.
+//! sensor, and PSM against random torques and the baselines on the pendulum's swing-up and
+//! holds, both scored in the continuous simulator.
 
 use firmware_sim::app::{App, Budget};
 use firmware_sim::flash::SimFlash;
@@ -13,7 +13,7 @@ use psm_train::continuous::reference::{Reference, ReferenceConfig};
 use psm_train::continuous::rollout::{evaluate_cells, evaluate_random, normalize, starts, Runs};
 use psm_train::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks};
 use psm_train::continuous::{ContinuousEnv, PendulumEnv, PointMassEnv};
-use psm_train::methods::{Method, Setting};
+use psm_train::methods::{Method, MethodConfig, Setting};
 use psm_train::training::{self, TrainConfig};
 
 /// Standard deviation of the position and velocity readings, in cells and cells/s.
@@ -66,7 +66,7 @@ fn the_device_drives_the_point_mass_to_goals_from_random_starts_through_a_noisy_
 }
 
 #[test]
-fn psm_beats_uniform_sr_greedy_and_stays_near_fb_on_the_pendulum() {
+fn psm_on_the_pendulum_is_far_above_random_and_near_the_baselines_on_the_same_data() {
     let env = PendulumEnv::standard();
     let dataset = explore(&env, &ExploreConfig::novelty(40_000, 0));
     let setting = Setting {
@@ -75,16 +75,26 @@ fn psm_beats_uniform_sr_greedy_and_stays_near_fb_on_the_pendulum() {
         gamma: 0.95,
         seed: 0,
     };
-    let methods = [Method::Psm, Method::Fb, Method::UniformSrGreedy];
-    let trained: Vec<_> = methods
+    // Half the default TD steps: they are most of the test's time, and over seeds 0..10 of
+    // this test PSM's mean was the same with 100 as with 200 (0.858 and 0.859).
+    let mut psm = Method::Psm.tuning_grid()[0].clone();
+    if let MethodConfig::Psm(c) = &mut psm {
+        c.steps = 100;
+    }
+    let configs = [
+        psm,
+        Method::UniformSrGreedy.tuning_grid()[0].clone(),
+        Method::ModelBased.tuning_grid()[0].clone(),
+    ];
+    let trained: Vec<_> = configs
         .iter()
-        .map(|m| m.tuning_grid()[0].train(&setting, env.layout()).unwrap())
+        .map(|c| c.train(&setting, env.layout()).unwrap())
         .collect();
     let reference = Reference::build(&env, &ReferenceConfig::default());
     let mut scores = [0.0; 3];
-    let tasks = pendulum_tasks(&env, 1, 3, 0);
+    let tasks = pendulum_tasks(&env, 1, 2, 0);
     for (i, task) in tasks.iter().enumerate() {
-        let from = starts(&env, 40, 7 + i as u64);
+        let from = starts(&env, 20, 7 + i as u64);
         let runs = Runs {
             starts: &from,
             seed: 0,
@@ -101,11 +111,18 @@ fn psm_beats_uniform_sr_greedy_and_stays_near_fb_on_the_pendulum() {
             *score += normalize(ret, random, best) / tasks.len() as f64;
         }
     }
-    eprintln!("pendulum normalized return (swing-up + 3 holds): psm, fb, uniform-SR {scores:?}");
-    // Over the 10 seeds of `psm eval --worlds pendulum`, PSM leads uniform-SR greedy by 0.08
-    // (p 0.02) and FB by 0.065 (p 0.09): on one seed FB can come out ahead.
-    let [psm, fb, uniform] = scores;
-    assert!(psm > 0.7, "{scores:?}");
-    assert!(psm > uniform + 0.03, "{scores:?}");
-    assert!(psm > fb - 0.1, "{scores:?}");
+    eprintln!(
+        "pendulum normalized return (swing-up + 2 holds): psm, uniform-SR, model-based {scores:?}"
+    );
+    // Normalized return: 0 is random torques, 1 the reference. This configuration run with
+    // seed s in place of 0 (data, method, tasks, starts 7 + i + 1000 s, rollouts) over s in
+    // 0..10 gave PSM 0.707–0.929 (mean 0.858), PSM − uniform-SR −0.042 to +0.276 (at least
+    // +0.03 on only 6 seeds) and PSM − model-based −0.151 to +0.085; the bounds below hold on
+    // all ten (seed 0: 0.880, 0.794, 0.941). A lead of PSM over uniform-SR greedy is a matter
+    // for the study's paired test over seeds, not for one seed. FB is left out: it ranged
+    // 0.63–0.95 over the same seeds and costs a training run of its own.
+    let [psm, uniform, model_based] = scores;
+    assert!(psm > 0.65, "{scores:?}");
+    assert!(psm > uniform - 0.08, "{scores:?}");
+    assert!(psm > model_based - 0.2, "{scores:?}");
 }
