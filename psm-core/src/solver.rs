@@ -902,10 +902,7 @@ impl<const K: usize> Solver<K> {
         self.kept = kept;
         self.added = false;
         self.find_worst();
-        self.cursor = 0;
-        self.t_min = 1.0;
-        self.max_violation = f32::NEG_INFINITY;
-        self.max_excess = f32::NEG_INFINITY;
+        self.restart_pass();
         self.phase = Phase::Separate;
     }
 
@@ -1089,16 +1086,21 @@ impl<const K: usize> Solver<K> {
         self.begin_check(artifact);
     }
 
+    /// Rewinds the streaming pass to the first row, with nothing found yet.
+    fn restart_pass(&mut self) {
+        self.cursor = 0;
+        self.t_min = 1.0;
+        self.max_violation = f32::NEG_INFINITY;
+        self.max_excess = f32::NEG_INFINITY;
+    }
+
     /// The anchor goes to `d` for the repair.
     fn begin_check(&mut self, artifact: &Artifact<'_>) {
         self.d = [0.0; K];
         for (a, v) in self.d.iter_mut().zip(artifact.w_feasible()) {
             *a = v;
         }
-        self.cursor = 0;
-        self.t_min = 1.0;
-        self.max_violation = f32::NEG_INFINITY;
-        self.max_excess = f32::NEG_INFINITY;
+        self.restart_pass();
         self.phase = Phase::Check;
     }
 
@@ -1114,10 +1116,7 @@ impl<const K: usize> Solver<K> {
             if self.status == SolveStatus::Converged {
                 self.status = SolveStatus::Repaired;
             }
-            self.cursor = 0;
-            self.t_min = 1.0;
-            self.max_violation = f32::NEG_INFINITY;
-            self.max_excess = f32::NEG_INFINITY;
+            self.restart_pass();
         } else {
             self.warm = true;
             self.phase = Phase::Done;

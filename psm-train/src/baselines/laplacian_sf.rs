@@ -211,6 +211,7 @@ mod tests {
     use super::*;
     use crate::baselines::uniform_sr;
     use crate::continuous::explore::{explore, ExploreConfig};
+    use crate::continuous::study::{DATA_SEED, TASK_SEED};
     use crate::continuous::tasks::pointmass_tasks;
     use crate::continuous::{ContinuousEnv, PointMassEnv};
     use crate::env::{GridMap, GridWorld};
@@ -272,8 +273,8 @@ mod tests {
         // actions agree in all 270 cells of the 9 tasks. With 16 features the fit leaves
         // residuals of 0.7 and 82 of the 270 greedy actions differ.
         let env = PointMassEnv::standard();
-        let data = explore(&env, &ExploreConfig::novelty(20_000, 0xC047_DA7A));
-        let tasks = pointmass_tasks(&env, 6, 3, 0xC047_7A5C);
+        let data = explore(&env, &ExploreConfig::novelty(20_000, DATA_SEED));
+        let tasks = pointmass_tasks(&env, 6, 3, TASK_SEED);
         let rewards: Vec<Vec<f64>> = tasks.iter().map(|t| t.cell_reward(&env)).collect();
         let usr = uniform_sr::train(&setting(&data, 32), &uniform_sr::Config::default());
         let disagreements = |k: usize| {
@@ -283,7 +284,9 @@ mod tests {
                 let (a, b) = (lap.q_values(reward), usr.q_values(reward));
                 err = a.iter().zip(&b).fold(err, |m, (x, y)| m.max((x - y).abs()));
                 let (pa, pb) = (lap.policy(reward), usr.policy(reward));
-                cells += (0..30).filter(|&s| pa.action(s) != pb.action(s)).count();
+                cells += (0..env.n_cells())
+                    .filter(|&s| pa.action(s) != pb.action(s))
+                    .count();
             }
             (lap.phi.ncols(), cells, err)
         };

@@ -24,8 +24,8 @@ use std::error::Error;
 use std::fmt::Write;
 
 /// Mixed into a seed for the exploration data, the tasks and the starts.
-const DATA_SEED: u64 = 0xC047_DA7A;
-const TASK_SEED: u64 = 0xC047_7A5C;
+pub(crate) const DATA_SEED: u64 = 0xC047_DA7A;
+pub(crate) const TASK_SEED: u64 = 0xC047_7A5C;
 const START_SEED: u64 = 0xC047_57A7;
 
 /// The continuous plants the study knows, by name.
