@@ -1,7 +1,7 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
 use crate::basis::Basis;
-use crate::codebook::Codebook;
+use crate::codebook::{CodebookKind, CodebookSpec};
 use crate::dataset::Dataset;
 use crate::device::{self, LoopStats};
 use crate::env::grid::GridWorld;
@@ -22,8 +22,10 @@ use std::error::Error;
 pub struct DemoConfig {
     /// Seed of the codebook, the initialization, the tasks and the plant.
     pub seed: u64,
-    /// Number of codes (policies) in the codebook.
+    /// Number of codes (policies) in the codebook, at most.
     pub n_codes: usize,
+    /// Which policies the codes are.
+    pub codebook: CodebookKind,
     /// TD learner settings (`k`, `γ`, steps, …).
     pub td: TdConfig,
     /// Size of the task suite.
@@ -37,6 +39,7 @@ impl Default for DemoConfig {
         DemoConfig {
             seed: 0,
             n_codes: 256,
+            codebook: CodebookKind::DEFAULT,
             td: TdConfig::default(),
             suite: SuiteSize {
                 goals: 10,
@@ -179,13 +182,17 @@ pub fn train(
     config: &DemoConfig,
     mut log: impl FnMut(&str),
 ) -> Result<Trained, Box<dyn Error>> {
-    let (ns, na) = (world.n_states(), crate::env::grid::N_ACTIONS);
+    let ns = world.n_states();
     let dataset = Dataset::enumerate(world);
     log(&format!(
         "dataset: {} enumerated transitions over {ns} cells",
         dataset.transitions.len()
     ));
-    let codebook = Codebook::sample(config.n_codes, ns, na, config.seed);
+    let codebook = CodebookSpec::new(config.codebook, config.n_codes).build(
+        &dataset,
+        config.td.gamma,
+        config.seed,
+    );
     let td_config = TdConfig {
         seed: config.seed,
         ..config.td.clone()
@@ -193,9 +200,10 @@ pub fn train(
     let (mut basis, td_report) = td::train(&dataset, &codebook, &td_config, |_, _| {});
     let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
     log(&format!(
-        "train: k={} codes={} steps={} final TD loss {final_loss:.3e}",
+        "train: k={} codes={} ({}) steps={} final TD loss {final_loss:.3e}",
         basis.k,
         codebook.len(),
+        codebook.kind,
         td_config.steps
     ));
     basis.orthonormalize();

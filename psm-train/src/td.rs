@@ -293,7 +293,7 @@ pub fn train(
     let rows = rows_of(dataset);
     let (b, b_residual) = learn_uniform_measure(dataset, &rows, config.gamma, config.b_iterations);
     let dev = action_deviation(&b, ns, na);
-    let actions: Vec<Vec<usize>> = (0..n_codes).map(|z| codebook.actions(z)).collect();
+    let actions: &[Vec<usize>] = &codebook.tables;
     let weights: Vec<Vec<f32>> = actions
         .iter()
         .map(|a| visitation_weights(&rows, a, config.gamma))

@@ -6,7 +6,7 @@
 
 use crate::basis::Basis;
 use crate::closed_form::code_measures;
-use crate::codebook::Codebook;
+use crate::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::dataset::{Dataset, DatasetSource};
 use crate::env::maps::GridMap;
 use crate::export::export;
@@ -23,8 +23,10 @@ const HELD_OUT_SEED: u64 = 0x4E1D_0C0D;
 pub struct TrainConfig {
     /// Seed of the codebook, the initialization and the minibatches.
     pub seed: u64,
-    /// Codes (deterministic policies) the basis is fitted to.
+    /// Codes (deterministic policies) the basis is fitted to, at most.
     pub n_codes: usize,
+    /// Which policies the codes are.
+    pub codebook: CodebookKind,
     /// TD learner settings; its seed is replaced by [`TrainConfig::seed`].
     pub td: TdConfig,
     /// Held-out codes whose exact measures (on the dataset's empirical model) the report fits;
@@ -37,6 +39,7 @@ impl Default for TrainConfig {
         TrainConfig {
             seed: 0,
             n_codes: 256,
+            codebook: CodebookKind::DEFAULT,
             td: TdConfig::default(),
             held_out_codes: 16,
         }
@@ -86,6 +89,8 @@ pub struct TrainReport {
     pub seed: u64,
     /// Training codes.
     pub n_codes: usize,
+    /// The codebook: its kind, size, seed and goal cells.
+    pub codebook: CodebookInfo,
     /// Codes per minibatch.
     pub batch_codes: usize,
     /// Discount factor.
@@ -131,7 +136,11 @@ pub fn train(
         )
         .into());
     }
-    let codebook = Codebook::sample(config.n_codes, ns, na, config.seed);
+    let codebook = CodebookSpec::new(config.codebook, config.n_codes).build(
+        dataset,
+        config.td.gamma,
+        config.seed,
+    );
     let td_config = TdConfig {
         seed: config.seed,
         ..config.td.clone()
@@ -157,6 +166,7 @@ pub fn train(
         steps: td_config.steps,
         seed: config.seed,
         n_codes: codebook.len(),
+        codebook: codebook.info(config.seed),
         batch_codes: td_config.batch_codes,
         gamma: td_config.gamma,
         final_loss: loss.last().map_or(f64::NAN, |p| p.loss),

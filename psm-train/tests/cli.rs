@@ -323,6 +323,33 @@ fn collect_writes_datasets_and_npy_that_read_back_bit_for_bit() {
     psm_fails(&argv(line, &[&walks]), &["--length", "walks"]);
 }
 
+#[test]
+fn train_by_default_fits_one_goal_reaching_code_per_visited_cell() {
+    let dir = TempDir::new("train-goals");
+    let (data, run) = (dir.0.join("walks.json"), dir.0.join("run"));
+    psm_ok(&argv(
+        "collect --mode walks --length 6000 --seed 1 --out {}",
+        &[&data],
+    ));
+    let line = "train --dataset {} --k 8 --steps 5 --held-out 0 --out {}";
+    let out = psm_ok(&argv(line, &[&data, &run]));
+    assert!(stdout(&out).contains("64 goals codes"), "{}", stdout(&out));
+    let report = json_file(&run.join("train.json"));
+    let codebook = &report["codebook"];
+    assert_eq!(
+        (&report["n_codes"], &codebook["kind"]),
+        (&64.into(), &"goals".into())
+    );
+    assert_eq!(codebook["random_codes"], 0);
+    let goals: Vec<u64> = codebook["goal_cells"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect();
+    assert_eq!(goals, (0..64).collect::<Vec<u64>>());
+}
+
 fn open8() -> GridWorld {
     GridWorld::new(GridMap::builtin("open8").unwrap(), 0.0).unwrap()
 }
@@ -335,7 +362,8 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
         "collect --mode walks --length 6000 --seed 1 --out {}",
         &[&data],
     ));
-    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --seed 2 --out {}";
+    // Random policies: the held-out fit below is to random policies too.
+    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --codebook random --seed 2 --out {}";
     let out = psm_ok(&argv(line, &[&data, &run]));
     let bytes = std::fs::read(run.join("basis.psm")).unwrap();
     let artifact = Artifact::decode(&bytes).unwrap();
@@ -354,6 +382,16 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
     ] {
         assert_eq!(report[key], value, "{key}");
     }
+    let codebook = &report["codebook"];
+    assert_eq!(
+        (
+            &codebook["kind"],
+            &codebook["random_codes"],
+            &codebook["seed"]
+        ),
+        (&"random".into(), &64.into(), &2.into())
+    );
+    assert_eq!(codebook["goal_cells"], serde_json::json!([]));
     // The TD loss of every tenth step and the last. It is the residual against bootstrapped
     // targets that grow as the measures are learned, so it need not fall; the fit to held-out
     // policies is what shows learning.

@@ -9,6 +9,7 @@ use super::tasks::ContinuousTask;
 use super::tasks::{device_reward, pendulum_tasks, pointmass_tasks, ContinuousKind};
 use super::{ContinuousEnv, PendulumEnv, PointMassEnv};
 use crate::baselines::uniform_sr;
+use crate::codebook::CodebookKind;
 use crate::demo::SolverStats;
 use crate::device;
 use crate::export::dequantize;
@@ -27,8 +28,10 @@ use std::error::Error;
 pub struct ContinuousDemoConfig {
     /// Seed of the data, the codebook, the tasks, the starts and the plant noise.
     pub seed: u64,
-    /// Codes of the codebook.
+    /// Codes of the codebook, at most.
     pub n_codes: usize,
+    /// Which policies the codes are.
+    pub codebook: CodebookKind,
     /// TD learner settings (`k`, `γ`, steps, …).
     pub td: TdConfig,
     /// The exploration that collects the dataset (its seed is replaced by the demo's).
@@ -50,6 +53,7 @@ impl ContinuousDemoConfig {
         ContinuousDemoConfig {
             seed: 0,
             n_codes: 256,
+            codebook: CodebookKind::DEFAULT,
             td: TdConfig::default(),
             explore: ExploreConfig {
                 episode_len: 100,
@@ -254,6 +258,7 @@ pub fn run<E: TaskSource>(
     let train_config = TrainConfig {
         seed: config.seed,
         n_codes: config.n_codes,
+        codebook: config.codebook,
         td: config.td.clone(),
         held_out_codes: 0,
     };

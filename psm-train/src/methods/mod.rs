@@ -2,6 +2,7 @@
 //! [`crate::baselines`], with their hyperparameter candidates, behind one interface: learn from a
 //! reward-free dataset ([`Setting`]), then answer any reward with a Q table ([`ZeroShot`]).
 
+pub mod gpi;
 pub mod psm;
 
 use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
@@ -50,6 +51,8 @@ pub trait ZeroShot {
 pub enum Method {
     /// PSM: the int8 artifact and the psm-core solver, as the device runs them.
     Psm,
+    /// Generalized policy improvement over PSM's learned codebook measures.
+    Gpi,
     /// Forward–backward representations.
     Fb,
     /// Laplacian eigenvector features with the uniform policy's successor features.
@@ -64,8 +67,9 @@ pub enum Method {
 
 impl Method {
     /// Every method, in report order.
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Method::Psm,
+        Method::Gpi,
         Method::Fb,
         Method::LaplacianSf,
         Method::Hilp,
@@ -73,10 +77,11 @@ impl Method {
         Method::ModelBased,
     ];
 
-    /// The report name (`psm`, `fb`, `laplacian_sf`, `hilp`, `uniform_sr_greedy`, `model_based`).
+    /// The report name (`psm`, `gpi`, `fb`, `laplacian_sf`, `hilp`, `uniform_sr_greedy`, `model_based`).
     pub fn name(self) -> &'static str {
         match self {
             Method::Psm => "psm",
+            Method::Gpi => "gpi",
             Method::Fb => "fb",
             Method::LaplacianSf => "laplacian_sf",
             Method::Hilp => "hilp",
@@ -89,6 +94,7 @@ impl Method {
     pub fn description(self) -> &'static str {
         match self {
             Method::Psm => "PSM: int8 artifact, psm-core solver, greedy (as on the device)",
+            Method::Gpi => "GPI: the best of PSM's learned code measures per (s, a), no LP",
             Method::Fb => "forward-backward representation (tabular B, code-conditioned F)",
             Method::Hilp => "Hilbert temporal-distance features + successor features of <dphi, z>",
             Method::LaplacianSf => {
@@ -110,6 +116,10 @@ impl Method {
             Method::Psm => psm::tuning_grid()
                 .into_iter()
                 .map(MethodConfig::Psm)
+                .collect(),
+            Method::Gpi => gpi::tuning_grid()
+                .into_iter()
+                .map(MethodConfig::Gpi)
                 .collect(),
             Method::Fb => fb::tuning_grid()
                 .into_iter()
@@ -141,6 +151,8 @@ impl Method {
 pub enum MethodConfig {
     /// PSM.
     Psm(psm::Config),
+    /// GPI over PSM's codebook (PSM's configuration; the quantization is not used).
+    Gpi(psm::Config),
     /// FB.
     Fb(fb::Config),
     /// HILP.
@@ -158,6 +170,7 @@ impl MethodConfig {
     pub fn method(&self) -> Method {
         match self {
             MethodConfig::Psm(_) => Method::Psm,
+            MethodConfig::Gpi(_) => Method::Gpi,
             MethodConfig::Fb(_) => Method::Fb,
             MethodConfig::Hilp(_) => Method::Hilp,
             MethodConfig::LaplacianSf(_) => Method::LaplacianSf,
@@ -174,6 +187,7 @@ impl MethodConfig {
     ) -> Result<Box<dyn ZeroShot>, Box<dyn Error>> {
         Ok(match self {
             MethodConfig::Psm(c) => Box::new(psm::train(setting, map, c)?),
+            MethodConfig::Gpi(c) => Box::new(gpi::train(setting, c)?),
             MethodConfig::Fb(c) => Box::new(fb::train(setting, c)),
             MethodConfig::Hilp(c) => Box::new(hilp::train(setting, c)),
             MethodConfig::LaplacianSf(c) => Box::new(laplacian_sf::train(setting, c)),
@@ -260,6 +274,7 @@ mod tests {
         // The default comes first and no candidate is tried twice.
         let defaults = [
             MethodConfig::Psm(psm::Config::default()),
+            MethodConfig::Gpi(psm::Config::default()),
             MethodConfig::Fb(fb::Config::default()),
             MethodConfig::LaplacianSf(laplacian_sf::Config::default()),
             MethodConfig::Hilp(hilp::Config::default()),
@@ -274,8 +289,13 @@ mod tests {
             }
         }
         // Every method that has something to tune gets the whole budget.
-        assert_eq!(Method::Psm.tuning_grid().len(), TUNING_BUDGET);
-        for m in [Method::Fb, Method::LaplacianSf, Method::Hilp] {
+        for m in [
+            Method::Psm,
+            Method::Gpi,
+            Method::Fb,
+            Method::LaplacianSf,
+            Method::Hilp,
+        ] {
             assert_eq!(m.tuning_grid().len(), TUNING_BUDGET, "{m:?}");
         }
     }

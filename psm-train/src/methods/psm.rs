@@ -6,7 +6,7 @@
 use super::{Setting, ZeroShot};
 use crate::basis::Basis;
 use crate::closed_form::closed_form_basis;
-use crate::codebook::Codebook;
+use crate::codebook::{CodebookKind, CodebookSpec};
 use crate::device;
 use crate::env::maps::GridMap;
 use crate::export::{export, RADIUS_MARGIN};
@@ -43,8 +43,10 @@ pub enum Quantization {
 /// Hyperparameters of PSM.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Config {
-    /// Codes (random deterministic policies) in the codebook.
+    /// Codes (deterministic policies) in the codebook, at most.
     pub codes: usize,
+    /// Which policies the codes are.
+    pub codebook: CodebookKind,
     /// TD steps.
     pub steps: usize,
     /// TD step size (fraction of the Gauss-Newton step).
@@ -60,6 +62,7 @@ impl Default for Config {
         let td = TdConfig::default();
         Config {
             codes: 256,
+            codebook: CodebookKind::DEFAULT,
             steps: td.steps,
             lr: td.lr,
             basis: BasisSource::Td,
@@ -105,12 +108,13 @@ pub enum Psm {
     },
 }
 
-/// Learns the basis from the setting's dataset (collected on `map`) and prepares it at the
-/// configured precision.
-pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Psm, Box<dyn Error>> {
+/// Learns the orthonormalized basis from the setting's dataset: the configured codebook, then
+/// TD (or the closed-form fit); GPI uses the same basis and code weights.
+pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Error>> {
     let data = setting.dataset;
     data.validate()?;
-    let codebook = Codebook::sample(config.codes, data.n_states, data.n_actions, setting.seed);
+    let codebook =
+        CodebookSpec::new(config.codebook, config.codes).build(data, setting.gamma, setting.seed);
     let mut basis = match config.basis {
         BasisSource::Td => {
             let td_config = TdConfig {
@@ -131,6 +135,13 @@ pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Ps
         )?,
     };
     basis.orthonormalize();
+    Ok(basis)
+}
+
+/// Learns the basis from the setting's dataset (collected on `map`) and prepares it at the
+/// configured precision.
+pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Psm, Box<dyn Error>> {
+    let mut basis = learn(setting, config)?;
     Ok(match config.quantization {
         Quantization::Int8 => Psm::Device {
             artifact: export(&basis, map)?,

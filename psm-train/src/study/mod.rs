@@ -11,6 +11,7 @@ pub mod figures;
 pub mod report;
 pub mod scoring;
 
+use crate::codebook::CodebookKind;
 use crate::dataset::{Dataset, DatasetError};
 use crate::env::grid::GridWorld;
 use crate::env::maps::GridMap;
@@ -201,6 +202,8 @@ pub struct StudyConfig {
     pub split: SplitSize,
     /// Methods compared, in report order.
     pub methods: Vec<Method>,
+    /// The codebook of PSM and GPI (every candidate of their tuning grids).
+    pub codebook: CodebookKind,
     /// Bootstrap resamples per interval.
     pub resamples: usize,
     /// Worker threads.
@@ -210,6 +213,24 @@ pub struct StudyConfig {
 }
 
 impl StudyConfig {
+    /// The candidates `method` is tuned over: its tuning grid, with the study's codebook for
+    /// the methods that have one.
+    pub fn grid(&self, method: Method) -> Vec<MethodConfig> {
+        let with_codebook = |c: psm::Config| psm::Config {
+            codebook: self.codebook,
+            ..c
+        };
+        method
+            .tuning_grid()
+            .into_iter()
+            .map(|c| match c {
+                MethodConfig::Psm(c) => MethodConfig::Psm(with_codebook(c)),
+                MethodConfig::Gpi(c) => MethodConfig::Gpi(with_codebook(c)),
+                other => other,
+            })
+            .collect()
+    }
+
     /// The full study of the issue: fourrooms and maze, slip 0 and 0.2, 10 seeds.
     pub fn full() -> StudyConfig {
         let world = |name: &str| WorldSpec {
@@ -235,6 +256,7 @@ impl StudyConfig {
                 dense: 5,
             },
             methods: Method::ALL.to_vec(),
+            codebook: CodebookKind::DEFAULT,
             resamples: 2000,
             threads: 2,
             ablations: AblationConfig::default(),
@@ -485,7 +507,7 @@ pub fn job_count(config: &StudyConfig) -> usize {
     let tuning: usize = config
         .methods
         .iter()
-        .map(|m| m.tuning_grid().len())
+        .map(|&m| config.grid(m).len())
         .filter(|&n| n > 1)
         .sum::<usize>()
         * config.tuning_seeds;
@@ -505,7 +527,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
     let mut tuning_jobs = Vec::new();
     for c in 0..conditions.len() {
         for (m, method) in config.methods.iter().enumerate() {
-            let grid = method.tuning_grid();
+            let grid = config.grid(*method);
             if grid.len() > 1 {
                 for (g, candidate) in grid.into_iter().enumerate() {
                     for t in 0..config.tuning_seeds {
@@ -532,8 +554,8 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
     for c in 0..conditions.len() {
         let mut per_method = Vec::new();
         for (m, method) in config.methods.iter().enumerate() {
-            let candidates: Vec<Candidate> = method
-                .tuning_grid()
+            let candidates: Vec<Candidate> = config
+                .grid(*method)
                 .into_iter()
                 .enumerate()
                 .map(|(g, config)| Candidate {
@@ -615,7 +637,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             .iter()
             .position(|&m| m == method)
             .map(|m| tuning[base][m].chosen_config().clone())
-            .unwrap_or_else(|| method.tuning_grid().swap_remove(0))
+            .unwrap_or_else(|| config.grid(method).swap_remove(0))
     };
     let psm_config = match chosen(Method::Psm) {
         MethodConfig::Psm(c) => c,
@@ -789,6 +811,7 @@ mod tests {
                 Method::UniformSrGreedy,
                 Method::ModelBased,
             ],
+            codebook: CodebookKind::DEFAULT,
             resamples: 200,
             threads: 2,
             ablations: AblationConfig::default(),

@@ -5,6 +5,7 @@ use super::{
     artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_file, write_json,
     ConfigArg, Failure,
 };
+use psm_train::codebook::CodebookKind;
 use psm_train::continuous::study::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
 };
@@ -67,7 +68,7 @@ pub struct EvalArgs {
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
     /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 6 validation and 9 test tasks); it fails
-    /// (exit 3) if PSM falls below uniform-SR greedy's lower CI bound.
+    /// (exit 3) unless PSM's mean is above uniform-SR greedy's upper CI bound.
     #[arg(long)]
     quick: bool,
     /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms);
@@ -99,10 +100,14 @@ pub struct EvalArgs {
     /// Study: dense shaped tasks per split (default 5; --quick 2).
     #[arg(long, value_name = "N")]
     dense: Option<usize>,
-    /// Study: methods, comma-separated (default all: psm, fb, laplacian_sf, hilp,
+    /// Study: methods, comma-separated (default all: psm, gpi, fb, laplacian_sf, hilp,
     /// uniform_sr_greedy, model_based).
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     methods: Vec<String>,
+    /// Study: the codebook of PSM and GPI (random: the paper's random deterministic policies;
+    /// goals: one goal-reaching policy per cell; mixed: half of each).
+    #[arg(long, value_enum)]
+    codebook: Option<CodebookKind>,
     /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,
     /// basis, or all; default none).
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
@@ -253,6 +258,7 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
     }
     c.ablations.seeds = args.ablation_seeds.unwrap_or(c.ablations.seeds);
     c.resamples = args.resamples;
+    c.codebook = args.codebook.unwrap_or(c.codebook);
     c.threads = args.threads.unwrap_or(c.threads).max(1);
     if c.seeds == 0 {
         return Err("--seeds must be at least 1".into());
@@ -388,17 +394,17 @@ fn quick_check(results: &report::Results) -> ExitCode {
             .map(|r| r.normalized_return)
     };
     match (get("psm"), get("uniform_sr_greedy")) {
-        (Some(psm), Some(usr)) if psm.mean >= usr.ci_low => {
+        (Some(psm), Some(usr)) if psm.mean > usr.ci_high => {
             eprintln!(
-                "quick check passed: PSM {:.3} >= uniform-SR greedy's lower bound {:.3} on fourrooms",
-                psm.mean, usr.ci_low
+                "quick check passed: PSM {:.3} > uniform-SR greedy's upper bound {:.3} on fourrooms",
+                psm.mean, usr.ci_high
             );
             ExitCode::SUCCESS
         }
         (Some(psm), Some(usr)) => {
             eprintln!(
-                "quick check FAILED: PSM {:.3} < uniform-SR greedy's lower bound {:.3} on fourrooms",
-                psm.mean, usr.ci_low
+                "quick check FAILED: PSM {:.3} <= uniform-SR greedy's upper bound {:.3} on fourrooms",
+                psm.mean, usr.ci_high
             );
             ExitCode::from(3)
         }

@@ -122,7 +122,8 @@ pub struct TrainArgs {
     world: WorldArgs,
     #[command(flatten)]
     learn: LearnArgs,
-    /// Codes (random deterministic policies) the basis is fitted to.
+    /// Codes (deterministic policies) the basis is fitted to, at most (a goal codebook has one
+    /// per cell the data visits).
     #[arg(long, value_name = "N", default_value_t = 256)]
     codes: usize,
     /// Held-out codes whose exact measures train.json reports the fit to (0: skip).
@@ -147,6 +148,7 @@ fn demo_config(
     let world = GridWorld::new(world.map()?, world.slip)?;
     let mut config = DemoConfig {
         seed,
+        codebook: learn.codebook,
         ..DemoConfig::default()
     };
     config.td.k = learn.k;
@@ -182,6 +184,7 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
         _ => ContinuousDemoConfig::pointmass(),
     };
     config.seed = args.seed;
+    config.codebook = args.learn.codebook;
     config.td.k = args.learn.k;
     if let Some(steps) = args.learn.steps {
         config.td.steps = steps;
@@ -397,6 +400,7 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
     let mut config = TrainConfig {
         seed: args.seed,
         n_codes: args.codes,
+        codebook: args.learn.codebook,
         held_out_codes: args.held_out,
         ..TrainConfig::default()
     };
@@ -419,8 +423,8 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
     let r = &trained.report;
     let first = r.loss.first().map_or(f64::NAN, |p| p.loss);
     println!(
-        "trained k = {} on {} transitions of {} ({} cells), {} codes, {} TD steps, seed {}",
-        r.k, r.dataset_transitions, r.env, r.n_states, r.n_codes, r.steps, r.seed
+        "trained k = {} on {} transitions of {} ({} cells), {} {} codes, {} TD steps, seed {}",
+        r.k, r.dataset_transitions, r.env, r.n_states, r.n_codes, r.codebook.kind, r.steps, r.seed
     );
     println!("TD loss {first:.3e} → {:.3e}", r.final_loss);
     if let Some(fit) = &r.held_out {

@@ -8,6 +8,7 @@ mod learn;
 use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
 use psm_train::artifact_map::{check_map, map_of};
+use psm_train::codebook::CodebookKind;
 use psm_train::env::maps::{GridMap, BUILTIN_MAPS};
 use psm_train::{config, device};
 use std::ffi::OsString;
@@ -104,6 +105,11 @@ struct LearnArgs {
     /// TD training steps [default: 200].
     #[arg(long)]
     steps: Option<usize>,
+    /// Which policies the basis is fitted to: goals (one goal-reaching policy per cell, under
+    /// the data's empirical model), random (the paper's random deterministic policies) or
+    /// mixed (half of each).
+    #[arg(long, value_enum, default_value_t = CodebookKind::DEFAULT)]
+    codebook: CodebookKind,
 }
 
 type Failure = Box<dyn std::error::Error>;
