@@ -51,6 +51,9 @@ pub enum CodebookKind {
     Goals,
     /// Goal-reaching codes for [`CodebookSpec::goal_share`] of the codes, random for the rest.
     Mixed,
+    /// The goal codebook grown in rounds by the optimal policies of the rewards the current
+    /// basis serves worst ([`crate::adversarial`]).
+    Adversarial,
 }
 
 impl CodebookKind {
@@ -58,12 +61,21 @@ impl CodebookKind {
     /// policies, the best measured (README, "Codebooks").
     pub const DEFAULT: CodebookKind = CodebookKind::Goals;
 
+    /// Every kind.
+    pub const ALL: [CodebookKind; 4] = [
+        CodebookKind::Random,
+        CodebookKind::Goals,
+        CodebookKind::Mixed,
+        CodebookKind::Adversarial,
+    ];
+
     /// The name used in reports, configs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             CodebookKind::Random => "random",
             CodebookKind::Goals => "goals",
             CodebookKind::Mixed => "mixed",
+            CodebookKind::Adversarial => "adversarial",
         }
     }
 }
@@ -78,14 +90,12 @@ impl FromStr for CodebookKind {
     type Err = String;
 
     fn from_str(text: &str) -> Result<Self, String> {
-        [
-            CodebookKind::Random,
-            CodebookKind::Goals,
-            CodebookKind::Mixed,
-        ]
-        .into_iter()
-        .find(|k| k.name() == text)
-        .ok_or_else(|| format!("unknown codebook '{text}' (known: random, goals, mixed)"))
+        CodebookKind::ALL
+            .into_iter()
+            .find(|k| k.name() == text)
+            .ok_or_else(|| {
+                format!("unknown codebook '{text}' (known: random, goals, mixed, adversarial)")
+            })
     }
 }
 
@@ -115,12 +125,14 @@ impl CodebookSpec {
     }
 
     /// Builds the codebook from `dataset` alone: goal policies use its empirical model at
-    /// discount `gamma`; `seed` draws the random codes and the first goal cell.
+    /// discount `gamma`; `seed` draws the random codes and the first goal cell. An adversarial
+    /// codebook needs the learner and is built by [`crate::adversarial::build_codebook`]; here
+    /// it is its starting point, the goal codebook.
     pub fn build(&self, dataset: &Dataset, gamma: f64, seed: u64) -> Codebook {
         let (ns, na) = (dataset.n_states, dataset.n_actions);
         let n_goals = match self.kind {
             CodebookKind::Random => 0,
-            CodebookKind::Goals => self.size,
+            CodebookKind::Goals | CodebookKind::Adversarial => self.size,
             CodebookKind::Mixed => {
                 (self.goal_share.clamp(0.0, 1.0) * self.size as f64).round() as usize
             }
@@ -130,7 +142,7 @@ impl CodebookSpec {
         } else {
             Codebook::sample(0, ns, na, seed)
         };
-        if self.kind != CodebookKind::Goals {
+        if self.kind == CodebookKind::Random || self.kind == CodebookKind::Mixed {
             let n_random = self.size.saturating_sub(book.len());
             book.extend(&Codebook::sample(n_random, ns, na, seed));
         }
@@ -152,6 +164,11 @@ pub enum CodeOrigin {
     Goal {
         /// The goal state.
         cell: usize,
+    },
+    /// The optimal policy of a probe reward the basis of an adversarial round served badly.
+    Adversarial {
+        /// The round (0-based).
+        round: usize,
     },
 }
 
@@ -179,6 +196,8 @@ pub struct CodebookInfo {
     pub size: usize,
     /// Random codes among them.
     pub random_codes: usize,
+    /// Codes added by adversarial rounds.
+    pub adversarial_codes: usize,
     /// The goal cells of the goal-reaching codes, in code order.
     pub goal_cells: Vec<usize>,
     /// The seed of the random codes and of the first goal cell.
@@ -275,13 +294,15 @@ impl Codebook {
             .iter()
             .filter_map(|o| match *o {
                 CodeOrigin::Goal { cell } => Some(cell),
-                CodeOrigin::Random { .. } => None,
+                CodeOrigin::Random { .. } | CodeOrigin::Adversarial { .. } => None,
             })
             .collect();
+        let count = |f: fn(&CodeOrigin) -> bool| self.origins.iter().filter(|o| f(o)).count();
         CodebookInfo {
             kind: self.kind,
             size: self.len(),
-            random_codes: self.len() - goal_cells.len(),
+            random_codes: count(|o| matches!(o, CodeOrigin::Random { .. })),
+            adversarial_codes: count(|o| matches!(o, CodeOrigin::Adversarial { .. })),
             goal_cells,
             seed,
         }

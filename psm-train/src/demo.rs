@@ -1,5 +1,6 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
+use crate::adversarial::build_codebook;
 use crate::basis::Basis;
 use crate::codebook::{CodebookKind, CodebookSpec};
 use crate::dataset::Dataset;
@@ -188,15 +189,12 @@ pub fn train(
         "dataset: {} enumerated transitions over {ns} cells",
         dataset.transitions.len()
     ));
-    let codebook = CodebookSpec::new(config.codebook, config.n_codes).build(
-        &dataset,
-        config.td.gamma,
-        config.seed,
-    );
     let td_config = TdConfig {
         seed: config.seed,
         ..config.td.clone()
     };
+    let spec = CodebookSpec::new(config.codebook, config.n_codes);
+    let codebook = build_codebook(&spec, &dataset, &td_config);
     let (mut basis, td_report) = td::train(&dataset, &codebook, &td_config, |_, _| {});
     let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
     log(&format!(

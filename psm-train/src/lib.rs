@@ -24,6 +24,7 @@
 //! assert_eq!(distance.iter().flatten().max(), Some(&4));
 //! ```
 
+pub mod adversarial;
 pub mod affine;
 pub mod artifact_map;
 pub mod baselines;

@@ -4,6 +4,7 @@
 //! On the enumerated dataset of a world it produces the same artifact as
 //! [`demo::train`](crate::demo::train) with the same settings.
 
+use crate::adversarial::build_codebook;
 use crate::basis::Basis;
 use crate::closed_form::code_measures;
 use crate::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
@@ -136,15 +137,12 @@ pub fn train(
         )
         .into());
     }
-    let codebook = CodebookSpec::new(config.codebook, config.n_codes).build(
-        dataset,
-        config.td.gamma,
-        config.seed,
-    );
     let td_config = TdConfig {
         seed: config.seed,
         ..config.td.clone()
     };
+    let spec = CodebookSpec::new(config.codebook, config.n_codes);
+    let codebook = build_codebook(&spec, dataset, &td_config);
     let (mut basis, td_report) = td::train(dataset, &codebook, &td_config, progress);
     basis.orthonormalize();
     let artifact = export(&basis, map)?;

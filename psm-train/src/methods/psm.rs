@@ -4,6 +4,7 @@
 //! f32 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
+use crate::adversarial::build_codebook;
 use crate::basis::Basis;
 use crate::closed_form::closed_form_basis;
 use crate::codebook::{CodebookKind, CodebookSpec};
@@ -113,20 +114,18 @@ pub enum Psm {
 pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Error>> {
     let data = setting.dataset;
     data.validate()?;
-    let codebook =
-        CodebookSpec::new(config.codebook, config.codes).build(data, setting.gamma, setting.seed);
+    let td_config = TdConfig {
+        k: setting.k,
+        gamma: setting.gamma,
+        steps: config.steps,
+        lr: config.lr,
+        seed: setting.seed,
+        ..TdConfig::default()
+    };
+    let spec = CodebookSpec::new(config.codebook, config.codes);
+    let codebook = build_codebook(&spec, data, &td_config);
     let mut basis = match config.basis {
-        BasisSource::Td => {
-            let td_config = TdConfig {
-                k: setting.k,
-                gamma: setting.gamma,
-                steps: config.steps,
-                lr: config.lr,
-                seed: setting.seed,
-                ..TdConfig::default()
-            };
-            td::train(data, &codebook, &td_config, |_, _| {}).0
-        }
+        BasisSource::Td => td::train(data, &codebook, &td_config, |_, _| {}).0,
         BasisSource::ClosedForm => closed_form_basis(
             &TabularModel::from_dataset(data),
             &codebook,

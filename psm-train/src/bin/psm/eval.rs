@@ -105,7 +105,8 @@ pub struct EvalArgs {
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     methods: Vec<String>,
     /// Study: the codebook of PSM and GPI (random: the paper's random deterministic policies;
-    /// goals: one goal-reaching policy per cell; mixed: half of each).
+    /// goals: one goal-reaching policy per cell; mixed: half of each; adversarial: goals grown
+    /// by the policies the basis serves worst).
     #[arg(long, value_enum)]
     codebook: Option<CodebookKind>,
     /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,

@@ -106,8 +106,8 @@ struct LearnArgs {
     #[arg(long)]
     steps: Option<usize>,
     /// Which policies the basis is fitted to: goals (one goal-reaching policy per cell, under
-    /// the data's empirical model), random (the paper's random deterministic policies) or
-    /// mixed (half of each).
+    /// the data's empirical model), random (the paper's random deterministic policies), mixed
+    /// (half of each) or adversarial (goals grown by the policies the basis serves worst).
     #[arg(long, value_enum, default_value_t = CodebookKind::DEFAULT)]
     codebook: CodebookKind,
 }
