@@ -348,6 +348,17 @@ fn train_by_default_fits_one_goal_reaching_code_per_visited_cell() {
         .map(|c| c.as_u64().unwrap())
         .collect();
     assert_eq!(goals, (0..64).collect::<Vec<u64>>());
+    // psm inspect reads the codebook from the train.json beside the artifact.
+    let (code, json) = inspect_json(&run.join("basis.psm"));
+    assert_eq!(code, Some(0));
+    assert_eq!(json["codebook"], report["codebook"]);
+    let text = stdout(&psm(&["inspect", run.join("basis.psm").to_str().unwrap()]));
+    assert!(
+        text.contains(
+            "codebook      goals, 64 codes (64 goal-reaching, 0 random, 0 adversarial), seed 0"
+        ),
+        "{text}"
+    );
 }
 
 fn open8() -> GridWorld {

@@ -4,7 +4,7 @@ use super::{ConfigArg, Failure};
 use psm_core::crc::crc32;
 use psm_core::{Artifact, DecodeError, Header, QuantScheme, FORMAT_VERSION, SCHEMA_HASH};
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// The exit codes of `psm inspect`.
@@ -183,6 +183,28 @@ fn fraction(count: usize, of: usize) -> f64 {
     count as f64 / of.max(1) as f64
 }
 
+/// The `codebook` section of the `train.json` that `psm train` wrote beside the artifact, if
+/// there is one (the artifact itself does not record how it was trained).
+fn training_codebook(artifact: &Path) -> Option<serde_json::Value> {
+    let path = artifact.parent()?.join("train.json");
+    let text = std::fs::read_to_string(path).ok()?;
+    let report: serde_json::Value = serde_json::from_str(&text).ok()?;
+    report.get("codebook").cloned()
+}
+
+/// One line on a codebook section: kind, size, how many codes of each origin, the seed.
+fn codebook_line(c: &serde_json::Value) -> String {
+    let goals = c["goal_cells"].as_array().map_or(0, Vec::len);
+    format!(
+        "{}, {} codes ({goals} goal-reaching, {} random, {} adversarial), seed {}",
+        c["kind"].as_str().unwrap_or("?"),
+        c["size"],
+        c["random_codes"],
+        c["adversarial_codes"],
+        c["seed"]
+    )
+}
+
 /// Runs `psm inspect`: exit code 0 when the artifact verifies, 2 when it does not.
 pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
     let path = &args.file;
@@ -214,6 +236,7 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
     };
     let (ns, na) = (usize::from(header.n_states), usize::from(header.n_actions));
     let rows = ns * na * ns;
+    let codebook = training_codebook(path);
     if args.json {
         let report = json!({
             "file": path.display().to_string(),
@@ -238,6 +261,7 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
             "valid": error.is_none(),
             "error": error,
             "blocks": blocks.as_ref().map(Blocks::json),
+            "codebook": codebook,
         });
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -269,6 +293,12 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
             header.gamma, header.radius, header.norm_bound
         );
         println!("  quantization  {quant}");
+        if let Some(c) = &codebook {
+            println!(
+                "  codebook      {} (from train.json beside it)",
+                codebook_line(c)
+            );
+        }
         match &blocks {
             Some(blocks) => {
                 if !crc_ok {
