@@ -57,9 +57,10 @@ pub enum CodebookKind {
 }
 
 impl CodebookKind {
-    /// The codebook of `psm demo`, `psm train` and the study unless one is chosen: goal-reaching
-    /// policies, the best measured (README, "Codebooks").
-    pub const DEFAULT: CodebookKind = CodebookKind::Goals;
+    /// The codebook of `psm demo`, `psm train` and the study unless one is chosen: the paper's.
+    /// Goal-reaching codes win the hazard tasks but lose single goals in the study's task mix,
+    /// so they do not win its mean yet (README, "Codebooks").
+    pub const DEFAULT: CodebookKind = CodebookKind::Random;
 
     /// Every kind.
     pub const ALL: [CodebookKind; 4] = [

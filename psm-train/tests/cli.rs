@@ -324,14 +324,14 @@ fn collect_writes_datasets_and_npy_that_read_back_bit_for_bit() {
 }
 
 #[test]
-fn train_by_default_fits_one_goal_reaching_code_per_visited_cell() {
+fn train_with_goal_codes_fits_one_goal_reaching_code_per_visited_cell() {
     let dir = TempDir::new("train-goals");
     let (data, run) = (dir.0.join("walks.json"), dir.0.join("run"));
     psm_ok(&argv(
         "collect --mode walks --length 6000 --seed 1 --out {}",
         &[&data],
     ));
-    let line = "train --dataset {} --k 8 --steps 5 --held-out 0 --out {}";
+    let line = "train --dataset {} --k 8 --steps 5 --codebook goals --held-out 0 --out {}";
     let out = psm_ok(&argv(line, &[&data, &run]));
     assert!(stdout(&out).contains("64 goals codes"), "{}", stdout(&out));
     let report = json_file(&run.join("train.json"));
@@ -373,8 +373,8 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
         "collect --mode walks --length 6000 --seed 1 --out {}",
         &[&data],
     ));
-    // Random policies: the held-out fit below is to random policies too.
-    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --codebook random --seed 2 --out {}";
+    // The default codebook, random policies: the held-out fit below is to random policies too.
+    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --seed 2 --out {}";
     let out = psm_ok(&argv(line, &[&data, &run]));
     let bytes = std::fs::read(run.join("basis.psm")).unwrap();
     let artifact = Artifact::decode(&bytes).unwrap();
@@ -813,6 +813,7 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
     let methods = &results["methods"];
     for name in [
         "psm",
+        "gpi",
         "fb",
         "laplacian_sf",
         "hilp",
@@ -853,7 +854,7 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
     let p = f(&cmp["p_value"]) * 32.0;
     assert!(p >= 2.0 && p.fract() == 0.0, "{cmp}");
     let csv = std::fs::read_to_string(dir.0.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 6 * 3, "{csv}");
+    assert_eq!(csv.lines().count(), 1 + 7 * 3, "{csv}");
     assert!(csv.starts_with("method,condition,world,slip,metric,mean,ci_low,ci_high,seeds\npsm,fourrooms,fourrooms,0,normalized_return,"));
     let md = std::fs::read_to_string(dir.0.join("results.md")).unwrap();
     assert!(

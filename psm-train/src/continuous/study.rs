@@ -4,8 +4,10 @@
 //! value-iteration reference, over several seeds with 95% bootstrap intervals and paired
 //! tests of PSM against each baseline.
 //!
-//! Unlike the grid-world study there is no tuning here: every method runs its default
-//! configuration (the first of its tuning grid).
+//! Like the grid-world study, every method is tuned with the same budget: each candidate of its
+//! tuning grid runs on the tuning seeds (apart from the evaluation seeds, with their own data
+//! and tasks), and the best mean normalized return there picks the configuration the
+//! evaluation seeds run. PSM and GPI use the study's codebook.
 
 use super::demo::{actions_of, ScoreList, TaskSource};
 use super::explore::{explore, ExploreConfig};
@@ -13,10 +15,12 @@ use super::reference::{Reference, ReferenceConfig};
 use super::rollout::{evaluate_cells, evaluate_random, starts, Runs};
 use super::tasks::ContinuousKind;
 use super::{PendulumEnv, PointMassEnv};
-use crate::methods::{Method, Setting};
+use crate::codebook::CodebookKind;
+use crate::methods::{Method, MethodConfig, Setting};
 use crate::stats::{bootstrap, paired_test, PairedComparison};
 use crate::study::report::{Estimate, CONFIDENCE};
 use crate::study::run_parallel;
+use crate::study::TUNING_SEED_BASE;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -38,9 +42,14 @@ pub struct ContinuousStudyConfig {
     pub worlds: Vec<String>,
     /// Evaluation seeds `0..seeds`.
     pub seeds: usize,
-    /// Representation size of every method. At the default 32 it exceeds the point mass's 30
-    /// cells, where Laplacian + SF's complete basis makes it uniform-SR greedy exactly.
-    pub k: usize,
+    /// Representation size of every method per plant: point mass, pendulum. Each is below
+    /// the plant's cells (30 and 180): at `k ≥ 30` on the point mass Laplacian + SF's basis is
+    /// complete and it is uniform-SR greedy exactly.
+    pub k: (usize, usize),
+    /// Tuning seeds (`TUNING_SEED_BASE + i`), each with its own data and tasks.
+    pub tuning_seeds: usize,
+    /// The codebook of PSM and GPI.
+    pub codebook: CodebookKind,
     /// Discount factor.
     pub gamma: f64,
     /// Exploration ticks per seed: point mass, pendulum.
@@ -64,7 +73,9 @@ impl Default for ContinuousStudyConfig {
         ContinuousStudyConfig {
             worlds: CONTINUOUS_WORLDS.iter().map(|w| w.to_string()).collect(),
             seeds: 10,
-            k: 32,
+            k: (16, 32),
+            tuning_seeds: 1,
+            codebook: CodebookKind::DEFAULT,
             gamma: 0.95,
             transitions: (20_000, 40_000),
             tasks: ((6, 3), (1, 3)),
@@ -106,6 +117,10 @@ pub struct KindEstimate {
 pub struct MethodSummary {
     /// The method.
     pub method: Method,
+    /// The configuration the tuning chose.
+    pub config: MethodConfig,
+    /// Mean normalized return of every candidate on the tuning seeds, in grid order.
+    pub tuning: Vec<f64>,
     /// Normalized return over all tasks.
     pub normalized_return: Estimate,
     /// Success rate over all tasks.
@@ -127,6 +142,8 @@ pub struct WorldSummary {
     pub n_cells: usize,
     /// Actions.
     pub n_actions: usize,
+    /// Representation size of every method.
+    pub k: usize,
     /// Fine cells of the reference.
     pub reference_cells: usize,
     /// Mean success rate of the reference over seeds and tasks.
@@ -153,28 +170,42 @@ struct SeedRun {
     coverage: f64,
 }
 
+/// A plant's data settings: exploration ticks, task counts and `k`.
+#[derive(Clone, Copy)]
+struct PlantData {
+    transitions: usize,
+    counts: (usize, usize),
+    k: usize,
+}
+
+/// Learns every configuration of `methods` from seed `seed`'s data and rolls it out on the
+/// seed's tasks.
 fn run_seed<E: TaskSource>(
     env: &E,
     reference: &Reference<E>,
     config: &ContinuousStudyConfig,
-    (transitions, counts): (usize, (usize, usize)),
+    data: PlantData,
+    methods: &[MethodConfig],
     seed: u64,
 ) -> Result<SeedRun, String> {
-    let dataset = explore(env, &ExploreConfig::novelty(transitions, seed ^ DATA_SEED));
+    let dataset = explore(
+        env,
+        &ExploreConfig::novelty(data.transitions, seed ^ DATA_SEED),
+    );
     let setting = Setting {
         dataset: &dataset,
-        k: config.k,
+        k: data.k,
         gamma: config.gamma,
         seed,
     };
-    let tasks = env.tasks(counts, seed ^ TASK_SEED);
-    let trained = config
-        .methods
+    let tasks = env.tasks(data.counts, seed ^ TASK_SEED);
+    let trained = methods
         .iter()
         .map(|m| {
-            m.tuning_grid()[0]
-                .train(&setting, env.layout())
-                .map_err(|e| format!("{} on {}, seed {seed}: {e}", m.name(), env.name()))
+            m.train(&setting, env.layout()).map_err(|e| {
+                let name = m.method().name();
+                format!("{name} on {}, seed {seed}: {e}", env.name())
+            })
         })
         .collect::<Result<Vec<_>, String>>()?;
     let mut lists = vec![ScoreList::default(); trained.len()];
@@ -227,18 +258,84 @@ fn run_seed<E: TaskSource>(
     })
 }
 
+/// The candidates of `method`: its tuning grid, with the study's codebook for PSM and GPI.
+fn grid(config: &ContinuousStudyConfig, method: Method) -> Vec<MethodConfig> {
+    method.tuning_grid_with(config.codebook)
+}
+
+/// One method's tuning: the chosen configuration (the first best) and every candidate's mean
+/// normalized return on the tuning seeds (empty for a method with one candidate, not tried).
+type Tuned = (MethodConfig, Vec<f64>);
+
+/// The tuning of every method of the study.
+fn tune<E: TaskSource>(
+    env: &E,
+    reference: &Reference<E>,
+    config: &ContinuousStudyConfig,
+    data: PlantData,
+    progress: &(impl Fn() + Sync),
+) -> Result<Vec<Tuned>, Box<dyn Error>> {
+    let grids: Vec<Vec<MethodConfig>> = config.methods.iter().map(|&m| grid(config, m)).collect();
+    let jobs: Vec<(usize, usize, u64)> = grids
+        .iter()
+        .enumerate()
+        .filter(|(_, g)| g.len() > 1)
+        .flat_map(|(m, g)| {
+            (0..g.len()).flat_map(move |c| {
+                (0..config.tuning_seeds as u64).map(move |t| (m, c, TUNING_SEED_BASE + t))
+            })
+        })
+        .collect();
+    let scores = run_parallel(
+        &jobs,
+        config.threads,
+        |&(m, c, seed)| {
+            let run = run_seed(env, reference, config, data, &grids[m][c..=c], seed)?;
+            Ok(run.methods[0].normalized_return)
+        },
+        progress,
+    )?;
+    Ok(grids
+        .into_iter()
+        .enumerate()
+        .map(|(m, grid)| {
+            let means: Vec<f64> = (0..grid.len())
+                .map(|c| {
+                    let mine: Vec<f64> = jobs
+                        .iter()
+                        .zip(&scores)
+                        .filter(|((jm, jc, _), _)| (*jm, *jc) == (m, c))
+                        .map(|(_, &v)| v)
+                        .collect();
+                    mine.iter().sum::<f64>() / mine.len().max(1) as f64
+                })
+                .collect();
+            let mut chosen = 0;
+            for (c, &v) in means.iter().enumerate() {
+                if v > means[chosen] {
+                    chosen = c;
+                }
+            }
+            let tried = if grid.len() > 1 { means } else { Vec::new() };
+            (grid[chosen].clone(), tried)
+        })
+        .collect())
+}
+
 fn run_world<E: TaskSource>(
     env: &E,
     config: &ContinuousStudyConfig,
-    data: (usize, (usize, usize)),
+    data: PlantData,
     progress: &(impl Fn() + Sync),
 ) -> Result<WorldSummary, Box<dyn Error>> {
     let reference = Reference::build(env, &config.reference);
+    let tuned = tune(env, &reference, config, data, progress)?;
+    let chosen: Vec<MethodConfig> = tuned.iter().map(|t| t.0.clone()).collect();
     let seeds: Vec<u64> = (0..config.seeds as u64).collect();
     let runs = run_parallel(
         &seeds,
         config.threads,
-        |&seed| run_seed(env, &reference, config, data, seed),
+        |&seed| run_seed(env, &reference, config, data, &chosen, seed),
         progress,
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(0xC047_B007);
@@ -278,6 +375,8 @@ fn run_world<E: TaskSource>(
         });
         methods.push(MethodSummary {
             method,
+            config: tuned[m].0.clone(),
+            tuning: tuned[m].1.clone(),
             normalized_return: estimate(&ret),
             success_rate: estimate(&suc),
             per_kind,
@@ -290,6 +389,7 @@ fn run_world<E: TaskSource>(
         world: env.name().to_string(),
         n_cells: env.n_cells(),
         n_actions: env.n_actions(),
+        k: data.k,
         reference_cells: reference.fine.n_cells(),
         reference_success_rate: runs.iter().map(|r| r.reference_success).sum::<f64>() / n,
         coverage: runs.iter().map(|r| r.coverage).sum::<f64>() / n,
@@ -297,9 +397,16 @@ fn run_world<E: TaskSource>(
     })
 }
 
-/// Seed jobs of a study (for a progress bar).
+/// Tuning and seed jobs of a study (for a progress bar).
 pub fn job_count(config: &ContinuousStudyConfig) -> usize {
-    config.worlds.len() * config.seeds
+    let tuning: usize = config
+        .methods
+        .iter()
+        .map(|&m| grid(config, m).len())
+        .filter(|&n| n > 1)
+        .sum::<usize>()
+        * config.tuning_seeds;
+    config.worlds.len() * (tuning + config.seeds)
 }
 
 /// Runs the study; `progress()` is called after each seed of each plant.
@@ -313,13 +420,21 @@ pub fn run(
             "pointmass" => run_world(
                 &PointMassEnv::standard(),
                 config,
-                (config.transitions.0, config.tasks.0),
+                PlantData {
+                    transitions: config.transitions.0,
+                    counts: config.tasks.0,
+                    k: config.k.0,
+                },
                 &progress,
             )?,
             "pendulum" => run_world(
                 &PendulumEnv::standard(),
                 config,
-                (config.transitions.1, config.tasks.1),
+                PlantData {
+                    transitions: config.transitions.1,
+                    counts: config.tasks.1,
+                    k: config.k.1,
+                },
                 &progress,
             )?,
             other => {
@@ -352,11 +467,13 @@ pub fn markdown(results: &ContinuousResults) -> String {
             .unwrap_or_default();
         let _ = writeln!(
             out,
-            "### {} ({} cells × {} actions, {} seeds, reference: VI on {} fine cells, success {:.3}; coverage {:.3})\n",
+            "### {} ({} cells × {} actions, k = {}, {} seeds, {} tuning seed(s), reference: VI on {} fine cells, success {:.3}; coverage {:.3})\n",
             w.world,
             w.n_cells,
             w.n_actions,
+            w.k,
             results.config.seeds,
+            results.config.tuning_seeds,
             w.reference_cells,
             w.reference_success_rate,
             w.coverage
@@ -407,11 +524,11 @@ mod tests {
         let config = ContinuousStudyConfig {
             worlds: vec!["pointmass".into()],
             seeds: 2,
-            k: 8,
+            k: (8, 8),
             transitions: (3000, 3000),
             tasks: ((2, 1), (1, 1)),
             starts: 10,
-            methods: vec![Method::Psm, Method::UniformSrGreedy, Method::ModelBased],
+            methods: vec![Method::Psm, Method::Gpi, Method::UniformSrGreedy],
             reference: ReferenceConfig {
                 factor: 2,
                 samples: 8,
@@ -432,7 +549,23 @@ mod tests {
             assert!(e.ci_low <= e.mean && e.mean <= e.ci_high, "{m:?}");
             assert_eq!(m.per_kind.len(), 2);
             assert_eq!(m.psm_minus_this.is_none(), m.method == Method::Psm);
+            // PSM and GPI try their whole grid on the tuning seed and run the best of it.
+            let tried = m.tuning.len();
+            assert_eq!(
+                tried,
+                if m.method == Method::UniformSrGreedy {
+                    0
+                } else {
+                    4
+                }
+            );
+            if tried > 0 {
+                let best = m.tuning.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let chosen = grid(&config, m.method).iter().position(|c| *c == m.config);
+                assert_eq!(m.tuning[chosen.unwrap()], best, "{m:?}");
+            }
         }
+        assert_eq!(job_count(&config), 8 + 2);
         let table = markdown(&results);
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {

@@ -6,6 +6,7 @@ pub mod gpi;
 pub mod psm;
 
 use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
+use crate::codebook::CodebookKind;
 use crate::dataset::Dataset;
 use crate::env::maps::GridMap;
 use crate::model::Policy;
@@ -108,6 +109,20 @@ impl Method {
     /// The method of a report name.
     pub fn parse(name: &str) -> Option<Method> {
         Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The tuning grid with `codebook` in every candidate of the methods that have one (PSM
+    /// and GPI); the other methods' grids are unchanged.
+    pub fn tuning_grid_with(self, codebook: CodebookKind) -> Vec<MethodConfig> {
+        let with = |c: psm::Config| psm::Config { codebook, ..c };
+        self.tuning_grid()
+            .into_iter()
+            .map(|c| match c {
+                MethodConfig::Psm(c) => MethodConfig::Psm(with(c)),
+                MethodConfig::Gpi(c) => MethodConfig::Gpi(with(c)),
+                other => other,
+            })
+            .collect()
     }
 
     /// The candidate configurations of the tuning protocol, the default first.

@@ -216,19 +216,7 @@ impl StudyConfig {
     /// The candidates `method` is tuned over: its tuning grid, with the study's codebook for
     /// the methods that have one.
     pub fn grid(&self, method: Method) -> Vec<MethodConfig> {
-        let with_codebook = |c: psm::Config| psm::Config {
-            codebook: self.codebook,
-            ..c
-        };
-        method
-            .tuning_grid()
-            .into_iter()
-            .map(|c| match c {
-                MethodConfig::Psm(c) => MethodConfig::Psm(with_codebook(c)),
-                MethodConfig::Gpi(c) => MethodConfig::Gpi(with_codebook(c)),
-                other => other,
-            })
-            .collect()
+        method.tuning_grid_with(self.codebook)
     }
 
     /// The full study of the issue: fourrooms and maze, slip 0 and 0.2, 10 seeds.
