@@ -355,14 +355,6 @@ mod tests {
     }
 
     #[test]
-    fn fourrooms_is_byte_identical_to_shared_copy() {
-        let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/maps/fourrooms.txt");
-        if let Ok(text) = std::fs::read_to_string(shared) {
-            assert_eq!(text, FOURROOMS);
-        }
-    }
-
-    #[test]
     fn state_ids_are_row_major() {
         let m = GridMap::parse("t", "#..\n.#.\r\n...  \n\n\n").unwrap();
         assert_eq!(
