@@ -5,6 +5,7 @@ use super::{
     artifact_world_map, decode, parse_k, parse_slip, read_artifact, write_file, write_json,
     ConfigArg, Failure,
 };
+use crate::progress;
 use psm_train::codebook::CodebookKind;
 use psm_train::continuous::study::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
@@ -13,7 +14,6 @@ use psm_train::env::grid::GridWorld;
 use psm_train::env::maps::GridMap;
 use psm_train::harness::{self, EvalConfig};
 use psm_train::methods::Method;
-use psm_train::progress;
 use psm_train::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
 use psm_train::tasks::SuiteSize;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
 //! The learning side: `psm demo`, `psm collect`, `psm train` and `psm export`.
 
 use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
+use crate::progress;
 use psm_core::Artifact;
 use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::continuous::{self, PendulumEnv, PointMassEnv};
@@ -9,8 +10,8 @@ use psm_train::demo::{self, DemoConfig};
 use psm_train::env::grid::GridWorld;
 use psm_train::env::maps::GridMap;
 use psm_train::export::stored_phibar;
+use psm_train::npy;
 use psm_train::training::{self, TrainConfig};
-use psm_train::{npy, progress};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 

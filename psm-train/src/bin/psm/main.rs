@@ -1,16 +1,19 @@
 //! The `psm` command-line tool.
 
 mod act;
+mod config;
 mod eval;
 mod inspect;
 mod learn;
+mod progress;
+mod render;
 
 use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
 use psm_train::artifact_map::{check_map, map_of};
 use psm_train::codebook::CodebookKind;
+use psm_train::device;
 use psm_train::env::maps::{GridMap, BUILTIN_MAPS};
-use psm_train::{config, device};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

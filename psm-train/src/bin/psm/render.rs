@@ -1,9 +1,9 @@
 //! Text pictures on a grid map: a greedy policy as arrows, or the path of an episode, with the
 //! task's goal and hazard cells marked.
 
-use crate::env::grid::ACTION_ARROWS;
-use crate::env::maps::GridMap;
-use crate::tasks::Task;
+use psm_train::env::grid::ACTION_ARROWS;
+use psm_train::env::maps::GridMap;
+use psm_train::tasks::Task;
 
 /// What the characters of [`policy`] mean.
 pub const POLICY_LEGEND: &str = "· stay, ↑ ↓ ← → move, # wall, G goal, X hazard";
@@ -70,7 +70,7 @@ pub fn path(map: &GridMap, path: &[usize], task: &Task) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tasks::TaskKind;
+    use psm_train::tasks::TaskKind;
 
     #[test]
     fn draws_arrows_marks_and_paths() {
