@@ -12,9 +12,9 @@ use psm_train::continuous::explore::{explore, ExploreConfig};
 use psm_train::continuous::reference::{Reference, ReferenceConfig};
 use psm_train::continuous::rollout::{evaluate_cells, evaluate_random, normalize, starts, Runs};
 use psm_train::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks};
-use psm_train::continuous::{ContinuousEnv, PendulumEnv, PointMassEnv};
 use psm_train::methods::{Method, MethodConfig, Setting};
 use psm_train::training::{self, TrainConfig};
+use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 
 /// Standard deviation of the position and velocity readings, in cells and cells/s.
 const SENSOR_NOISE: f64 = 0.05;

@@ -4,8 +4,8 @@ use firmware_sim::controller::{Controller, SolvePhase};
 use firmware_sim::plant::GridPlant;
 use psm_core::{Artifact, RewardError, SolveError, SolveStatus, SolverConfig};
 use psm_integration::fourrooms;
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
+use psm_train::world::grid::GridWorld;
+use psm_train::world::maps::GridMap;
 
 #[test]
 fn plant_moves_like_the_world_model() {

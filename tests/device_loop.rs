@@ -12,7 +12,7 @@ use firmware_sim::protocol::{NackReason, Reply, ReplyBody, Request, RequestBody}
 use firmware_sim::rig::{Rig, RigError};
 use psm_core::SolverConfig;
 use psm_integration::{fourrooms, fourrooms_slip, Fixture};
-use psm_train::env::grid::GridWorld;
+use psm_train::world::grid::GridWorld;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

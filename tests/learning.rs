@@ -5,9 +5,9 @@ use psm_integration::fourrooms;
 use psm_train::basis::Basis;
 use psm_train::closed_form::{closed_form_basis, code_measures};
 use psm_train::codebook::Codebook;
-use psm_train::env::grid::N_ACTIONS;
 use psm_train::export::{dequantize, quantize_rows};
-use psm_train::model::TabularModel;
+use psm_train::world::grid::N_ACTIONS;
+use psm_train::world::model::TabularModel;
 
 /// Relative Frobenius error of the best fits of all columns of `measures`.
 fn held_out_error(basis: &Basis, measures: &faer::Mat<f64>) -> f64 {

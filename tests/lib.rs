@@ -2,8 +2,8 @@
 //! binary and shared by its tests.
 
 use psm_train::demo::{self, DemoConfig, Trained};
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
+use psm_train::world::grid::GridWorld;
+use psm_train::world::maps::GridMap;
 use std::sync::OnceLock;
 
 /// A world and its trained, exported basis.

@@ -16,13 +16,13 @@
 use criterion::Criterion;
 use psm_core::{Artifact, Reward, Solver, SolverConfig};
 use psm_train::dataset::Dataset;
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
 use psm_train::export::dequantize;
 use psm_train::inference::{Tolerances, WeightProblem};
 use psm_train::tasks::{generate, SuiteSize};
 use psm_train::td::TdConfig;
 use psm_train::training::{self, TrainConfig};
+use psm_train::world::grid::GridWorld;
+use psm_train::world::maps::GridMap;
 use std::cell::RefCell;
 use std::hint::black_box;
 use std::time::{Duration, Instant};

@@ -14,9 +14,9 @@ use crate::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::dataset::Dataset;
 use crate::export::RADIUS_MARGIN;
 use crate::inference::WeightProblem;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::{normalized_return, value_iteration};
 use crate::td::{self, TdConfig};
+use crate::world::model::{Policy, TabularModel};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -128,7 +128,7 @@ fn lp_loss(basis: &Basis, model: &TabularModel, reward: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{GridMap, GridWorld};
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn rounds_add_the_optimal_policies_of_the_worst_served_probes() {

@@ -9,8 +9,8 @@ use std::fmt;
 use faer::linalg::solvers::{PartialPivLu, Solve};
 use faer::Mat;
 
-use crate::model::{Policy, TabularModel};
 use crate::oracle::resolvent;
+use crate::world::model::{Policy, TabularModel};
 
 /// Why a [`FlowAffineSet`] could not be built.
 #[derive(Debug, Clone, PartialEq)]
@@ -241,8 +241,8 @@ impl FlowAffineSet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{GridMap, GridWorld, N_ACTIONS};
     use crate::oracle::successor_measure;
+    use crate::world::{GridMap, GridWorld, N_ACTIONS};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -1,7 +1,7 @@
 //! The map an artifact was learned on, rebuilt from the grid size and cell table it carries,
 //! so that tools need no map file to draw, simulate or evaluate an artifact.
 
-use crate::env::maps::{GridMap, MapError};
+use crate::world::maps::{GridMap, MapError};
 use psm_core::Artifact;
 
 /// The artifact's map: its free cells are the artifact's cells, every other grid position is

@@ -1,6 +1,6 @@
 //! An affine basis of successor measures, `m(s,a,s⁺) = φ(s,a,s⁺)ᵀw + b(s,a,s⁺)`, on the host.
 
-use crate::model::Policy;
+use crate::world::model::Policy;
 use faer::prelude::SolveLstsq;
 use faer::Mat;
 

@@ -5,8 +5,8 @@
 
 use crate::basis::Basis;
 use crate::codebook::Codebook;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::successor_measure;
+use crate::world::model::{Policy, TabularModel};
 use faer::Mat;
 use std::fmt;
 

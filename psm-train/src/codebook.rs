@@ -11,8 +11,8 @@
 //! * [`CodebookKind::Mixed`]: a share of goal-reaching codes, the rest random.
 
 use crate::dataset::Dataset;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::value_iteration;
+use crate::world::model::{Policy, TabularModel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -385,8 +385,8 @@ pub fn goal_cells(dataset: &Dataset, n: usize, seed: u64) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{GridMap, GridWorld};
     use crate::oracle::normalized_return;
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn actions_are_deterministic_and_uniform() {

@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::env::{GridWorld, N_ACTIONS};
+use crate::world::{GridWorld, N_ACTIONS};
 
 /// One observed transition `(s, a, s')` with a nonnegative weight.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -307,8 +307,8 @@ impl Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::GridMap;
-    use crate::model::TabularModel;
+    use crate::world::model::TabularModel;
+    use crate::world::GridMap;
 
     fn world(name: &str, slip: f64) -> GridWorld {
         GridWorld::new(GridMap::builtin(name).unwrap(), slip).unwrap()

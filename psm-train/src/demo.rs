@@ -5,15 +5,15 @@ use crate::basis::Basis;
 use crate::codebook::{CodebookKind, CodebookSpec};
 use crate::dataset::Dataset;
 use crate::device::{self, LoopStats};
-use crate::env::grid::GridWorld;
 use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
 use crate::export::{dequantize, export};
 use crate::inference::WeightProblem;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::successor_measure;
 use crate::tasks::{generate, SuiteSize};
 use crate::tasks::{Task, TaskKind};
 use crate::td::{self, TdConfig};
+use crate::world::grid::GridWorld;
+use crate::world::model::{Policy, TabularModel};
 use psm_core::{Artifact, SolverConfig};
 use serde::Serialize;
 use std::error::Error;
@@ -237,7 +237,7 @@ pub fn evaluate(
     config: &DemoConfig,
     mut log: impl FnMut(&str),
 ) -> Result<DemoReport, Box<dyn Error>> {
-    let (ns, na) = (world.n_states(), crate::env::grid::N_ACTIONS);
+    let (ns, na) = (world.n_states(), crate::world::grid::N_ACTIONS);
     let (dataset, basis, bytes) = (&trained.dataset, &trained.basis, &trained.artifact);
     let gamma = basis.gamma;
     let final_loss = trained.final_loss;

@@ -1,8 +1,8 @@
 //! The device side as the host drives it: the `psm-core` solver on an artifact, the greedy
 //! policy it yields, and closed-loop episodes of the `firmware-sim` controller on the plant.
 
-use crate::env::grid::GridWorld;
-use crate::model::Policy;
+use crate::world::grid::GridWorld;
+use crate::world::model::Policy;
 use firmware_sim::controller::{Controller, Tick};
 use firmware_sim::episode;
 use firmware_sim::plant::GridPlant;

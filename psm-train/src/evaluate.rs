@@ -1,9 +1,9 @@
 //! Scoring a policy on a task against the exact optimum: normalized return and goal success.
 
-use crate::env::grid::GridWorld;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::{normalized_return, success_probability, value_iteration};
 use crate::tasks::Task;
+use crate::world::grid::GridWorld;
+use crate::world::model::{Policy, TabularModel};
 use serde::Serialize;
 
 /// Tolerance of the value iteration that defines the optimal policy.

@@ -8,7 +8,7 @@
 //! (4 extra bytes per row).
 
 use crate::basis::Basis;
-use crate::env::maps::GridMap;
+use crate::world::maps::GridMap;
 use faer::Mat;
 use psm_core::artifact::f32s;
 use psm_core::{Artifact, ArtifactParts, DecodeError, EncodeError, QuantScheme};

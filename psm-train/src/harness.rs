@@ -8,13 +8,13 @@
 //! (value iteration on the true model).
 
 use crate::device;
-use crate::env::grid::{GridWorld, N_ACTIONS};
 use crate::evaluate::{horizons, optimal_policy, score, Scores};
 use crate::export::dequantize;
 use crate::inference::WeightProblem;
 pub use crate::stats::{bootstrap, Interval};
 use crate::task_spec;
 use crate::tasks::{generate, SuiteSize, TaskKind};
+use crate::world::grid::{GridWorld, N_ACTIONS};
 use psm_core::{Artifact, SolveStatus, SolverConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -2,14 +2,14 @@
 //! learning (TD and closed form), the exact inference reference, the int8 artifact export, the
 //! evaluation harness, plots and the `psm` command-line tool.
 //!
-//! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`env`] → [`dataset`] →
+//! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`dataset`] →
 //! [`td`] / [`closed_form`] ([`basis`]) → [`export`] (the artifact psm-core decodes) →
 //! [`device`] (psm-core's solver and firmware-sim's controller, run on the host) →
 //! [`evaluate`] / [`harness`] against [`oracle`].
 //!
 //! ```
 //! use psm_train::dataset::Dataset;
-//! use psm_train::env::{GridMap, GridWorld};
+//! use psm_train::world::{GridMap, GridWorld};
 //!
 //! // A 3 × 3 room with a pillar: 8 free cells, 5 actions, no slip.
 //! let map = GridMap::parse("pillar", "...\n.#.\n...\n").unwrap();
@@ -35,13 +35,11 @@ pub mod continuous;
 pub mod dataset;
 pub mod demo;
 pub mod device;
-pub mod env;
 pub mod evaluate;
 pub mod export;
 pub mod harness;
 pub mod inference;
 pub mod methods;
-pub mod model;
 pub mod npy;
 pub mod oracle;
 pub mod plot;
@@ -51,3 +49,4 @@ pub mod task_spec;
 pub mod tasks;
 pub mod td;
 pub mod training;
+pub mod world;

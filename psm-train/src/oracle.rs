@@ -12,7 +12,7 @@
 use faer::linalg::solvers::{PartialPivLu, Solve};
 use faer::Mat;
 
-use crate::model::{Policy, TabularModel};
+use crate::world::model::{Policy, TabularModel};
 
 /// Iteration cap of [`value_iteration`].
 pub const MAX_VALUE_ITERATIONS: usize = 1_000_000;
@@ -259,7 +259,7 @@ pub fn success_probability(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{GridMap, GridWorld, N_ACTIONS};
+    use crate::world::{GridMap, GridWorld, N_ACTIONS};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -9,11 +9,11 @@
 
 use crate::demo::{self, DemoConfig, DemoReport, MethodScores};
 use crate::device;
-use crate::env::grid::{GridWorld, N_ACTIONS};
-use crate::env::maps::GridMap;
-use crate::model::Policy;
 use crate::oracle::policy_evaluation;
 use crate::tasks::{generate, SuiteSize, TaskKind};
+use crate::world::grid::{GridWorld, N_ACTIONS};
+use crate::world::maps::GridMap;
+use crate::world::model::Policy;
 use faer::Mat;
 use plotters::backend::BitMapBackend;
 use plotters::chart::{ChartBuilder, ChartContext, SeriesLabelPosition};

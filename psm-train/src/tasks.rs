@@ -1,7 +1,7 @@
 //! Task suites generated from a seed: single goals, 2–3 weighted goals, goals with hazards and
 //! dense shaped rewards, and a split of them into validation and held-out test tasks.
 
-use crate::env::grid::GridWorld;
+use crate::world::grid::GridWorld;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -216,7 +216,7 @@ pub fn generate_split(world: &GridWorld, size: SplitSize, seed: u64) -> Split {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::maps::GridMap;
+    use crate::world::maps::GridMap;
 
     #[test]
     fn suites_are_seeded_and_well_formed() {

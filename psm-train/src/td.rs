@@ -516,10 +516,10 @@ pub fn train(
 mod tests {
     use super::*;
     use crate::closed_form::{closed_form_basis, code_measures};
-    use crate::env::grid::GridWorld;
-    use crate::env::maps::GridMap;
-    use crate::model::{Policy, TabularModel};
     use crate::oracle::successor_measure;
+    use crate::world::grid::GridWorld;
+    use crate::world::maps::GridMap;
+    use crate::world::model::{Policy, TabularModel};
 
     /// A ring of 8 cells around a wall, with slipping moves.
     fn ring() -> (TabularModel, Dataset) {

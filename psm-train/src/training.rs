@@ -9,10 +9,10 @@ use crate::basis::Basis;
 use crate::closed_form::code_measures;
 use crate::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::dataset::{Dataset, DatasetSource};
-use crate::env::maps::GridMap;
 use crate::export::export;
-use crate::model::TabularModel;
 use crate::td::{self, TdConfig};
+use crate::world::maps::GridMap;
+use crate::world::model::TabularModel;
 use serde::Serialize;
 use std::error::Error;
 

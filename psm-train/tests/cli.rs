@@ -5,9 +5,9 @@
 
 use psm_core::Artifact;
 use psm_train::dataset::{Dataset, DatasetSource};
-use psm_train::env::{GridMap, GridWorld};
 use psm_train::export::{dequantize, stored_phibar};
 use psm_train::npy;
+use psm_train::world::{GridMap, GridWorld};
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::fmt::Debug;

@@ -357,10 +357,10 @@ pub fn train(setting: &Setting, config: &Config) -> Fb {
 mod tests {
     use super::*;
     use crate::dataset::Dataset;
-    use crate::env::{GridMap, GridWorld};
     use crate::methods::testing::{relative_error, suite_scores, world};
-    use crate::model::Policy;
     use crate::oracle::successor_measure;
+    use crate::world::model::Policy;
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn solves_open8_tasks_from_the_enumerated_dataset() {

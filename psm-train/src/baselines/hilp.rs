@@ -448,10 +448,10 @@ pub fn train(setting: &Setting, config: &Config) -> Hilp {
 mod tests {
     use super::*;
     use crate::dataset::Dataset;
-    use crate::env::{GridMap, GridWorld};
     use crate::methods::testing::{correlation, relative_error, suite_scores, world};
-    use crate::model::Policy;
     use crate::oracle::successor_measure;
+    use crate::world::model::Policy;
+    use crate::world::{GridMap, GridWorld};
 
     fn setting(data: &Dataset, k: usize, seed: u64) -> Setting<'_> {
         Setting {

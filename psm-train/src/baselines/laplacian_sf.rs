@@ -9,8 +9,8 @@
 
 use super::{Setting, ZeroShot};
 use crate::dataset::Dataset;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::successor_measure;
+use crate::world::model::{Policy, TabularModel};
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
@@ -213,10 +213,10 @@ mod tests {
     use crate::continuous::explore::{explore, ExploreConfig};
     use crate::continuous::study::{DATA_SEED, TASK_SEED};
     use crate::continuous::tasks::pointmass_tasks;
-    use crate::continuous::{ContinuousEnv, PointMassEnv};
-    use crate::env::{GridMap, GridWorld};
     use crate::methods::testing::suite_scores_of;
     use crate::tasks::SuiteSize;
+    use crate::world::{ContinuousEnv, PointMassEnv};
+    use crate::world::{GridMap, GridWorld};
 
     fn setting(data: &Dataset, k: usize) -> Setting<'_> {
         Setting {

@@ -2,8 +2,8 @@
 //! would pick when the model can be stored and planned on.
 
 use super::{Setting, ZeroShot};
-use crate::model::TabularModel;
 use crate::oracle::value_iteration;
+use crate::world::model::TabularModel;
 use serde::{Deserialize, Serialize};
 
 /// Hyperparameters of model-based planning.
@@ -55,9 +55,9 @@ impl ZeroShot for ModelBased {
 mod tests {
     use super::*;
     use crate::dataset::Dataset;
-    use crate::env::{GridMap, GridWorld};
     use crate::evaluate::{horizons, optimal_policy, score};
     use crate::tasks::{generate, SuiteSize};
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn on_the_enumerated_dataset_it_is_the_oracle() {

@@ -2,8 +2,8 @@
 //! empirical model, one step of policy improvement with no learning beyond that one policy.
 
 use super::{Setting, ZeroShot};
-use crate::model::{Policy, TabularModel};
 use crate::oracle::successor_measure;
+use crate::world::model::{Policy, TabularModel};
 use serde::{Deserialize, Serialize};
 
 /// Hyperparameters of uniform-SR greedy: none.
@@ -51,8 +51,8 @@ impl ZeroShot for UniformSr {
 mod tests {
     use super::*;
     use crate::dataset::Dataset;
-    use crate::env::{GridMap, GridWorld};
     use crate::oracle::q_values;
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn its_q_is_the_uniform_policys_q_and_it_steps_toward_a_nearby_goal() {

@@ -6,8 +6,8 @@
 //! a random action. The plant runs its continuous dynamics; only the cells before and after each
 //! tick are kept, so the empirical cell model is stochastic even when the plant is not.
 
-use super::ContinuousEnv;
 use crate::dataset::{Dataset, DatasetSource, Transition};
+use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -212,8 +212,8 @@ pub fn explore<E: ContinuousEnv>(env: &E, config: &ExploreConfig) -> Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::continuous::{PendulumEnv, PointMassEnv};
-    use crate::model::TabularModel;
+    use crate::world::model::TabularModel;
+    use crate::world::{PendulumEnv, PointMassEnv};
 
     fn config(scheme: Scheme, transitions: usize, seed: u64) -> ExploreConfig {
         ExploreConfig {

@@ -8,8 +8,8 @@
 //! normalized return of a method can exceed 1 where the fine model's aggregation errs.
 
 use super::tasks::ContinuousTask;
-use super::ContinuousEnv;
 use crate::oracle::sparse_value_iteration;
+use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -83,7 +83,7 @@ impl<E: ContinuousEnv> Reference<E> {
         let reward = task.cell_reward(&self.fine);
         let na = self.fine.n_actions();
         let (q, _) = sparse_value_iteration(&self.rows, na, &reward, gamma, TOL);
-        let policy = crate::model::Policy::greedy(&q, reward.len(), na);
+        let policy = crate::world::model::Policy::greedy(&q, reward.len(), na);
         (0..reward.len()).map(|s| policy.action(s)).collect()
     }
 }
@@ -93,7 +93,7 @@ mod tests {
     use super::*;
     use crate::continuous::rollout::{evaluate_cells, evaluate_random, starts, Runs};
     use crate::continuous::tasks::pointmass_tasks;
-    use crate::continuous::PointMassEnv;
+    use crate::world::PointMassEnv;
 
     #[test]
     fn the_reference_reaches_point_mass_goals_from_anywhere() {

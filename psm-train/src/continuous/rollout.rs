@@ -6,7 +6,7 @@
 //! return is `(R − R_random)/(R_reference − R_random)` of the mean returns over the starts.
 
 use super::tasks::ContinuousTask;
-use super::ContinuousEnv;
+use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -147,7 +147,7 @@ pub fn normalize(ret: f64, random: f64, reference: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::continuous::tasks::{pointmass_tasks, Region};
-    use crate::continuous::PointMassEnv;
+    use crate::world::PointMassEnv;
 
     #[test]
     fn returns_count_rewards_on_arrival_and_hazards_end_a_reach() {

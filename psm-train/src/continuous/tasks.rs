@@ -7,7 +7,7 @@
 //! goal region (positive reward) before any hazard region (negative reward); hold tasks
 //! succeed when the plant is in a goal region at every one of the last `hold` ticks.
 
-use super::{ContinuousEnv, PendulumEnv, PointMassEnv};
+use crate::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 use firmware_sim::plant::pendulum::wrap_angle;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};

@@ -8,8 +8,8 @@ pub mod psm;
 use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
 use crate::codebook::CodebookKind;
 use crate::dataset::Dataset;
-use crate::env::maps::GridMap;
-use crate::model::Policy;
+use crate::world::maps::GridMap;
+use crate::world::model::Policy;
 use serde::Serialize;
 use std::error::Error;
 
@@ -216,9 +216,9 @@ impl MethodConfig {
 #[cfg(test)]
 pub(crate) mod testing {
     use super::ZeroShot;
-    use crate::env::{GridMap, GridWorld};
     use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
     use crate::tasks::{generate, SuiteSize};
+    use crate::world::{GridMap, GridWorld};
 
     /// A builtin map without slip.
     pub fn world(name: &str) -> GridWorld {

@@ -9,11 +9,11 @@ use crate::basis::Basis;
 use crate::closed_form::closed_form_basis;
 use crate::codebook::{CodebookKind, CodebookSpec};
 use crate::device;
-use crate::env::maps::GridMap;
 use crate::export::{export, RADIUS_MARGIN};
 use crate::inference::WeightProblem;
-use crate::model::TabularModel;
 use crate::td::{self, TdConfig};
+use crate::world::maps::GridMap;
+use crate::world::model::TabularModel;
 use faer::Mat;
 use psm_core::{q_value, Artifact, Reward, SolverConfig, MAX_SPARSE_REWARDS};
 use serde::{Deserialize, Serialize};
@@ -226,9 +226,9 @@ impl ZeroShot for Psm {
 mod tests {
     use super::*;
     use crate::dataset::Dataset;
-    use crate::env::{GridMap, GridWorld};
     use crate::methods::testing::suite_scores_of;
     use crate::tasks::SuiteSize;
+    use crate::world::{GridMap, GridWorld};
 
     #[test]
     fn int16_rounding_is_within_half_a_step_of_each_rows_scale() {

@@ -3,10 +3,10 @@
 
 use super::report::{Estimate, Results};
 use super::{StudyConfig, StudyRuns};
-use crate::env::grid::GridWorld;
-use crate::model::Policy;
 use crate::oracle::policy_evaluation;
 use crate::plot::{self, EvalBars, Interval, KAblation, KCurve, MethodBars, PlotError, ValueMap};
+use crate::world::grid::GridWorld;
+use crate::world::model::Policy;
 use std::path::{Path, PathBuf};
 
 fn interval(e: &Estimate) -> Interval {

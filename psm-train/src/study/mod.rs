@@ -13,12 +13,12 @@ pub mod scoring;
 
 use crate::codebook::CodebookKind;
 use crate::dataset::{Dataset, DatasetError};
-use crate::env::grid::GridWorld;
-use crate::env::maps::GridMap;
 use crate::methods::psm::{self, BasisSource, Quantization};
 use crate::methods::{Method, MethodConfig, Setting};
-use crate::model::TabularModel;
 use crate::tasks::{generate_split, SplitSize, Task};
+use crate::world::grid::GridWorld;
+use crate::world::maps::GridMap;
+use crate::world::model::TabularModel;
 use scoring::{TaskOracle, TaskScore};
 use serde::Serialize;
 use std::error::Error;

@@ -2,11 +2,11 @@
 //! within the horizon and the Q error on the greedy actions, with the oracle's part of the work
 //! done once per task.
 
-use crate::env::grid::GridWorld;
 use crate::evaluate::horizons;
-use crate::model::{Policy, TabularModel};
 use crate::oracle::{policy_evaluation, success_probability, value_iteration};
 use crate::tasks::Task;
+use crate::world::grid::GridWorld;
+use crate::world::model::{Policy, TabularModel};
 use serde::Serialize;
 
 /// Tolerance of the value iteration that defines `Q*`.
@@ -125,9 +125,9 @@ impl TaskOracle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::GridMap;
     use crate::evaluate::score;
     use crate::tasks::{generate, SuiteSize};
+    use crate::world::GridMap;
 
     #[test]
     fn it_agrees_with_the_evaluate_module_and_the_oracle_scores_one_with_no_q_error() {

@@ -10,12 +10,12 @@ use psm_train::codebook::CodebookKind;
 use psm_train::continuous::study::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
 };
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
 use psm_train::harness::{self, EvalConfig};
 use psm_train::methods::Method;
 use psm_train::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
 use psm_train::tasks::SuiteSize;
+use psm_train::world::grid::GridWorld;
+use psm_train::world::maps::GridMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;

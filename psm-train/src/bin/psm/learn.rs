@@ -3,15 +3,16 @@
 use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
+use psm_train::continuous;
 use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
-use psm_train::continuous::{self, PendulumEnv, PointMassEnv};
 use psm_train::dataset::{Dataset, DatasetSource};
 use psm_train::demo::{self, DemoConfig};
-use psm_train::env::grid::GridWorld;
-use psm_train::env::maps::GridMap;
 use psm_train::export::stored_phibar;
 use psm_train::npy;
 use psm_train::training::{self, TrainConfig};
+use psm_train::world::grid::GridWorld;
+use psm_train::world::maps::GridMap;
+use psm_train::world::{PendulumEnv, PointMassEnv};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 

@@ -13,7 +13,7 @@ use psm_core::Artifact;
 use psm_train::artifact_map::{check_map, map_of};
 use psm_train::codebook::CodebookKind;
 use psm_train::device;
-use psm_train::env::maps::{GridMap, BUILTIN_MAPS};
+use psm_train::world::maps::{GridMap, BUILTIN_MAPS};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -1,9 +1,9 @@
 //! Text pictures on a grid map: a greedy policy as arrows, or the path of an episode, with the
 //! task's goal and hazard cells marked.
 
-use psm_train::env::grid::ACTION_ARROWS;
-use psm_train::env::maps::GridMap;
 use psm_train::tasks::Task;
+use psm_train::world::grid::ACTION_ARROWS;
+use psm_train::world::maps::GridMap;
 
 /// What the characters of [`policy`] mean.
 pub const POLICY_LEGEND: &str = "· stay, ↑ ↓ ← → move, # wall, G goal, X hazard";

@@ -2,8 +2,8 @@
 //! its cell discretization ([`PointMassCells`]: position sub-cells of the map cells × velocity
 //! bins).
 
-use super::{layout_of, ContinuousEnv};
-use crate::env::maps::GridMap;
+use super::continuous::{layout_of, ContinuousEnv};
+use crate::world::maps::GridMap;
 use firmware_sim::plant::pointmass::{PointMass, PointMassCells, PointMassParams, PointMassState};
 use rand::Rng;
 

@@ -1,8 +1,8 @@
 //! The pendulum as a [`ContinuousEnv`]: firmware-sim's [`Pendulum`] with its cell
 //! discretization ([`PendulumCells`]: angle bins, bin 0 upright, × velocity bins).
 
-use super::{layout_of, ContinuousEnv};
-use crate::env::maps::GridMap;
+use super::continuous::{layout_of, ContinuousEnv};
+use crate::world::maps::GridMap;
 use firmware_sim::plant::pendulum::{Pendulum, PendulumCells, PendulumParams, PendulumState};
 use rand::Rng;
 use std::f64::consts::PI;

@@ -4,7 +4,7 @@ use std::collections::VecDeque;
 use std::fmt;
 
 use super::maps::GridMap;
-use crate::model::TabularModel;
+use crate::world::model::TabularModel;
 
 /// Number of actions: stay, up, down, left, right.
 pub const N_ACTIONS: usize = 5;
