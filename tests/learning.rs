@@ -4,7 +4,7 @@ use psm_core::Artifact;
 use psm_integration::fourrooms;
 use psm_train::basis::Basis;
 use psm_train::closed_form::{closed_form_basis, code_measures};
-use psm_train::codebook::Codebook;
+use psm_train::data::codebook::Codebook;
 use psm_train::export::{dequantize, quantize_rows};
 use psm_train::world::grid::N_ACTIONS;
 use psm_train::world::model::TabularModel;

@@ -15,7 +15,7 @@
 
 use criterion::Criterion;
 use psm_core::{Artifact, Reward, Solver, SolverConfig};
-use psm_train::dataset::Dataset;
+use psm_train::data::dataset::Dataset;
 use psm_train::export::dequantize;
 use psm_train::inference::{Tolerances, WeightProblem};
 use psm_train::tasks::{generate, SuiteSize};

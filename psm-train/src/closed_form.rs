@@ -4,7 +4,7 @@
 //! It is the yardstick the TD learner is tested against, not a replacement for it.
 
 use crate::basis::Basis;
-use crate::codebook::Codebook;
+use crate::data::codebook::Codebook;
 use crate::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use faer::Mat;

@@ -1,9 +1,9 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
-use crate::adversarial::build_codebook;
 use crate::basis::Basis;
-use crate::codebook::{CodebookKind, CodebookSpec};
-use crate::dataset::Dataset;
+use crate::data::adversarial::build_codebook;
+use crate::data::codebook::{CodebookKind, CodebookSpec};
+use crate::data::dataset::Dataset;
 use crate::device::{self, LoopStats};
 use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
 use crate::export::{dequantize, export};

@@ -2,13 +2,13 @@
 //! learning (TD and closed form), the exact inference reference, the int8 artifact export, the
 //! evaluation harness, plots and the `psm` command-line tool.
 //!
-//! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`dataset`] →
+//! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`data`] →
 //! [`td`] / [`closed_form`] ([`basis`]) → [`export`] (the artifact psm-core decodes) →
 //! [`device`] (psm-core's solver and firmware-sim's controller, run on the host) →
 //! [`evaluate`] / [`harness`] against [`oracle`].
 //!
 //! ```
-//! use psm_train::dataset::Dataset;
+//! use psm_train::data::dataset::Dataset;
 //! use psm_train::world::{GridMap, GridWorld};
 //!
 //! // A 3 × 3 room with a pillar: 8 free cells, 5 actions, no slip.
@@ -24,15 +24,13 @@
 //! assert_eq!(distance.iter().flatten().max(), Some(&4));
 //! ```
 
-pub mod adversarial;
 pub mod affine;
 pub mod artifact_map;
 pub mod baselines;
 pub mod basis;
 pub mod closed_form;
-pub mod codebook;
 pub mod continuous;
-pub mod dataset;
+pub mod data;
 pub mod demo;
 pub mod device;
 pub mod evaluate;
@@ -40,7 +38,6 @@ pub mod export;
 pub mod harness;
 pub mod inference;
 pub mod methods;
-pub mod npy;
 pub mod oracle;
 pub mod plot;
 pub mod stats;

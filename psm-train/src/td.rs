@@ -34,8 +34,8 @@
 //! minibatch noise of the last steps.
 
 use crate::basis::Basis;
-use crate::codebook::Codebook;
-use crate::dataset::Dataset;
+use crate::data::codebook::Codebook;
+use crate::data::dataset::Dataset;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::seq::index::sample;

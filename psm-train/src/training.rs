@@ -4,11 +4,11 @@
 //! On the enumerated dataset of a world it produces the same artifact as
 //! [`demo::train`](crate::demo::train) with the same settings.
 
-use crate::adversarial::build_codebook;
 use crate::basis::Basis;
 use crate::closed_form::code_measures;
-use crate::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
-use crate::dataset::{Dataset, DatasetSource};
+use crate::data::adversarial::build_codebook;
+use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
+use crate::data::dataset::{Dataset, DatasetSource};
 use crate::export::export;
 use crate::td::{self, TdConfig};
 use crate::world::maps::GridMap;

@@ -356,7 +356,7 @@ pub fn train(setting: &Setting, config: &Config) -> Fb {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::Dataset;
+    use crate::data::dataset::Dataset;
     use crate::methods::testing::{relative_error, suite_scores, world};
     use crate::oracle::successor_measure;
     use crate::world::model::Policy;

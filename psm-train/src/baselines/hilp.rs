@@ -447,7 +447,7 @@ pub fn train(setting: &Setting, config: &Config) -> Hilp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::Dataset;
+    use crate::data::dataset::Dataset;
     use crate::methods::testing::{correlation, relative_error, suite_scores, world};
     use crate::oracle::successor_measure;
     use crate::world::model::Policy;

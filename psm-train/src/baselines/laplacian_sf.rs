@@ -8,7 +8,7 @@
 //! such a case, so there the two methods act alike in every cell and score the same.
 
 use super::{Setting, ZeroShot};
-use crate::dataset::Dataset;
+use crate::data::dataset::Dataset;
 use crate::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use faer::linalg::solvers::Solve;
@@ -210,9 +210,9 @@ impl ZeroShot for LaplacianSf {
 mod tests {
     use super::*;
     use crate::baselines::uniform_sr;
-    use crate::continuous::explore::{explore, ExploreConfig};
     use crate::continuous::study::{DATA_SEED, TASK_SEED};
     use crate::continuous::tasks::pointmass_tasks;
+    use crate::data::explore::{explore, ExploreConfig};
     use crate::methods::testing::suite_scores_of;
     use crate::tasks::SuiteSize;
     use crate::world::{ContinuousEnv, PointMassEnv};

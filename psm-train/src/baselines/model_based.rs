@@ -54,7 +54,7 @@ impl ZeroShot for ModelBased {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::Dataset;
+    use crate::data::dataset::Dataset;
     use crate::evaluate::{horizons, optimal_policy, score};
     use crate::tasks::{generate, SuiteSize};
     use crate::world::{GridMap, GridWorld};

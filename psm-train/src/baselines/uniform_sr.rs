@@ -50,7 +50,7 @@ impl ZeroShot for UniformSr {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::Dataset;
+    use crate::data::dataset::Dataset;
     use crate::oracle::q_values;
     use crate::world::{GridMap, GridWorld};
 

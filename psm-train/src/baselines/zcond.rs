@@ -13,7 +13,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::dataset::Dataset;
+use crate::data::dataset::Dataset;
 
 /// The tabular statistics of a dataset that the learners use instead of individual transitions.
 pub(crate) struct DataStats {

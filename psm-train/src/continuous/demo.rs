@@ -2,13 +2,15 @@
 //! device solve → rollouts in the continuous simulator, and the firmware controller driving the
 //! plant through its noisy sensor; the report has the tabular demo's fields.
 
-use super::explore::{explore, ExploreConfig};
-use super::reference::{Reference, ReferenceConfig};
-use super::rollout::{evaluate, evaluate_cells, evaluate_random, normalize, starts, Outcome, Runs};
-use super::tasks::ContinuousTask;
-use super::tasks::{device_reward, pendulum_tasks, pointmass_tasks, ContinuousKind};
 use crate::baselines::uniform_sr;
-use crate::codebook::CodebookKind;
+use crate::continuous::reference::{Reference, ReferenceConfig};
+use crate::continuous::rollout::{
+    evaluate, evaluate_cells, evaluate_random, normalize, starts, Outcome, Runs,
+};
+use crate::continuous::tasks::ContinuousTask;
+use crate::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks, ContinuousKind};
+use crate::data::codebook::CodebookKind;
+use crate::data::explore::{explore, ExploreConfig};
 use crate::demo::SolverStats;
 use crate::device;
 use crate::export::dequantize;

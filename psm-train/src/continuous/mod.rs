@@ -2,7 +2,6 @@
 //! plants themselves and their [`crate::world::ContinuousEnv`] interface are in [`crate::world`].
 
 pub mod demo;
-pub mod explore;
 pub mod reference;
 pub mod rollout;
 pub mod study;

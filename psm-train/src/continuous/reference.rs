@@ -7,7 +7,7 @@
 //! cell of the true state. It is the best controller available here, not an exact optimum: the
 //! normalized return of a method can exceed 1 where the fine model's aggregation errs.
 
-use super::tasks::ContinuousTask;
+use crate::continuous::tasks::ContinuousTask;
 use crate::oracle::sparse_value_iteration;
 use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;

@@ -5,7 +5,7 @@
 //! rolled out from the same start states with the same actuation-noise seeds. The normalized
 //! return is `(R − R_random)/(R_reference − R_random)` of the mean returns over the starts.
 
-use super::tasks::ContinuousTask;
+use crate::continuous::tasks::ContinuousTask;
 use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::{Rng, SeedableRng};

@@ -9,12 +9,12 @@
 //! and tasks), and the best mean normalized return there picks the configuration the
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
-use super::demo::{actions_of, ScoreList, TaskSource};
-use super::explore::{explore, ExploreConfig};
-use super::reference::{Reference, ReferenceConfig};
-use super::rollout::{evaluate_cells, evaluate_random, starts, Runs};
-use super::tasks::ContinuousKind;
-use crate::codebook::CodebookKind;
+use crate::continuous::demo::{actions_of, ScoreList, TaskSource};
+use crate::continuous::reference::{Reference, ReferenceConfig};
+use crate::continuous::rollout::{evaluate_cells, evaluate_random, starts, Runs};
+use crate::continuous::tasks::ContinuousKind;
+use crate::data::codebook::CodebookKind;
+use crate::data::explore::{explore, ExploreConfig};
 use crate::methods::{Method, MethodConfig, Setting};
 use crate::stats::{bootstrap, paired_test, PairedComparison};
 use crate::study::report::{Estimate, CONFIDENCE};

@@ -66,8 +66,8 @@ impl ZeroShot for Gpi {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::codebook::CodebookKind;
-    use crate::dataset::Dataset;
+    use crate::data::codebook::CodebookKind;
+    use crate::data::dataset::Dataset;
     use crate::methods::psm::BasisSource;
     use crate::methods::testing::{suite_scores_of, world};
     use crate::tasks::SuiteSize;

@@ -6,8 +6,8 @@ pub mod gpi;
 pub mod psm;
 
 use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
-use crate::codebook::CodebookKind;
-use crate::dataset::Dataset;
+use crate::data::codebook::CodebookKind;
+use crate::data::dataset::Dataset;
 use crate::world::maps::GridMap;
 use crate::world::model::Policy;
 use serde::Serialize;

@@ -4,10 +4,10 @@
 //! f32 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
-use crate::adversarial::build_codebook;
 use crate::basis::Basis;
 use crate::closed_form::closed_form_basis;
-use crate::codebook::{CodebookKind, CodebookSpec};
+use crate::data::adversarial::build_codebook;
+use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::device;
 use crate::export::{export, RADIUS_MARGIN};
 use crate::inference::WeightProblem;
@@ -225,7 +225,7 @@ impl ZeroShot for Psm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::Dataset;
+    use crate::data::dataset::Dataset;
     use crate::methods::testing::suite_scores_of;
     use crate::tasks::SuiteSize;
     use crate::world::{GridMap, GridWorld};

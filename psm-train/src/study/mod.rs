@@ -11,8 +11,8 @@ pub mod figures;
 pub mod report;
 pub mod scoring;
 
-use crate::codebook::CodebookKind;
-use crate::dataset::{Dataset, DatasetError};
+use crate::data::codebook::CodebookKind;
+use crate::data::dataset::{Dataset, DatasetError};
 use crate::methods::psm::{self, BasisSource, Quantization};
 use crate::methods::{Method, MethodConfig, Setting};
 use crate::tasks::{generate_split, SplitSize, Task};

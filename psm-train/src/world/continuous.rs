@@ -7,7 +7,7 @@
 //! virtual [`GridMap`] (the [`ContinuousEnv::layout`]), so the cell index is the state index
 //! of datasets, bases and artifacts, and training, export and the device solver run on
 //! cell-level data unchanged. The stages follow the data flow:
-//! [`crate::continuous::explore`] (reward-free data) → the methods →
+//! [`crate::data::explore`] (reward-free data) → the methods →
 //! [`crate::continuous::tasks`] (rewards on continuous states, projected to cells) →
 //! [`crate::continuous::rollout`] (returns in the continuous simulator) against
 //! [`crate::continuous::reference`] (value iteration on a fine discretization of the true

@@ -1,6 +1,6 @@
 //! Dense tabular transition models and stochastic policies.
 
-use crate::dataset::Dataset;
+use crate::data::dataset::Dataset;
 
 /// A dense transition model: `p[(s * n_actions + a) * n_states + s2] = P(s2 | s, a)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -159,7 +159,7 @@ fn argmax(xs: &[f64]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{DatasetSource, Transition};
+    use crate::data::dataset::{DatasetSource, Transition};
 
     #[test]
     fn greedy_ties_and_action() {

@@ -6,10 +6,10 @@ use super::{
     ConfigArg, Failure,
 };
 use crate::progress;
-use psm_train::codebook::CodebookKind;
 use psm_train::continuous::study::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
 };
+use psm_train::data::codebook::CodebookKind;
 use psm_train::harness::{self, EvalConfig};
 use psm_train::methods::Method;
 use psm_train::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};

@@ -6,7 +6,7 @@
 //! a random action. The plant runs its continuous dynamics; only the cells before and after each
 //! tick are kept, so the empirical cell model is stochastic even when the plant is not.
 
-use crate::dataset::{Dataset, DatasetSource, Transition};
+use crate::data::dataset::{Dataset, DatasetSource, Transition};
 use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::{Rng, SeedableRng};

@@ -37,7 +37,7 @@ pub enum DatasetSource {
         seed: u64,
     },
     /// Exploration of a continuous plant, recorded as transitions between its cells (see
-    /// [`crate::continuous::explore`]).
+    /// [`crate::data::explore`]).
     Exploration {
         /// The exploration scheme and its parameters, e.g. `random, repeat 1..=8`.
         scheme: String,

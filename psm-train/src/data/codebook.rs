@@ -10,7 +10,7 @@
 //!   them represents directed behaviour poorly; goal-reaching policies span it.
 //! * [`CodebookKind::Mixed`]: a share of goal-reaching codes, the rest random.
 
-use crate::dataset::Dataset;
+use crate::data::dataset::Dataset;
 use crate::oracle::value_iteration;
 use crate::world::model::{Policy, TabularModel};
 use rand::{Rng, SeedableRng};
@@ -52,7 +52,7 @@ pub enum CodebookKind {
     /// Goal-reaching codes for [`CodebookSpec::goal_share`] of the codes, random for the rest.
     Mixed,
     /// The goal codebook grown in rounds by the optimal policies of the rewards the current
-    /// basis serves worst ([`crate::adversarial`]).
+    /// basis serves worst ([`crate::data::adversarial`]).
     Adversarial,
 }
 
@@ -127,7 +127,7 @@ impl CodebookSpec {
 
     /// Builds the codebook from `dataset` alone: goal policies use its empirical model at
     /// discount `gamma`; `seed` draws the random codes and the first goal cell. An adversarial
-    /// codebook needs the learner and is built by [`crate::adversarial::build_codebook`]; here
+    /// codebook needs the learner and is built by [`crate::data::adversarial::build_codebook`]; here
     /// it is its starting point, the goal codebook.
     pub fn build(&self, dataset: &Dataset, gamma: f64, seed: u64) -> Codebook {
         let (ns, na) = (dataset.n_states, dataset.n_actions);

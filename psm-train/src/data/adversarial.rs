@@ -10,8 +10,8 @@
 //! taken from the evaluation's tasks, so PSM stays zero-shot.
 
 use crate::basis::Basis;
-use crate::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
-use crate::dataset::Dataset;
+use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
+use crate::data::dataset::Dataset;
 use crate::export::RADIUS_MARGIN;
 use crate::inference::WeightProblem;
 use crate::oracle::{normalized_return, value_iteration};
