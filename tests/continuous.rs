@@ -12,8 +12,8 @@ use psm_train::continuous::reference::{Reference, ReferenceConfig};
 use psm_train::continuous::rollout::{evaluate_cells, evaluate_random, normalize, starts, Runs};
 use psm_train::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks};
 use psm_train::data::explore::{explore, ExploreConfig};
+use psm_train::learn::training::{self, TrainConfig};
 use psm_train::methods::{Method, MethodConfig, Setting};
-use psm_train::training::{self, TrainConfig};
 use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 
 /// Standard deviation of the position and velocity readings, in cells and cells/s.

@@ -1,6 +1,5 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
-use crate::basis::Basis;
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
@@ -8,10 +7,11 @@ use crate::device::{self, LoopStats};
 use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
 use crate::export::{dequantize, export};
 use crate::inference::WeightProblem;
+use crate::learn::basis::Basis;
+use crate::learn::td::{self, TdConfig};
 use crate::oracle::successor_measure;
 use crate::tasks::{generate, SuiteSize};
 use crate::tasks::{Task, TaskKind};
-use crate::td::{self, TdConfig};
 use crate::world::grid::GridWorld;
 use crate::world::model::{Policy, TabularModel};
 use psm_core::{Artifact, SolverConfig};

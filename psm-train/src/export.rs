@@ -7,7 +7,7 @@
 //! global scale would round far rows to zero. `b` is stored as `f32` for the same reason
 //! (4 extra bytes per row).
 
-use crate::basis::Basis;
+use crate::learn::basis::Basis;
 use crate::world::maps::GridMap;
 use faer::Mat;
 use psm_core::artifact::f32s;

@@ -8,7 +8,7 @@
 //! row to clarabel at once, as a check; [`WeightProblem::solve_all_rows_to`] does so to given
 //! tolerances, as the benchmark's reference.
 
-use crate::basis::Basis;
+use crate::learn::basis::Basis;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT,

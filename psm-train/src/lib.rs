@@ -3,7 +3,7 @@
 //! evaluation harness, plots and the `psm` command-line tool.
 //!
 //! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`data`] →
-//! [`td`] / [`closed_form`] ([`basis`]) → [`export`] (the artifact psm-core decodes) →
+//! [`learn`] → [`export`] (the artifact psm-core decodes) →
 //! [`device`] (psm-core's solver and firmware-sim's controller, run on the host) →
 //! [`evaluate`] / [`harness`] against [`oracle`].
 //!
@@ -24,11 +24,8 @@
 //! assert_eq!(distance.iter().flatten().max(), Some(&4));
 //! ```
 
-pub mod affine;
 pub mod artifact_map;
 pub mod baselines;
-pub mod basis;
-pub mod closed_form;
 pub mod continuous;
 pub mod data;
 pub mod demo;
@@ -37,6 +34,7 @@ pub mod evaluate;
 pub mod export;
 pub mod harness;
 pub mod inference;
+pub mod learn;
 pub mod methods;
 pub mod oracle;
 pub mod plot;
@@ -44,6 +42,4 @@ pub mod stats;
 pub mod study;
 pub mod task_spec;
 pub mod tasks;
-pub mod td;
-pub mod training;
 pub mod world;

@@ -9,13 +9,13 @@
 //! is computed from the reward-free dataset: the probes are drawn by the learner itself, never
 //! taken from the evaluation's tasks, so PSM stays zero-shot.
 
-use crate::basis::Basis;
 use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
 use crate::export::RADIUS_MARGIN;
 use crate::inference::WeightProblem;
+use crate::learn::basis::Basis;
+use crate::learn::td::{self, TdConfig};
 use crate::oracle::{normalized_return, value_iteration};
-use crate::td::{self, TdConfig};
 use crate::world::model::{Policy, TabularModel};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};

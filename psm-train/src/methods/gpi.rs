@@ -5,7 +5,7 @@
 
 use super::psm::{self, Config};
 use super::{Setting, ZeroShot};
-use crate::basis::Basis;
+use crate::learn::basis::Basis;
 use faer::Mat;
 use std::error::Error;
 

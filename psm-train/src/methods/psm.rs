@@ -4,14 +4,14 @@
 //! f32 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
-use crate::basis::Basis;
-use crate::closed_form::closed_form_basis;
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::device;
 use crate::export::{export, RADIUS_MARGIN};
 use crate::inference::WeightProblem;
-use crate::td::{self, TdConfig};
+use crate::learn::basis::Basis;
+use crate::learn::closed_form::closed_form_basis;
+use crate::learn::td::{self, TdConfig};
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
 use faer::Mat;

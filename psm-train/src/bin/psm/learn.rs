@@ -9,7 +9,7 @@ use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::npy;
 use psm_train::demo::{self, DemoConfig};
 use psm_train::export::stored_phibar;
-use psm_train::training::{self, TrainConfig};
+use psm_train::learn::training::{self, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use psm_train::world::{PendulumEnv, PointMassEnv};

@@ -3,8 +3,8 @@
 //!
 //! It is the yardstick the TD learner is tested against, not a replacement for it.
 
-use crate::basis::Basis;
 use crate::data::codebook::Codebook;
+use crate::learn::basis::Basis;
 use crate::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use faer::Mat;

@@ -3,6 +3,9 @@
 //! `d ≥ 0` in it is the visitation of `π(a|s) ∝ d(s,a)`.
 //!
 //! Rows are `(s, a)` pairs laid out `s * nA + a`; `E[(s,a), s'] = 1[s = s']`.
+//!
+//! Test code: the theorem check is compiled only with the tests (`#[cfg(test)]` in
+//! [`crate::learn`]); no learner depends on it.
 
 use std::fmt;
 

@@ -33,9 +33,9 @@
 //! The returned basis holds the Polyak-averaged (target) parameters, which average out the
 //! minibatch noise of the last steps.
 
-use crate::basis::Basis;
 use crate::data::codebook::Codebook;
 use crate::data::dataset::Dataset;
+use crate::learn::basis::Basis;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::seq::index::sample;
@@ -515,7 +515,7 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::closed_form::{closed_form_basis, code_measures};
+    use crate::learn::closed_form::{closed_form_basis, code_measures};
     use crate::oracle::successor_measure;
     use crate::world::grid::GridWorld;
     use crate::world::maps::GridMap;
