@@ -2,8 +2,8 @@
 
 use psm_core::Artifact;
 use psm_integration::fourrooms;
+use psm_train::artifact::export::{dequantize, quantize_rows};
 use psm_train::data::codebook::Codebook;
-use psm_train::export::{dequantize, quantize_rows};
 use psm_train::learn::basis::Basis;
 use psm_train::learn::closed_form::{closed_form_basis, code_measures};
 use psm_train::world::grid::N_ACTIONS;

@@ -3,9 +3,9 @@
 
 use psm_core::{Artifact, SolveStatus, SolverConfig};
 use psm_integration::{fourrooms, fourrooms_slip};
+use psm_train::artifact::export::dequantize;
 use psm_train::demo;
 use psm_train::device;
-use psm_train::export::dequantize;
 use psm_train::inference::{WeightProblem, ROW_TOLERANCE};
 use psm_train::tasks::{generate, SuiteSize};
 

@@ -1,11 +1,11 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
+use crate::artifact::export::{dequantize, export};
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
 use crate::device::{self, LoopStats};
 use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
-use crate::export::{dequantize, export};
 use crate::inference::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::td::{self, TdConfig};

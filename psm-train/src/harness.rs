@@ -7,9 +7,9 @@
 //! device runs it), `psm_exact` (the exact optimum of the same LP, by `clarabel`) and `oracle`
 //! (value iteration on the true model).
 
+use crate::artifact::export::dequantize;
 use crate::device;
 use crate::evaluate::{horizons, optimal_policy, score, Scores};
-use crate::export::dequantize;
 use crate::inference::WeightProblem;
 pub use crate::stats::{bootstrap, Interval};
 use crate::task_spec;

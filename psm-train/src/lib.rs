@@ -3,7 +3,7 @@
 //! evaluation harness, plots and the `psm` command-line tool.
 //!
 //! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`data`] →
-//! [`learn`] → [`export`] (the artifact psm-core decodes) →
+//! [`learn`] → [`artifact`] (the artifact psm-core decodes) →
 //! [`device`] (psm-core's solver and firmware-sim's controller, run on the host) →
 //! [`evaluate`] / [`harness`] against [`oracle`].
 //!
@@ -24,14 +24,13 @@
 //! assert_eq!(distance.iter().flatten().max(), Some(&4));
 //! ```
 
-pub mod artifact_map;
+pub mod artifact;
 pub mod baselines;
 pub mod continuous;
 pub mod data;
 pub mod demo;
 pub mod device;
 pub mod evaluate;
-pub mod export;
 pub mod harness;
 pub mod inference;
 pub mod learn;

@@ -1355,7 +1355,7 @@ pub fn readme_figures(
     eval_bars(&path, &bars)?;
     files.push(path);
 
-    let deq = crate::export::dequantize(&artifact);
+    let deq = crate::artifact::export::dequantize(&artifact);
     let quantization = ErrorHistogram {
         title: format!(
             "{}: int8 φ, max row error / max row entry (k = {main_k})",

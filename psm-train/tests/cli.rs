@@ -4,9 +4,9 @@
 //! only for the integration tests of the package that builds the binary.
 
 use psm_core::Artifact;
+use psm_train::artifact::export::{dequantize, stored_phibar};
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::npy;
-use psm_train::export::{dequantize, stored_phibar};
 use psm_train::world::{GridMap, GridWorld};
 use serde_json::Value;
 use std::ffi::OsStr;

@@ -2,6 +2,7 @@
 //! device solve → rollouts in the continuous simulator, and the firmware controller driving the
 //! plant through its noisy sensor; the report has the tabular demo's fields.
 
+use crate::artifact::export::dequantize;
 use crate::baselines::uniform_sr;
 use crate::continuous::reference::{Reference, ReferenceConfig};
 use crate::continuous::rollout::{
@@ -13,7 +14,6 @@ use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
 use crate::demo::SolverStats;
 use crate::device;
-use crate::export::dequantize;
 use crate::inference::WeightProblem;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{self, TrainConfig};

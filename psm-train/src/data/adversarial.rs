@@ -9,9 +9,9 @@
 //! is computed from the reward-free dataset: the probes are drawn by the learner itself, never
 //! taken from the evaluation's tasks, so PSM stays zero-shot.
 
+use crate::artifact::export::RADIUS_MARGIN;
 use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
-use crate::export::RADIUS_MARGIN;
 use crate::inference::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::td::{self, TdConfig};

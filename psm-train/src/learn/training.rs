@@ -4,10 +4,10 @@
 //! On the enumerated dataset of a world it produces the same artifact as
 //! [`demo::train`](crate::demo::train) with the same settings.
 
+use crate::artifact::export::export;
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::data::dataset::{Dataset, DatasetSource};
-use crate::export::export;
 use crate::learn::basis::Basis;
 use crate::learn::closed_form::code_measures;
 use crate::learn::td::{self, TdConfig};

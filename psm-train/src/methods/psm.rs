@@ -4,10 +4,10 @@
 //! f32 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
+use crate::artifact::export::{export, RADIUS_MARGIN};
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::device;
-use crate::export::{export, RADIUS_MARGIN};
 use crate::inference::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::closed_form::closed_form_basis;

@@ -3,12 +3,12 @@
 use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
+use psm_train::artifact::export::stored_phibar;
 use psm_train::continuous;
 use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::npy;
 use psm_train::demo::{self, DemoConfig};
-use psm_train::export::stored_phibar;
 use psm_train::learn::training::{self, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;

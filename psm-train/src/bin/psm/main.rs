@@ -10,7 +10,7 @@ mod render;
 
 use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
-use psm_train::artifact_map::{check_map, map_of};
+use psm_train::artifact::map::{check_map, map_of};
 use psm_train::data::codebook::CodebookKind;
 use psm_train::device;
 use psm_train::world::maps::{GridMap, BUILTIN_MAPS};
