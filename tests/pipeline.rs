@@ -5,8 +5,8 @@ use psm_core::{Artifact, SolveStatus, SolverConfig};
 use psm_integration::{fourrooms, fourrooms_slip};
 use psm_train::artifact::export::dequantize;
 use psm_train::demo;
-use psm_train::device;
-use psm_train::inference::{WeightProblem, ROW_TOLERANCE};
+use psm_train::infer::device;
+use psm_train::infer::exact::{WeightProblem, ROW_TOLERANCE};
 use psm_train::tasks::{generate, SuiteSize};
 
 #[test]

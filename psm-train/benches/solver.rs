@@ -17,7 +17,7 @@ use criterion::Criterion;
 use psm_core::{Artifact, Reward, Solver, SolverConfig};
 use psm_train::artifact::export::dequantize;
 use psm_train::data::dataset::Dataset;
-use psm_train::inference::{Tolerances, WeightProblem};
+use psm_train::infer::exact::{Tolerances, WeightProblem};
 use psm_train::learn::td::TdConfig;
 use psm_train::learn::training::{self, TrainConfig};
 use psm_train::tasks::{generate, SuiteSize};

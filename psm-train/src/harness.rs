@@ -8,9 +8,9 @@
 //! (value iteration on the true model).
 
 use crate::artifact::export::dequantize;
-use crate::device;
 use crate::evaluate::{horizons, optimal_policy, score, Scores};
-use crate::inference::WeightProblem;
+use crate::infer::device;
+use crate::infer::exact::WeightProblem;
 pub use crate::stats::{bootstrap, Interval};
 use crate::task_spec;
 use crate::tasks::{generate, SuiteSize, TaskKind};

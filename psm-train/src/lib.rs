@@ -4,7 +4,7 @@
 //!
 //! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`data`] →
 //! [`learn`] → [`artifact`] (the artifact psm-core decodes) →
-//! [`device`] (psm-core's solver and firmware-sim's controller, run on the host) →
+//! [`infer`] (the exact reference; psm-core's solver and firmware-sim's controller, run on the host) →
 //! [`evaluate`] / [`harness`] against [`oracle`].
 //!
 //! ```
@@ -29,10 +29,9 @@ pub mod baselines;
 pub mod continuous;
 pub mod data;
 pub mod demo;
-pub mod device;
 pub mod evaluate;
 pub mod harness;
-pub mod inference;
+pub mod infer;
 pub mod learn;
 pub mod methods;
 pub mod oracle;

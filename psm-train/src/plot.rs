@@ -8,7 +8,7 @@
 //! runs of the pipeline.
 
 use crate::demo::{self, DemoConfig, DemoReport, MethodScores};
-use crate::device;
+use crate::infer::device;
 use crate::oracle::policy_evaluation;
 use crate::tasks::{generate, SuiteSize, TaskKind};
 use crate::world::grid::{GridWorld, N_ACTIONS};

@@ -13,8 +13,8 @@ use crate::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks, C
 use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
 use crate::demo::SolverStats;
-use crate::device;
-use crate::inference::WeightProblem;
+use crate::infer::device;
+use crate::infer::exact::WeightProblem;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{self, TrainConfig};
 use crate::methods::{Setting, ZeroShot};

@@ -12,7 +12,7 @@
 use crate::artifact::export::RADIUS_MARGIN;
 use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
-use crate::inference::WeightProblem;
+use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::td::{self, TdConfig};
 use crate::oracle::{normalized_return, value_iteration};

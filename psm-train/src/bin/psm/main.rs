@@ -12,7 +12,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
 use psm_train::artifact::map::{check_map, map_of};
 use psm_train::data::codebook::CodebookKind;
-use psm_train::device;
+use psm_train::infer::device;
 use psm_train::world::maps::{GridMap, BUILTIN_MAPS};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
