@@ -25,7 +25,6 @@
 //! ```
 
 pub mod artifact;
-pub mod baselines;
 pub mod continuous;
 pub mod data;
 pub mod demo;

@@ -3,7 +3,6 @@
 //! plant through its noisy sensor; the report has the tabular demo's fields.
 
 use crate::artifact::export::dequantize;
-use crate::baselines::uniform_sr;
 use crate::continuous::reference::{Reference, ReferenceConfig};
 use crate::continuous::rollout::{
     evaluate, evaluate_cells, evaluate_random, normalize, starts, Outcome, Runs,
@@ -17,6 +16,7 @@ use crate::infer::device;
 use crate::infer::exact::WeightProblem;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{self, TrainConfig};
+use crate::methods::uniform_sr;
 use crate::methods::{Setting, ZeroShot};
 use crate::world::model::Policy;
 use crate::world::{ContinuousEnv, PendulumEnv, PointMassEnv};

@@ -1,11 +1,33 @@
-//! Every method of the evaluation by name: PSM as the device runs it and the baselines of
-//! [`crate::baselines`], with their hyperparameter candidates, behind one interface: learn from a
-//! reward-free dataset ([`Setting`]), then answer any reward with a Q table ([`ZeroShot`]).
+//! The methods, PSM and every baseline of the evaluation, by name and behind one interface:
+//! learn from a reward-free dataset ([`Setting`]), then answer any reward with a Q table
+//! ([`ZeroShot`]); the harness acts greedily on it and scores it against the oracle. Each
+//! baseline learns from the same dataset and with the same representation size `k` as PSM.
+//!
+//! Every method has a `Config` of hyperparameters (serializable, so the chosen one is written in
+//! the report) and a `tuning_grid()` of candidate configurations; the study gives every
+//! method with hyperparameters the same number of candidates ([`TUNING_BUDGET`]) and picks one
+//! on validation tasks.
+//!
+//! Methods: [`psm`] (PSM as the device runs it) and [`gpi`] (generalized policy improvement
+//! over PSM's codebook); [`fb`] (forward–backward representations) and [`hilp`] (Hilbert
+//! representations with successor features), both with a code-conditioned network trained by
+//! manual gradients and Adam on the tabular statistics of the dataset; [`laplacian_sf`]
+//! (Laplacian features with the uniform policy's successor features); [`uniform_sr`] (greedy on
+//! the uniform policy's successor measure); [`model_based`] (value iteration on the empirical
+//! model).
+//!
+//! In flow a dataset (from `data`) and, for PSM, the learners of `learn` and `infer`; out flow
+//! Q tables for any reward, to `eval`.
 
+pub mod fb;
 pub mod gpi;
+pub mod hilp;
+pub mod laplacian_sf;
+pub mod model_based;
 pub mod psm;
+pub mod uniform_sr;
+mod zcond;
 
-use crate::baselines::{fb, hilp, laplacian_sf, model_based, uniform_sr};
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::Dataset;
 use crate::world::maps::GridMap;

@@ -209,11 +209,11 @@ impl ZeroShot for LaplacianSf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::baselines::uniform_sr;
     use crate::continuous::study::{DATA_SEED, TASK_SEED};
     use crate::continuous::tasks::pointmass_tasks;
     use crate::data::explore::{explore, ExploreConfig};
     use crate::methods::testing::suite_scores_of;
+    use crate::methods::uniform_sr;
     use crate::tasks::SuiteSize;
     use crate::world::{ContinuousEnv, PointMassEnv};
     use crate::world::{GridMap, GridWorld};
