@@ -8,10 +8,12 @@ use firmware_sim::flash::SimFlash;
 use firmware_sim::link::Wire;
 use firmware_sim::rig::Rig;
 use psm_core::SolverConfig;
-use psm_train::continuous::reference::{Reference, ReferenceConfig};
-use psm_train::continuous::rollout::{evaluate_cells, evaluate_random, normalize, starts, Runs};
-use psm_train::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks};
 use psm_train::data::explore::{explore, ExploreConfig};
+use psm_train::eval::continuous_reference::{Reference, ReferenceConfig};
+use psm_train::eval::continuous_rollout::{
+    evaluate_cells, evaluate_random, normalize, starts, Runs,
+};
+use psm_train::eval::continuous_tasks::{device_reward, pendulum_tasks, pointmass_tasks};
 use psm_train::learn::training::{self, TrainConfig};
 use psm_train::methods::{Method, MethodConfig, Setting};
 use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};

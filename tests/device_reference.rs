@@ -5,10 +5,10 @@
 use firmware_sim::reference::{ARTIFACT, CASES, K};
 use psm_core::{Artifact, SolverConfig};
 use psm_train::artifact::export::dequantize;
-use psm_train::evaluate::{horizons, optimal_policy};
+use psm_train::eval::scoring::{horizons, optimal_policy};
+use psm_train::eval::tasks::{generate, SuiteSize, Task, TaskKind};
 use psm_train::infer::device;
 use psm_train::infer::exact::WeightProblem;
-use psm_train::tasks::{generate, SuiteSize, Task, TaskKind};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use std::fmt::Write;

@@ -1,7 +1,7 @@
 //! Shared fixtures of the cross-crate tests: one trained basis per world, built once per test
 //! binary and shared by its tests.
 
-use psm_train::demo::{self, DemoConfig, Trained};
+use psm_train::eval::demo::{self, DemoConfig, Trained};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use std::sync::OnceLock;

@@ -4,10 +4,10 @@
 use psm_core::{Artifact, SolveStatus, SolverConfig};
 use psm_integration::{fourrooms, fourrooms_slip};
 use psm_train::artifact::export::dequantize;
-use psm_train::demo;
+use psm_train::eval::demo;
+use psm_train::eval::tasks::{generate, SuiteSize};
 use psm_train::infer::device;
 use psm_train::infer::exact::{WeightProblem, ROW_TOLERANCE};
-use psm_train::tasks::{generate, SuiteSize};
 
 #[test]
 fn device_solver_matches_the_exact_reference_on_20_random_tasks() {

@@ -3,9 +3,10 @@
 //! evaluation harness, plots and the `psm` command-line tool.
 //!
 //! The modules follow the data flow (see `docs/ARCHITECTURE.md`): [`world`] → [`data`] →
-//! [`learn`] → [`artifact`] (the artifact psm-core decodes) →
-//! [`infer`] (the exact reference; psm-core's solver and firmware-sim's controller, run on the host) →
-//! [`evaluate`] / [`harness`] against [`oracle`].
+//! [`learn`] → [`artifact`] (the artifact psm-core decodes) → [`infer`] (the exact reference;
+//! psm-core's solver and firmware-sim's controller, run on the host) → [`eval`] (scoring,
+//! harness, demo and study against the oracle), with [`methods`] (PSM and every baseline behind
+//! one interface) and [`plot`] (the PNG charts).
 //!
 //! ```
 //! use psm_train::data::dataset::Dataset;
@@ -25,18 +26,10 @@
 //! ```
 
 pub mod artifact;
-pub mod continuous;
 pub mod data;
-pub mod demo;
-pub mod evaluate;
-pub mod harness;
+pub mod eval;
 pub mod infer;
 pub mod learn;
 pub mod methods;
-pub mod oracle;
 pub mod plot;
-pub mod stats;
-pub mod study;
-pub mod task_spec;
-pub mod tasks;
 pub mod world;

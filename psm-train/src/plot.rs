@@ -7,10 +7,10 @@
 //! are the same on every machine. [`readme_figures`] produces the README's figure set from real
 //! runs of the pipeline.
 
-use crate::demo::{self, DemoConfig, DemoReport, MethodScores};
+use crate::eval::demo::{self, DemoConfig, DemoReport, MethodScores};
+use crate::eval::oracle::policy_evaluation;
+use crate::eval::tasks::{generate, SuiteSize, TaskKind};
 use crate::infer::device;
-use crate::oracle::policy_evaluation;
-use crate::tasks::{generate, SuiteSize, TaskKind};
 use crate::world::grid::{GridWorld, N_ACTIONS};
 use crate::world::maps::GridMap;
 use crate::world::model::Policy;

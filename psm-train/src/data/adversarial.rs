@@ -12,10 +12,10 @@
 use crate::artifact::export::RADIUS_MARGIN;
 use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
+use crate::eval::oracle::{normalized_return, value_iteration};
 use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::td::{self, TdConfig};
-use crate::oracle::{normalized_return, value_iteration};
 use crate::world::model::{Policy, TabularModel};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};

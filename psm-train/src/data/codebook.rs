@@ -11,7 +11,7 @@
 //! * [`CodebookKind::Mixed`]: a share of goal-reaching codes, the rest random.
 
 use crate::data::dataset::Dataset;
-use crate::oracle::value_iteration;
+use crate::eval::oracle::value_iteration;
 use crate::world::model::{Policy, TabularModel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -127,8 +127,9 @@ impl CodebookSpec {
 
     /// Builds the codebook from `dataset` alone: goal policies use its empirical model at
     /// discount `gamma`; `seed` draws the random codes and the first goal cell. An adversarial
-    /// codebook needs the learner and is built by [`crate::data::adversarial::build_codebook`]; here
-    /// it is its starting point, the goal codebook.
+    /// codebook needs the learner and is built by
+    /// [`crate::data::adversarial::build_codebook`]; here it is its starting point, the goal
+    /// codebook.
     pub fn build(&self, dataset: &Dataset, gamma: f64, seed: u64) -> Codebook {
         let (ns, na) = (dataset.n_states, dataset.n_actions);
         let n_goals = match self.kind {
@@ -385,7 +386,7 @@ pub fn goal_cells(dataset: &Dataset, n: usize, seed: u64) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::oracle::normalized_return;
+    use crate::eval::oracle::normalized_return;
     use crate::world::{GridMap, GridWorld};
 
     #[test]

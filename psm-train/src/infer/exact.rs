@@ -131,7 +131,8 @@ impl<'a> WeightProblem<'a> {
     }
 
     /// The largest violation beyond each row's tolerance, `max_i −(Φ_i w + b_i) − allowed_i`
-    /// (≤ 0 when every row is within its tolerance; see [`crate::infer::device::allowed_violations`]).
+    /// (≤ 0 when every row is within its tolerance; see
+    /// [`crate::infer::device::allowed_violations`]).
     pub fn max_excess(&self, w: &[f64], allowed: &[f64]) -> f64 {
         self.slacks(w)
             .into_iter()

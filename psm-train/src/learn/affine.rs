@@ -12,7 +12,7 @@ use std::fmt;
 use faer::linalg::solvers::{PartialPivLu, Solve};
 use faer::Mat;
 
-use crate::oracle::resolvent;
+use crate::eval::oracle::resolvent;
 use crate::world::model::{Policy, TabularModel};
 
 /// Why a [`FlowAffineSet`] could not be built.
@@ -72,7 +72,8 @@ fn spread(policy: &Policy, nu: impl Fn(usize) -> f64) -> Vec<f64> {
 
 /// State-action successor measures of the given rows `(s * nA + a)`: for each, the vector over
 /// `(s+, a+)` of `(1-γ) Σ_t γ^t Pr(s_{t+1} = s+, a_{t+1} = a+ | s_0 = s, a_0 = a)`, i.e. the
-/// [`visitation`] with `μ = P(·|s,a)`. Summing over `a+` gives [`crate::oracle::successor_measure`].
+/// [`visitation`] with `μ = P(·|s,a)`. Summing over `a+` gives
+/// [`crate::eval::oracle::successor_measure`].
 ///
 /// # Panics
 /// If dimensions mismatch, a row is out of range or `γ ∉ [0, 1)`.
@@ -244,7 +245,7 @@ impl FlowAffineSet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::oracle::successor_measure;
+    use crate::eval::oracle::successor_measure;
     use crate::world::{GridMap, GridWorld, N_ACTIONS};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;

@@ -4,8 +4,8 @@
 //! It is the yardstick the TD learner is tested against, not a replacement for it.
 
 use crate::data::codebook::Codebook;
+use crate::eval::oracle::successor_measure;
 use crate::learn::basis::Basis;
-use crate::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use faer::Mat;
 use std::fmt;

@@ -515,8 +515,8 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::oracle::successor_measure;
     use crate::learn::closed_form::{closed_form_basis, code_measures};
-    use crate::oracle::successor_measure;
     use crate::world::grid::GridWorld;
     use crate::world::maps::GridMap;
     use crate::world::model::{Policy, TabularModel};

@@ -2,7 +2,7 @@
 //! int8 export, and a report with the loss curve and the fit to held-out policies.
 //!
 //! On the enumerated dataset of a world it produces the same artifact as
-//! [`demo::train`](crate::demo::train) with the same settings.
+//! [`demo::train`](crate::eval::demo::train) with the same settings.
 
 use crate::artifact::export::export;
 use crate::data::adversarial::build_codebook;

@@ -114,7 +114,7 @@ impl Fb {
     }
 
     /// The predicted successor measure of `π_z`, `F(s, a, z)ᵀ B(s⁺) ρ(s⁺)`, laid out like
-    /// [`crate::oracle::successor_measure`]: `[(s · nA + a) · nS + s⁺]`.
+    /// [`crate::eval::oracle::successor_measure`]: `[(s · nA + a) · nS + s⁺]`.
     pub fn successor_measure(&self, z: &[f64]) -> Vec<f64> {
         let f = self.forward(z);
         f.chunks_exact(self.k)
@@ -357,8 +357,8 @@ pub fn train(setting: &Setting, config: &Config) -> Fb {
 mod tests {
     use super::*;
     use crate::data::dataset::Dataset;
+    use crate::eval::oracle::successor_measure;
     use crate::methods::testing::{relative_error, suite_scores, world};
-    use crate::oracle::successor_measure;
     use crate::world::model::Policy;
     use crate::world::{GridMap, GridWorld};
 

@@ -68,9 +68,9 @@ mod tests {
     use super::*;
     use crate::data::codebook::CodebookKind;
     use crate::data::dataset::Dataset;
+    use crate::eval::tasks::SuiteSize;
     use crate::methods::psm::BasisSource;
     use crate::methods::testing::{suite_scores_of, world};
-    use crate::tasks::SuiteSize;
 
     #[test]
     fn gpi_over_goal_codes_of_an_exact_basis_solves_single_goals() {

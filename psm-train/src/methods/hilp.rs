@@ -448,8 +448,8 @@ pub fn train(setting: &Setting, config: &Config) -> Hilp {
 mod tests {
     use super::*;
     use crate::data::dataset::Dataset;
+    use crate::eval::oracle::successor_measure;
     use crate::methods::testing::{correlation, relative_error, suite_scores, world};
-    use crate::oracle::successor_measure;
     use crate::world::model::Policy;
     use crate::world::{GridMap, GridWorld};
 

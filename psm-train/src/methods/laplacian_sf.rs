@@ -9,7 +9,7 @@
 
 use super::{Setting, ZeroShot};
 use crate::data::dataset::Dataset;
-use crate::oracle::successor_measure;
+use crate::eval::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
@@ -209,12 +209,12 @@ impl ZeroShot for LaplacianSf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::continuous::study::{DATA_SEED, TASK_SEED};
-    use crate::continuous::tasks::pointmass_tasks;
     use crate::data::explore::{explore, ExploreConfig};
+    use crate::eval::continuous_tasks::pointmass_tasks;
+    use crate::eval::study::continuous::{DATA_SEED, TASK_SEED};
+    use crate::eval::tasks::SuiteSize;
     use crate::methods::testing::suite_scores_of;
     use crate::methods::uniform_sr;
-    use crate::tasks::SuiteSize;
     use crate::world::{ContinuousEnv, PointMassEnv};
     use crate::world::{GridMap, GridWorld};
 

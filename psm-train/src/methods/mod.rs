@@ -238,8 +238,8 @@ impl MethodConfig {
 #[cfg(test)]
 pub(crate) mod testing {
     use super::ZeroShot;
-    use crate::evaluate::{horizons, optimal_policy, score, ScoreSum, Scores};
-    use crate::tasks::{generate, SuiteSize};
+    use crate::eval::scoring::{horizons, optimal_policy, score, ScoreSum, Scores};
+    use crate::eval::tasks::{generate, SuiteSize};
     use crate::world::{GridMap, GridWorld};
 
     /// A builtin map without slip.

@@ -2,7 +2,7 @@
 //! would pick when the model can be stored and planned on.
 
 use super::{Setting, ZeroShot};
-use crate::oracle::value_iteration;
+use crate::eval::oracle::value_iteration;
 use crate::world::model::TabularModel;
 use serde::{Deserialize, Serialize};
 
@@ -55,8 +55,8 @@ impl ZeroShot for ModelBased {
 mod tests {
     use super::*;
     use crate::data::dataset::Dataset;
-    use crate::evaluate::{horizons, optimal_policy, score};
-    use crate::tasks::{generate, SuiteSize};
+    use crate::eval::scoring::{horizons, optimal_policy, score};
+    use crate::eval::tasks::{generate, SuiteSize};
     use crate::world::{GridMap, GridWorld};
 
     #[test]

@@ -226,8 +226,8 @@ impl ZeroShot for Psm {
 mod tests {
     use super::*;
     use crate::data::dataset::Dataset;
+    use crate::eval::tasks::SuiteSize;
     use crate::methods::testing::suite_scores_of;
-    use crate::tasks::SuiteSize;
     use crate::world::{GridMap, GridWorld};
 
     #[test]

@@ -2,7 +2,7 @@
 //! empirical model, one step of policy improvement with no learning beyond that one policy.
 
 use super::{Setting, ZeroShot};
-use crate::oracle::successor_measure;
+use crate::eval::oracle::successor_measure;
 use crate::world::model::{Policy, TabularModel};
 use serde::{Deserialize, Serialize};
 
@@ -51,7 +51,7 @@ impl ZeroShot for UniformSr {
 mod tests {
     use super::*;
     use crate::data::dataset::Dataset;
-    use crate::oracle::q_values;
+    use crate::eval::oracle::q_values;
     use crate::world::{GridMap, GridWorld};
 
     #[test]

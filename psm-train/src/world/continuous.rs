@@ -8,10 +8,11 @@
 //! of datasets, bases and artifacts, and training, export and the device solver run on
 //! cell-level data unchanged. The stages follow the data flow:
 //! [`crate::data::explore`] (reward-free data) → the methods →
-//! [`crate::continuous::tasks`] (rewards on continuous states, projected to cells) →
-//! [`crate::continuous::rollout`] (returns in the continuous simulator) against
-//! [`crate::continuous::reference`] (value iteration on a fine discretization of the true
-//! dynamics); [`crate::continuous::demo`] and [`crate::continuous::study`] put them together.
+//! [`crate::eval::continuous_tasks`] (rewards on continuous states, projected to cells) →
+//! [`crate::eval::continuous_rollout`] (returns in the continuous simulator) against
+//! [`crate::eval::continuous_reference`] (value iteration on a fine discretization of the true
+//! dynamics); [`crate::eval::continuous_demo`] and [`crate::eval::study::continuous`] put them
+//! together.
 
 use crate::world::maps::GridMap;
 use firmware_sim::hal::{Actuator, Sensor};

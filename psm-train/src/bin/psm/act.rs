@@ -4,11 +4,11 @@
 use super::{artifact_world_map, decode, parse_slip, read_artifact, ConfigArg, Failure};
 use crate::render;
 use psm_core::{Artifact, SolverConfig};
-use psm_train::evaluate::{horizons, optimal_policy};
-use psm_train::harness::{artifact_gamma, kind_name, status_name};
+use psm_train::eval::harness::{artifact_gamma, kind_name, status_name};
+use psm_train::eval::scoring::{horizons, optimal_policy};
+use psm_train::eval::task_spec;
+use psm_train::eval::tasks::Task;
 use psm_train::infer::device::{self, EpisodePlan};
-use psm_train::task_spec;
-use psm_train::tasks::Task;
 use psm_train::world::grid::{GridWorld, ACTION_NAMES};
 use psm_train::world::maps::GridMap;
 use serde_json::json;

@@ -6,14 +6,14 @@ use super::{
     ConfigArg, Failure,
 };
 use crate::progress;
-use psm_train::continuous::study::{
+use psm_train::data::codebook::CodebookKind;
+use psm_train::eval::harness::{self, EvalConfig};
+use psm_train::eval::study::continuous::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
 };
-use psm_train::data::codebook::CodebookKind;
-use psm_train::harness::{self, EvalConfig};
+use psm_train::eval::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
+use psm_train::eval::tasks::SuiteSize;
 use psm_train::methods::Method;
-use psm_train::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
-use psm_train::tasks::SuiteSize;
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use std::path::{Path, PathBuf};

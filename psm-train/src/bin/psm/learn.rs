@@ -4,11 +4,11 @@ use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
 use psm_train::artifact::export::stored_phibar;
-use psm_train::continuous;
-use psm_train::continuous::demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::npy;
-use psm_train::demo::{self, DemoConfig};
+use psm_train::eval::continuous_demo;
+use psm_train::eval::continuous_demo::{ContinuousDemoConfig, TaskSource};
+use psm_train::eval::demo::{self, DemoConfig};
 use psm_train::learn::training::{self, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
@@ -191,8 +191,8 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
     if let Some(steps) = args.learn.steps {
         config.td.steps = steps;
     }
-    let report = continuous::demo::run(env, &config, |line| eprintln!("{line}"))?;
-    print!("{}", continuous::demo::table(&report));
+    let report = continuous_demo::run(env, &config, |line| eprintln!("{line}"))?;
+    print!("{}", continuous_demo::table(&report));
     if let Some(path) = &args.report {
         write_json(path, &report)?;
     }

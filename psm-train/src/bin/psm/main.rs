@@ -72,7 +72,7 @@ Exit codes:
   1  usage, input or config error: one sentence on stderr naming the flag, file or line";
 
 fn task_help() -> String {
-    format!("{}\n\n{EXIT_CODES}", psm_train::task_spec::SYNTAX)
+    format!("{}\n\n{EXIT_CODES}", psm_train::eval::task_spec::SYNTAX)
 }
 
 /// The config file flag every subcommand takes.

@@ -1,7 +1,7 @@
 //! Text pictures on a grid map: a greedy policy as arrows, or the path of an episode, with the
 //! task's goal and hazard cells marked.
 
-use psm_train::tasks::Task;
+use psm_train::eval::tasks::Task;
 use psm_train::world::grid::ACTION_ARROWS;
 use psm_train::world::maps::GridMap;
 
@@ -70,7 +70,7 @@ pub fn path(map: &GridMap, path: &[usize], task: &Task) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use psm_train::tasks::TaskKind;
+    use psm_train::eval::tasks::TaskKind;
 
     #[test]
     fn draws_arrows_marks_and_paths() {

@@ -5,7 +5,7 @@
 //! rolled out from the same start states with the same actuation-noise seeds. The normalized
 //! return is `(R − R_random)/(R_reference − R_random)` of the mean returns over the starts.
 
-use crate::continuous::tasks::ContinuousTask;
+use crate::eval::continuous_tasks::ContinuousTask;
 use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::{Rng, SeedableRng};
@@ -146,7 +146,7 @@ pub fn normalize(ret: f64, random: f64, reference: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::continuous::tasks::{pointmass_tasks, Region};
+    use crate::eval::continuous_tasks::{pointmass_tasks, Region};
     use crate::world::PointMassEnv;
 
     #[test]

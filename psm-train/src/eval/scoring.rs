@@ -1,7 +1,7 @@
 //! Scoring a policy on a task against the exact optimum: normalized return and goal success.
 
-use crate::oracle::{normalized_return, success_probability, value_iteration};
-use crate::tasks::Task;
+use crate::eval::oracle::{normalized_return, success_probability, value_iteration};
+use crate::eval::tasks::Task;
 use crate::world::grid::GridWorld;
 use crate::world::model::{Policy, TabularModel};
 use serde::Serialize;

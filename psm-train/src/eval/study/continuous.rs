@@ -9,17 +9,17 @@
 //! and tasks), and the best mean normalized return there picks the configuration the
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
-use crate::continuous::demo::{actions_of, ScoreList, TaskSource};
-use crate::continuous::reference::{Reference, ReferenceConfig};
-use crate::continuous::rollout::{evaluate_cells, evaluate_random, starts, Runs};
-use crate::continuous::tasks::ContinuousKind;
 use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
+use crate::eval::continuous_demo::{actions_of, ScoreList, TaskSource};
+use crate::eval::continuous_reference::{Reference, ReferenceConfig};
+use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
+use crate::eval::continuous_tasks::ContinuousKind;
+use crate::eval::stats::{bootstrap, paired_test, PairedComparison};
+use crate::eval::study::report::{Estimate, CONFIDENCE};
+use crate::eval::study::run_parallel;
+use crate::eval::study::TUNING_SEED_BASE;
 use crate::methods::{Method, MethodConfig, Setting};
-use crate::stats::{bootstrap, paired_test, PairedComparison};
-use crate::study::report::{Estimate, CONFIDENCE};
-use crate::study::run_parallel;
-use crate::study::TUNING_SEED_BASE;
 use crate::world::{PendulumEnv, PointMassEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

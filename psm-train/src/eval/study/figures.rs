@@ -3,7 +3,7 @@
 
 use super::report::{Estimate, Results};
 use super::{StudyConfig, StudyRuns};
-use crate::oracle::policy_evaluation;
+use crate::eval::oracle::policy_evaluation;
 use crate::plot::{self, EvalBars, Interval, KAblation, KCurve, MethodBars, PlotError, ValueMap};
 use crate::world::grid::GridWorld;
 use crate::world::model::Policy;

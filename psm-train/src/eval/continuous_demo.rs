@@ -3,15 +3,17 @@
 //! plant through its noisy sensor; the report has the tabular demo's fields.
 
 use crate::artifact::export::dequantize;
-use crate::continuous::reference::{Reference, ReferenceConfig};
-use crate::continuous::rollout::{
-    evaluate, evaluate_cells, evaluate_random, normalize, starts, Outcome, Runs,
-};
-use crate::continuous::tasks::ContinuousTask;
-use crate::continuous::tasks::{device_reward, pendulum_tasks, pointmass_tasks, ContinuousKind};
 use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
-use crate::demo::SolverStats;
+use crate::eval::continuous_reference::{Reference, ReferenceConfig};
+use crate::eval::continuous_rollout::{
+    evaluate, evaluate_cells, evaluate_random, normalize, starts, Outcome, Runs,
+};
+use crate::eval::continuous_tasks::ContinuousTask;
+use crate::eval::continuous_tasks::{
+    device_reward, pendulum_tasks, pointmass_tasks, ContinuousKind,
+};
+use crate::eval::demo::SolverStats;
 use crate::infer::device;
 use crate::infer::exact::WeightProblem;
 use crate::learn::td::TdConfig;

@@ -7,8 +7,8 @@
 //! cell of the true state. It is the best controller available here, not an exact optimum: the
 //! normalized return of a method can exceed 1 where the fine model's aggregation errs.
 
-use crate::continuous::tasks::ContinuousTask;
-use crate::oracle::sparse_value_iteration;
+use crate::eval::continuous_tasks::ContinuousTask;
+use crate::eval::oracle::sparse_value_iteration;
 use crate::world::ContinuousEnv;
 use firmware_sim::hal::Actuator;
 use rand::SeedableRng;
@@ -91,8 +91,8 @@ impl<E: ContinuousEnv> Reference<E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::continuous::rollout::{evaluate_cells, evaluate_random, starts, Runs};
-    use crate::continuous::tasks::pointmass_tasks;
+    use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
+    use crate::eval::continuous_tasks::pointmass_tasks;
     use crate::world::PointMassEnv;
 
     #[test]

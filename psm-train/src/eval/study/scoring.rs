@@ -2,9 +2,9 @@
 //! within the horizon and the Q error on the greedy actions, with the oracle's part of the work
 //! done once per task.
 
-use crate::evaluate::horizons;
-use crate::oracle::{policy_evaluation, success_probability, value_iteration};
-use crate::tasks::Task;
+use crate::eval::oracle::{policy_evaluation, success_probability, value_iteration};
+use crate::eval::scoring::horizons;
+use crate::eval::tasks::Task;
 use crate::world::grid::GridWorld;
 use crate::world::model::{Policy, TabularModel};
 use serde::Serialize;
@@ -125,8 +125,8 @@ impl TaskOracle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::evaluate::score;
-    use crate::tasks::{generate, SuiteSize};
+    use crate::eval::scoring::score;
+    use crate::eval::tasks::{generate, SuiteSize};
     use crate::world::GridMap;
 
     #[test]

@@ -2,20 +2,22 @@
 //! from the same seeded reward-free dataset with the same `k`, tuned with the same budget on
 //! validation tasks, scored on held-out tasks against value iteration on the true model, over
 //! several seeds; then the ablations of PSM. [`report`] turns the runs into means with bootstrap
-//! intervals and paired tests, [`figures`] into PNGs.
+//! intervals and paired tests, [`figures`] into PNGs. [`continuous`] is the study of the
+//! continuous plants (`--worlds pointmass,pendulum`).
 //!
 //! A seed changes the dataset, the task split, the codebook and every method's initialization.
 //! Tuning uses its own seeds (never the evaluation seeds) and the validation tasks only.
 
+pub mod continuous;
 pub mod figures;
 pub mod report;
 pub mod scoring;
 
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::{Dataset, DatasetError};
+use crate::eval::tasks::{generate_split, SplitSize, Task};
 use crate::methods::psm::{self, BasisSource, Quantization};
 use crate::methods::{Method, MethodConfig, Setting};
-use crate::tasks::{generate_split, SplitSize, Task};
 use crate::world::grid::GridWorld;
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;

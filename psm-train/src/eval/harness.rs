@@ -8,12 +8,12 @@
 //! (value iteration on the true model).
 
 use crate::artifact::export::dequantize;
-use crate::evaluate::{horizons, optimal_policy, score, Scores};
+use crate::eval::scoring::{horizons, optimal_policy, score, Scores};
+pub use crate::eval::stats::{bootstrap, Interval};
+use crate::eval::task_spec;
+use crate::eval::tasks::{generate, SuiteSize, TaskKind};
 use crate::infer::device;
 use crate::infer::exact::WeightProblem;
-pub use crate::stats::{bootstrap, Interval};
-use crate::task_spec;
-use crate::tasks::{generate, SuiteSize, TaskKind};
 use crate::world::grid::{GridWorld, N_ACTIONS};
 use psm_core::{Artifact, SolveStatus, SolverConfig};
 use rand::SeedableRng;

@@ -1,7 +1,7 @@
 //! Task specs on the command line: a sparse reward over map cells written as text, e.g.
 //! `goal=3,4` or `goal=3,4:0.5;goal=7,1:1.0;hazard=2,2:-1`.
 
-use crate::tasks::{Task, TaskKind};
+use crate::eval::tasks::{Task, TaskKind};
 use crate::world::maps::GridMap;
 use psm_core::{MAX_ABS_REWARD, MAX_SPARSE_REWARDS};
 use std::fmt;
@@ -147,7 +147,7 @@ pub fn format(task: &Task, map: &GridMap) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tasks::{generate, SuiteSize};
+    use crate::eval::tasks::{generate, SuiteSize};
     use crate::world::GridWorld;
 
     fn fourrooms() -> GridMap {

@@ -4,9 +4,9 @@
 
 use super::scoring::TaskScore;
 use super::{Ablation, StudyConfig, StudyRuns, Tuning};
+use crate::eval::stats::{bootstrap, paired_test, Interval, PairedComparison};
+use crate::eval::tasks::{SplitSize, TaskKind};
 use crate::methods::{Method, MethodConfig};
-use crate::stats::{bootstrap, paired_test, Interval, PairedComparison};
-use crate::tasks::{SplitSize, TaskKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
