@@ -202,13 +202,14 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
 /// Runs `psm plot`: one demo run per seed and `k`, then the README's figures in DIR.
 pub fn plot(args: PlotArgs) -> Result<ExitCode, Failure> {
     let (world, demo) = demo_config(&args.world, &args.learn, 0)?;
-    let config = psm_train::plot::FigureConfig {
+    let config = psm_train::plot::readme::FigureConfig {
         demo,
         seeds: args.seeds,
         k_values: args.k_values,
     };
-    let figures =
-        psm_train::plot::readme_figures(&args.out, &world, &config, |line| eprintln!("{line}"))?;
+    let figures = psm_train::plot::readme::readme_figures(&args.out, &world, &config, |line| {
+        eprintln!("{line}")
+    })?;
     write_json(&args.out.join("figures.json"), &figures)?;
     for file in &figures.files {
         println!("wrote {}", file.display());

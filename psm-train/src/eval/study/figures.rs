@@ -4,7 +4,10 @@
 use super::report::{Estimate, Results};
 use super::{StudyConfig, StudyRuns};
 use crate::eval::oracle::policy_evaluation;
-use crate::plot::{self, EvalBars, Interval, KAblation, KCurve, MethodBars, PlotError, ValueMap};
+use crate::plot::bars::{self, EvalBars, MethodBars};
+use crate::plot::heatmap::{self, ValueMap};
+use crate::plot::k_ablation::{self, KAblation, KCurve};
+use crate::plot::{Interval, PlotError};
 use crate::world::grid::GridWorld;
 use crate::world::model::Policy;
 use std::path::{Path, PathBuf};
@@ -63,7 +66,7 @@ pub fn write(
                 .collect(),
         };
         let path = dir.join(file);
-        plot::eval_bars(&path, &bars)?;
+        bars::eval_bars(&path, &bars)?;
         files.push(path);
     }
     if let Some(rows) = results.ablations.get("k") {
@@ -81,7 +84,7 @@ pub fn write(
             }
         }
         let path = dir.join("ablation_k.png");
-        plot::k_ablation(
+        k_ablation::k_ablation(
             &path,
             &KAblation {
                 title: format!(
@@ -122,7 +125,7 @@ pub fn write(
                     cond.key
                 );
                 let path = dir.join(format!("values_{}.png", run.method.name()));
-                plot::value_heatmap(
+                heatmap::value_heatmap(
                     &path,
                     &ValueMap {
                         title: &title,
