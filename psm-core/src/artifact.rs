@@ -625,7 +625,9 @@ impl<'a> Artifact<'a> {
         Some((s * n_a + a) * n_s + s_plus)
     }
 
-    /// Row `index` of the basis, or `None` when out of range.
+    /// Row `index` of the basis, or `None` when out of range (out of line: the solver reads
+    /// rows by index in many places, one copy keeps the device's code small).
+    #[inline(never)]
     pub fn row(&self, index: usize) -> Option<Row<'a>> {
         let k = self.k();
         let start = index.checked_mul(k)?;

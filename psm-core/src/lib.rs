@@ -25,6 +25,7 @@
 pub mod artifact;
 pub mod crc;
 pub mod error;
+pub mod fixed;
 pub mod policy;
 pub mod reward;
 pub mod solver;

@@ -9,11 +9,17 @@
 //! * **Restricted solve.** The problem restricted to the working set, the ball and a box trust
 //!   region `|wⱼ − oⱼ| ≤ δ` around the best feasible point `o` is solved by a few steps of the
 //!   proximal method of multipliers on the row-normalized constraints (`ĉ = c/‖c‖`): each step
-//!   minimizes the augmented Lagrangian plus `‖y − z‖²/2τ` by semismooth Newton steps whose
-//!   systems are solved by conjugate gradients, and then updates the multipliers. A Newton
-//!   step costs a few sweeps over the working set, not a pass over the basis.
+//!   minimizes the augmented Lagrangian plus `‖y − z‖²/2τ` by semismooth Newton steps, each
+//!   solving its `K × K` system directly (the generalized Hessian formed from the working set's
+//!   active rows, factored by Cholesky), and then updates the multipliers. A Newton step costs
+//!   about `K/2` row operations per active row and `K²/6` for the factorization, not a pass
+//!   over the basis.
 //! * **Separation.** One streaming pass over every row at the restricted solution `y` finds the
-//!   rows it violates. The segment from `o` to `y` is cut back at the first row it crosses,
+//!   rows it violates, in fixed point ([`crate::fixed`]: `i8` rows against `y` in `i16`, the
+//!   DSP extension's dual multiply-accumulate on Cortex-M4): a row whose fixed-point value is
+//!   satisfied by more than its error bound is passed over, and any other row is read again in
+//!   `f32`, which decides exactly as an all-`f32` pass would. The segment from `o` to `y` is cut
+//!   back at the first row it crosses,
 //!   which gives the next `o` (feasible and better); the violated rows crossed first join the
 //!   working set in place of rows whose multiplier is zero.
 //!
@@ -31,11 +37,12 @@
 //! Work is counted in row operations: a dot product or an update of one basis row (or of one
 //! `k`-vector) with a `k`-vector, `k` multiply-adds; a pass over the basis is `rows` of them.
 //! [`Solver::step`] does at most `max_passes · rows` row operations. RAM is a few `[f32; K]`
-//! vectors and the working set, independent of the number of rows: see
+//! vectors, the `K × K` Newton matrix and the working set, independent of the number of rows: see
 //! [`Solver::WORKSPACE_BYTES`].
 
 use crate::artifact::{Artifact, Row};
 use crate::error::SolveError;
+use crate::fixed::PassWeights;
 use crate::reward::Reward;
 
 /// Tuning of the device solver; [`SolverConfig::DEFAULT`] is what the project ships.
@@ -69,8 +76,9 @@ pub struct SolverConfig {
 
 impl SolverConfig {
     /// The shipped configuration, tuned on 40 `fourrooms` tasks (`k = 32`). On 20 tasks of
-    /// `fourrooms` (`maze`) it takes 27 (46) passes per solve on average, 41 (62) at most, and
-    /// reaches a relative gap to the optimum of at most 7e-5 (3e-4).
+    /// `fourrooms` (`maze`) it takes 15.6 (29.7) passes per solve on average, 19.9 (52.7) at
+    /// most, and reaches a relative gap to the optimum of at most 7.9e-5 (2.0e-4), measured by
+    /// the solver bench (`psm-train/benches/solver.rs`).
     pub const DEFAULT: SolverConfig = SolverConfig {
         gap_tol: 1.0e-3,
         violation_tol: 1.0e-5,
@@ -84,13 +92,17 @@ impl SolverConfig {
     };
 
     fn is_valid(&self) -> bool {
-        let positive = |x: f32| x.is_finite() && x > 0.0;
-        positive(self.gap_tol)
-            && positive(self.violation_tol)
-            && positive(self.relative_violation_tol)
-            && positive(self.trust_radius)
-            && positive(self.penalty)
-            && positive(self.prox)
+        // Positive and finite (NaN fails both comparisons).
+        [
+            self.gap_tol,
+            self.violation_tol,
+            self.relative_violation_tol,
+            self.trust_radius,
+            self.penalty,
+            self.prox,
+        ]
+        .iter()
+        .all(|&x| x > 0.0 && x < f32::INFINITY)
             && self.max_passes >= 4
             && self.updates > 0
             && self.newton > 0
@@ -187,8 +199,8 @@ enum Phase {
     Separate,
     /// Sweep over the working set: `F(y)` and `−∇F(y)`.
     Gradient,
-    /// One conjugate-gradient iteration on the Newton system.
-    Cg,
+    /// The Newton direction, by a Cholesky factorization of the Newton system.
+    Newton,
     /// One backtracking trial of the Newton step.
     LineSearch,
     /// Multiplier update of the augmented Lagrangian.
@@ -229,10 +241,6 @@ impl Entry {
     }
 }
 
-/// Relative residual at which conjugate gradients stop.
-const CG_TOL: f32 = 1.0e-3;
-/// Conjugate-gradient iterations per Newton step, as a multiple of `K`.
-const CG_PER_K: usize = 2;
 /// Gradient norm, relative to the sum of the magnitudes of its terms, at which a subproblem
 /// counts as solved (`f32` rounding leaves about `1e-7` of that sum).
 const GRAD_TOL: f32 = 1.0e-5;
@@ -261,12 +269,15 @@ pub struct Solver<const K: usize> {
     z: [f32; K],
     /// Newton direction (the anchor during the check pass).
     d: [f32; K],
-    /// Conjugate-gradient residual.
+    /// `−∇F(y)`.
     r: [f32; K],
-    /// Conjugate-gradient direction.
-    p: [f32; K],
-    /// `Hp`, then scratch.
-    q: [f32; K],
+    /// The Newton system's matrix (lower triangle), then its Cholesky factor; above the
+    /// diagonal, the active rows' part of the matrix, transposed.
+    h: [[f32; K]; K],
+    /// The diagonal of the active rows' part.
+    gram_diag: [f32; K],
+    /// The active slots whose part the upper triangle holds (`None`: nothing kept).
+    gram: Option<u64>,
     /// The working set, `2K` entries of which the first `len` are in use.
     set: [[Entry; K]; 2],
     len: usize,
@@ -280,14 +291,12 @@ pub struct Solver<const K: usize> {
     /// Multiplier of the ball and its penalty term at `y`.
     nu_ball: f32,
     pen_ball: f32,
-    /// `F(y)`, the last `‖∇F‖`, `∇Fᵀd`, the step length and the conjugate-gradient scalars.
+    /// `F(y)`, the last `‖∇F‖`, `∇Fᵀd`, the step length and `‖∇F‖²`.
     f_y: f32,
     g_prev: f32,
     slope: f32,
     alpha: f32,
     rr: f32,
-    rr0: f32,
-    cg_iter: usize,
     newton: u32,
     updates: u32,
     /// Whether the restricted solution lies on the trust region's boundary.
@@ -311,6 +320,8 @@ pub struct Solver<const K: usize> {
     kept: usize,
     worst: usize,
     cursor: usize,
+    /// The pass's point in fixed point.
+    pass: PassWeights<K>,
     repair_scale: f32,
     repaired: bool,
     row_ops: u64,
@@ -320,6 +331,10 @@ pub struct Solver<const K: usize> {
     status: SolveStatus,
     phase: Phase,
     config: SolverConfig,
+    /// Whether the streaming pass filters rows in fixed point (the tests turn it off to compare
+    /// with an all-`f32` pass).
+    #[cfg(test)]
+    fixed_point: bool,
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -348,6 +363,114 @@ fn passes(row_ops: u64, rows: u64) -> u32 {
         (Ok(ops), Ok(rows)) if rows > 0 => ops.div_ceil(rows),
         _ => u32::MAX,
     }
+}
+
+/// Row operations (`k` multiply-adds each) of a Newton direction that forms the active part of
+/// its matrix from `active` rows (each dequantized and added as an outer product, `(k + 1)/2`
+/// row operations), plus what every direction costs: copying the kept part, the Cholesky
+/// factorization (`k³/6` multiply-adds) and two triangular solves.
+fn newton_cost(k: usize, active: u64) -> u64 {
+    let k = k as u32;
+    let fixed = (k * k).div_ceil(6) + k + k.div_ceil(2) + 4;
+    active * u64::from(1 + k.div_ceil(2)) + u64::from(fixed)
+}
+
+/// Copies the lower triangle of `h` above the diagonal (transposed) and its diagonal to `diag`.
+fn save_upper<const K: usize>(h: &mut [[f32; K]; K], diag: &mut [f32; K]) {
+    for i in 0..K {
+        let (above, rest) = h.split_at_mut(i);
+        let Some(hi) = rest.first() else { break };
+        for (hj, &x) in above.iter_mut().zip(hi) {
+            if let Some(slot) = hj.get_mut(i) {
+                *slot = x;
+            }
+        }
+        if let (Some(d), Some(&x)) = (diag.get_mut(i), hi.get(i)) {
+            *d = x;
+        }
+    }
+}
+
+/// The inverse of [`save_upper`]: the lower triangle of `h` from above the diagonal and `diag`.
+fn restore_lower<const K: usize>(h: &mut [[f32; K]; K], diag: &[f32; K]) {
+    for i in 0..K {
+        let (above, rest) = h.split_at_mut(i);
+        let Some(hi) = rest.first_mut() else { break };
+        for (x, hj) in hi.iter_mut().zip(above.iter()) {
+            *x = hj.get(i).copied().unwrap_or(0.0);
+        }
+        if let (Some(x), Some(&d)) = (hi.get_mut(i), diag.get(i)) {
+            *x = d;
+        }
+    }
+}
+
+/// Adds `sign·xxᵀ` to the lower triangle of `h`.
+fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
+    for (i, (hi, &xi)) in h.iter_mut().zip(x).enumerate() {
+        let (Some(hi), Some(x)) = (hi.get_mut(..=i), x.get(..=i)) else {
+            break;
+        };
+        let xi = sign * xi;
+        for (hij, &xj) in hi.iter_mut().zip(x) {
+            *hij += xi * xj;
+        }
+    }
+}
+
+/// Factors the symmetric positive definite matrix in the lower triangle of `h` in place,
+/// `H = LLᵀ` (the upper triangle is left alone); `false` on a pivot that is not positive.
+fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
+    for i in 0..K {
+        let (done, rest) = h.split_at_mut(i);
+        let Some(hi) = rest.first_mut() else {
+            return false;
+        };
+        for j in 0..=i {
+            let lj = done.get(j).unwrap_or(hi);
+            let mut s = hi.get(j).copied().unwrap_or(0.0);
+            for (a, b) in hi.iter().zip(lj).take(j) {
+                s -= a * b;
+            }
+            let pivot = if j == i {
+                if !(s > 0.0 && s.is_finite()) {
+                    return false;
+                }
+                libm::sqrtf(s)
+            } else {
+                s / lj.get(j).copied().unwrap_or(f32::NAN)
+            };
+            if let Some(x) = hi.get_mut(j) {
+                *x = pivot;
+            }
+        }
+    }
+    true
+}
+
+/// `x = (LLᵀ)⁻¹r` for the factor `L` in the lower triangle of `l`.
+fn solve_cholesky<const K: usize>(l: &[[f32; K]; K], r: &[f32; K]) -> [f32; K] {
+    let mut x = *r;
+    for i in 0..K {
+        let Some(li) = l.get(i) else { break };
+        let s: f32 = li.iter().zip(&x).take(i).map(|(a, b)| a * b).sum();
+        if let (Some(xi), Some(&d)) = (x.get_mut(i), li.get(i)) {
+            *xi = (*xi - s) / d;
+        }
+    }
+    for i in (0..K).rev() {
+        let (Some(li), Some(&xi)) = (l.get(i), x.get(i)) else {
+            break;
+        };
+        let xi = xi / li.get(i).copied().unwrap_or(f32::NAN);
+        if let Some(slot) = x.get_mut(i) {
+            *slot = xi;
+        }
+        for (xk, a) in x.iter_mut().zip(li).take(i) {
+            *xk -= a * xi;
+        }
+    }
+    x
 }
 
 fn project_ball(w: &mut [f32], radius: f32) {
@@ -380,8 +503,9 @@ impl<const K: usize> Solver<K> {
             z: [0.0; K],
             d: [0.0; K],
             r: [0.0; K],
-            p: [0.0; K],
-            q: [0.0; K],
+            h: [[0.0; K]; K],
+            gram_diag: [0.0; K],
+            gram: None,
             set: [[Entry::EMPTY; K]; 2],
             len: 0,
             active: 0,
@@ -396,8 +520,6 @@ impl<const K: usize> Solver<K> {
             slope: 0.0,
             alpha: 0.0,
             rr: 0.0,
-            rr0: 0.0,
-            cg_iter: 0,
             newton: 0,
             updates: 0,
             bounded: false,
@@ -413,6 +535,7 @@ impl<const K: usize> Solver<K> {
             kept: 0,
             worst: 0,
             cursor: 0,
+            pass: PassWeights::ZERO,
             repair_scale: 1.0,
             repaired: false,
             row_ops: 0,
@@ -421,6 +544,8 @@ impl<const K: usize> Solver<K> {
             status: SolveStatus::Converged,
             phase: Phase::Idle,
             config: SolverConfig::DEFAULT,
+            #[cfg(test)]
+            fixed_point: true,
         }
     }
 
@@ -475,6 +600,7 @@ impl<const K: usize> Solver<K> {
         }
         project_ball(&mut self.o, self.radius);
         self.len = 0;
+        self.gram = None;
         self.delta = config.trust_radius * self.radius;
         self.nu_ball = 0.0;
         self.settle = false;
@@ -571,6 +697,7 @@ impl<const K: usize> Solver<K> {
     fn unit_cost(&self) -> u64 {
         match self.phase {
             Phase::Separate | Phase::Check => 3,
+            Phase::Newton => newton_cost(K, self.len as u64),
             _ => 2 * (self.len as u64 + 8),
         }
     }
@@ -580,7 +707,7 @@ impl<const K: usize> Solver<K> {
             Phase::Idle | Phase::Done => {}
             Phase::Separate | Phase::Check => self.scan(artifact, left),
             Phase::Gradient => self.gradient(artifact),
-            Phase::Cg => self.cg(artifact),
+            Phase::Newton => self.newton_direction(artifact),
             Phase::LineSearch => self.line_search(artifact),
             Phase::Update => self.update(artifact),
             Phase::Bound => self.bound(artifact),
@@ -698,75 +825,109 @@ impl<const K: usize> Solver<K> {
         if self.minimized || self.newton >= self.config.newton || self.out_of_budget() {
             self.phase = Phase::Update;
         } else {
-            self.rr0 = self.rr;
-            self.d = [0.0; K];
-            self.p = self.r;
-            self.slope = 0.0;
-            self.cg_iter = 0;
-            self.phase = Phase::Cg;
+            self.phase = Phase::Newton;
         }
     }
 
-    /// `q = Hp` with the generalized Hessian `H` of `F` at `y`.
-    fn hessian_times_p(&mut self, artifact: &Artifact<'_>) {
+    /// The working-set slots whose rows are active at `y`, as a bit mask (`None` beyond 64
+    /// slots, where the active part of the Newton matrix is not kept).
+    fn active_mask(&self) -> Option<u64> {
+        let entries = self.set.as_flattened().iter().take(self.len);
+        (self.len <= 64).then(|| {
+            entries
+                .enumerate()
+                .filter(|(_, e)| e.active())
+                .fold(0u64, |m, (j, _)| m | 1 << j)
+        })
+    }
+
+    /// The Newton direction `d = H⁻¹r` (`r = −∇F`) with the generalized Hessian
+    /// `H = κI + ρ Σ_active φ̂ᵢφ̂ᵢᵀ + ρ·yyᵀ/R² (ball active) + ρ·Σ eⱼeⱼᵀ (box active at j)`,
+    /// `κ = 1/τ (+ ball multiplier/R)`, formed in the lower triangle of `h` and solved by
+    /// Cholesky (`H ⪰ κI` is positive definite). The step is capped at `2δ`.
+    fn newton_direction(&mut self, artifact: &Artifact<'_>) {
         let rho = self.config.penalty;
-        let mut q = self.p;
         let mut curvature = self.config.prox;
+        let mut ball = 0.0;
         if self.pen_ball > 0.0 {
             curvature += self.pen_ball / self.radius;
+            ball = rho / (self.radius * self.radius);
         }
-        q.iter_mut().for_each(|x| *x *= curvature);
-        for (e, row) in self.rows_of(artifact) {
-            if e.active() {
-                let t = row.dot(&self.p) * e.inv_norm;
-                row.add_scaled_to(rho * t * e.inv_norm, &mut q);
+        // The active rows' part `ρ Σ φ̂ᵢφ̂ᵢᵀ` is kept (transposed, in the upper triangle) while
+        // the working set stays the same; a Newton step adds or takes off the rows whose
+        // penalty term turned on or off, and factors.
+        let mask = self.active_mask();
+        let (kept, changed) = match (self.gram, mask) {
+            (Some(kept), Some(now)) => (kept, kept ^ now),
+            _ => {
+                self.h.iter_mut().for_each(|hi| *hi = [0.0; K]);
+                (0, mask.unwrap_or(u64::MAX))
             }
+        };
+        if mask.is_some() && self.gram.is_some() {
+            restore_lower(&mut self.h, &self.gram_diag);
         }
-        if self.pen_ball > 0.0 {
-            let a = rho * dot(&self.y, &self.p) / (self.radius * self.radius);
-            axpy(a, &self.y, &mut q);
+        let root_rho = libm::sqrtf(rho);
+        let mut x = [0.0f32; K];
+        let mut added = 0u64;
+        let len = self.len;
+        for (j, e) in self.set.as_flattened().iter().take(len).enumerate() {
+            let bit = 1u64.checked_shl(j as u32).unwrap_or(0);
+            let wanted = if mask.is_some() {
+                changed & bit != 0
+            } else {
+                e.active()
+            };
+            let Some(row) = artifact.row(e.row()).filter(|_| wanted) else {
+                continue;
+            };
+            // A row kept in the matrix and no longer active is taken off.
+            let sign = if kept & bit != 0 { -1.0 } else { 1.0 };
+            let a = root_rho * row.scale * e.inv_norm;
+            for (x, &q) in x.iter_mut().zip(row.q) {
+                *x = a * f32::from(q as i8);
+            }
+            add_outer(&mut self.h, &x, sign);
+            added += 1;
         }
+        if mask.is_some() {
+            save_upper(&mut self.h, &mut self.gram_diag);
+        }
+        self.gram = mask;
+        self.row_ops += added * (1 + K.div_ceil(2) as u64);
         let delta = self.delta;
-        for (((q, p), y), o) in q.iter_mut().zip(&self.p).zip(&self.y).zip(&self.o) {
-            if (y - o).abs() > delta {
-                *q += rho * p;
+        for (i, (hi, (&yi, &oi))) in self
+            .h
+            .iter_mut()
+            .zip(self.y.iter().zip(&self.o))
+            .enumerate()
+        {
+            for (hij, &yj) in hi.iter_mut().zip(&self.y).take(i + 1) {
+                *hij += ball * yi * yj;
+            }
+            if let Some(hii) = hi.get_mut(i) {
+                *hii += curvature;
+                if (yi - oi).abs() > delta {
+                    *hii += rho;
+                }
             }
         }
-        self.q = q;
-        self.row_ops += 2 * self.active + 10;
-    }
-
-    /// One conjugate-gradient iteration on `H d = −∇F`; `slope` accumulates `∇Fᵀd`.
-    fn cg(&mut self, artifact: &Artifact<'_>) {
-        self.hessian_times_p(artifact);
-        let pq = dot(&self.p, &self.q);
-        let mut done = !(pq > 0.0 && pq.is_finite());
-        if !done {
-            let a = self.rr / pq;
-            axpy(a, &self.p, &mut self.d);
-            self.slope -= a * self.rr;
-            axpy(-a, &self.q, &mut self.r);
-            let rr = dot(&self.r, &self.r);
-            self.cg_iter += 1;
-            done =
-                libm::sqrtf(rr) <= CG_TOL * libm::sqrtf(self.rr0) || self.cg_iter >= CG_PER_K * K;
-            let beta = rr / self.rr;
-            for (p, r) in self.p.iter_mut().zip(&self.r) {
-                *p = r + beta * *p;
-            }
-            self.rr = rr;
+        self.d = if cholesky(&mut self.h) {
+            solve_cholesky(&self.h, &self.r)
+        } else {
+            [0.0; K]
+        };
+        self.slope = -dot(&self.r, &self.d);
+        let cap = 2.0 * self.delta;
+        let n = norm(&self.d);
+        if n > cap {
+            let s = cap / n;
+            self.d.iter_mut().for_each(|x| *x *= s);
+            self.slope *= s;
         }
-        if done {
-            let cap = 2.0 * self.delta;
-            let n = norm(&self.d);
-            if n > cap {
-                let s = cap / n;
-                self.d.iter_mut().for_each(|x| *x *= s);
-                self.slope *= s;
-            }
-            self.alpha = 1.0;
-            self.phase = Phase::LineSearch;
-        }
+        self.row_ops += newton_cost(K, 0);
+        self.alpha = 1.0;
+        self.phase = Phase::LineSearch;
     }
 
     /// Backtracking (Armijo) along the Newton direction.
@@ -909,6 +1070,7 @@ impl<const K: usize> Solver<K> {
     /// Swaps working-set entries `a` and `b` (through disjoint borrows: a copy through
     /// indices would be compiled to `memmove`, a kilobyte and a half of flash).
     fn swap(&mut self, a: usize, b: usize) {
+        self.gram = None;
         let (a, b) = (a.min(b), a.max(b));
         if let Some((low, high)) = self.set.as_flattened_mut().split_at_mut_checked(b) {
             if let (Some(x), Some(y)) = (low.get_mut(a), high.first_mut()) {
@@ -970,6 +1132,7 @@ impl<const K: usize> Solver<K> {
         if let Some(e) = self.set.as_flattened_mut().get_mut(slot) {
             *e = entry;
         }
+        self.gram = None;
         self.added = true;
         if self.len == capacity {
             self.find_worst();
@@ -980,6 +1143,10 @@ impl<const K: usize> Solver<K> {
     /// the rows `y` violates by more than half their tolerance and where the segment from `o`
     /// to `y` crosses half of it; checking, the violation of `o` and the largest step from the
     /// anchor `d` toward `o` that keeps every row within half its tolerance.
+    ///
+    /// Each row is first valued in fixed point ([`crate::fixed`]); only a row whose value
+    /// could, within the fixed-point error bound, be violated or raise the pass's largest
+    /// violation is read again in `f32`, which then decides as if the whole pass were `f32`.
     fn scan(&mut self, artifact: &Artifact<'_>, left: u64) {
         let separating = self.phase == Phase::Separate;
         let (at, from, reach) = if separating {
@@ -987,16 +1154,48 @@ impl<const K: usize> Solver<K> {
         } else {
             (self.o, self.d, 2.0)
         };
+        if self.cursor == 0 {
+            self.pass.set(&at);
+        }
+        let pass = self.pass;
+        let n_rows = artifact.n_rows();
         let mut spent = 0u64;
         let mut index = self.cursor;
-        for row in artifact.rows_from(self.cursor) {
-            if spent + 3 > left {
-                break;
+        while index < n_rows && spent + 3 <= left {
+            // Rows the fixed-point filter decides cost one row operation each. Separating, a
+            // row is decided when it is not violated by half its tolerance; checking, when it
+            // can change neither the largest violation nor the largest excess (nor the repair).
+            let filter = if separating {
+                let half = 0.5 * reach;
+                pass.filter(
+                    half * self.floor,
+                    half * self.config.relative_violation_tol,
+                    0.0,
+                )
+            } else {
+                let least = 0.0f32.max(-self.max_violation).max(-self.max_excess);
+                pass.filter(0.0, 0.0, least)
+            };
+            #[cfg(test)]
+            let filter = if self.fixed_point {
+                filter
+            } else {
+                pass.filter(0.0, 0.0, f32::INFINITY)
+            };
+            let limit = (left - spent - 2).min((n_rows - index) as u64) as usize;
+            let run = pass.decided_run(artifact.parts(), index, limit, &filter);
+            spent += run as u64;
+            index += run;
+            if run == limit {
+                continue;
             }
-            let v = row.value(&at);
+            let Some(row) = artifact.row(index) else {
+                break;
+            };
             spent += 1;
             let allowed = self.config.allowed(&row, self.floor);
             let tol = 0.5 * allowed;
+            let v = row.value(&at);
             self.max_violation = self.max_violation.max(-v);
             self.max_excess = self.max_excess.max(-v - allowed);
             if v < -reach * tol {
@@ -1132,18 +1331,19 @@ mod tests {
     use crate::policy::{greedy_action, q_value};
     use std::vec::Vec;
 
-    const WORKSPACE_32: usize = 1984;
+    const WORKSPACE_32: usize = 6032;
 
     #[test]
     fn workspace_is_a_few_vectors_of_k_and_the_working_set() {
-        // Eight [f32; K] vectors, 2K working-set entries of 12 bytes and a few scalars.
+        // Seven [f32; K] vectors, the K × K Newton matrix, the pass's [i16; K], 2K working-set
+        // entries of 12 bytes and a few scalars.
         assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
-        const { assert!(Solver::<32>::WORKSPACE_BYTES <= 2048) };
+        const { assert!(Solver::<32>::WORKSPACE_BYTES <= 6 * 1024) };
         assert_eq!(Solver::<32>::WORKING_SET, 64);
         // It grows with K only; nothing grows with the number of rows.
         assert_eq!(
             Solver::<64>::WORKSPACE_BYTES - Solver::<32>::WORKSPACE_BYTES,
-            32 * (8 * 4 + 2 * 12)
+            32 * (7 * 4 + 2 + 2 * 12) + (64 * 64 - 32 * 32) * 4
         );
     }
 
@@ -1268,6 +1468,32 @@ mod tests {
             assert!(s.relative_gap_bound() <= 1e-3, "seed {seed}: {s:?}");
             assert!(s.max_excess <= 0.0, "seed {seed}: {s:?}");
             assert!(s.passes <= 60, "seed {seed}: {s:?}");
+        }
+    }
+
+    /// The fixed-point filter changes no decision: the solves are those of an all-`f32` pass,
+    /// bit for bit, also where rows have negative offsets (which the filter leaves to `f32`).
+    #[test]
+    fn the_fixed_point_pass_decides_as_the_f32_pass() {
+        for seed in 0..8 {
+            let mut owned = random_artifact(12, seed);
+            if seed % 2 == 1 {
+                // Every seventh row gets a slightly negative offset.
+                for chunk in owned.b.chunks_exact_mut(4).step_by(7) {
+                    chunk.copy_from_slice(&(-1.0e-3f32).to_le_bytes());
+                }
+            }
+            let bytes = owned.encode();
+            let art = Artifact::decode(&bytes).unwrap();
+            let rewards = [(0u16, 1.0f32), (5, 0.5), (7, -1.0)];
+            let reward = Reward::Sparse(&rewards);
+            let mut fixed = Solver::<4>::new();
+            let mut float = Solver::<4>::new();
+            float.fixed_point = false;
+            let a = fixed.solve(&art, &reward, &SolverConfig::DEFAULT).unwrap();
+            let b = float.solve(&art, &reward, &SolverConfig::DEFAULT).unwrap();
+            assert_eq!(a, b, "seed {seed}");
+            assert!(a.passes > 2, "seed {seed}: {a:?}");
         }
     }
 

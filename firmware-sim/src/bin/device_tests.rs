@@ -18,8 +18,8 @@ use firmware_sim::plant::GridPlant;
 use firmware_sim::reference::{Case, ARTIFACT, CASES, K};
 use firmware_sim::rig::Rig;
 use psm_core::{
-    greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError, SolveStatus, Solver,
-    SolverConfig,
+    fixed::PassWeights, greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError,
+    SolveStatus, Solver, SolverConfig,
 };
 
 /// Largest relative objective gap to the exact optimum a device solve may have: the solver's
@@ -170,6 +170,42 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
         },
     );
     artifact
+}
+
+/// The row pass's dot product (the DSP kernel on Cortex-M4) against its portable reference on
+/// every row of the artifact, at each reference case's `w` and at a `w` that saturates `ŵ`.
+fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
+    let mut extreme = [0.0f32; K];
+    for (j, x) in extreme.iter_mut().enumerate() {
+        *x = if j % 3 == 0 { -1.0 } else { 1.0 };
+    }
+    let points = CASES.iter().map(|case| case.w).chain([extreme]);
+    let (mut rows, mut mismatches, mut sum) = (0u32, 0u32, 0i64);
+    let (_, instructions) = runner.measure(|| {
+        for w in points {
+            let pass = PassWeights::<K>::quantize(&w);
+            for row in artifact.rows() {
+                let Ok(q) = <&[u8; K]>::try_from(row.q) else {
+                    mismatches += 1;
+                    continue;
+                };
+                let (fast, portable) = (pass.dot(q), pass.dot_portable(q));
+                rows += 1;
+                mismatches += u32::from(fast != portable);
+                sum += i64::from(fast);
+            }
+        }
+    });
+    let result = if mismatches == 0 && rows > 0 {
+        Ok(line!(
+            "{} kernel equals the portable one on {rows} rows (checksum {sum}), {} instructions",
+            psm_core::fixed::KERNEL,
+            Count(instructions)
+        ))
+    } else {
+        Err(line!("{mismatches} of {rows} rows differ"))
+    };
+    runner.check("row pass kernel", result);
 }
 
 fn reward_tests<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
@@ -397,6 +433,7 @@ fn run<P: Platform>(
         max_tick_instructions: 0,
     };
     if let Some(artifact) = decode_tests(&mut runner) {
+        kernel_test(&mut runner, &artifact);
         reward_tests(&mut runner, &artifact);
         // Every solve takes seconds of device time: the first case is solved by the whole
         // application (uploaded basis, task message, bounded ticks), the others by the solver.

@@ -1,0 +1,406 @@
+//! The fixed-point dot product of the streaming pass: an `i8` basis row against the pass's
+//! `w` quantized to `i16`, accumulated exactly in `i32`.
+//!
+//! A pass over the basis dots every row with the same `w`, so `w` is quantized once per pass
+//! ([`PassWeights::quantize`]): `w ≈ s·ŵ` with `ŵⱼ ∈ [−32767, 32767]` and `s = max|wⱼ|/32767`.
+//! For a row `φ = σ·q` the product `Σ qⱼŵⱼ` is exact in `i32` (`|qⱼŵⱼ| ≤ 2²²`, so `K ≤ 511`
+//! terms cannot overflow), which makes the result the same on every target and in every
+//! summation order. [`PassWeights::value`] turns it into `σ·s·Σqⱼŵⱼ + b`, and
+//! [`PassWeights::error_bound`] bounds its distance to the row's `f32` value [`Row::value`]
+//! (the rounding of `w` to `ŵ` plus the `f32` rounding of both): the solver decides a row from
+//! the fixed-point value only where that bound cannot change the decision, and re-reads the
+//! row in `f32` otherwise, so a solve gives bit for bit the `w` of the all-`f32` pass.
+//!
+//! On Cortex-M4/M7 (`thumbv7em`, build script cfg `psm_dsp`) the product runs on the DSP
+//! extension's dual 16-bit multiply-accumulate, as Arm's CMSIS-NN `arm_nn_vec_mat_mult_t_s8`
+//! does: `SXTB16` unpacks two of a word's four `i8` into `i16` halves and `SMLAD` adds both
+//! products, so four multiply-adds take one load, two unpacks and two `SMLAD`. `ŵ` is stored in
+//! that order (`ŵ₀, ŵ₂, ŵ₁, ŵ₃` for every four entries). Elsewhere (the host, `thumbv6m`,
+//! which has neither DSP nor FPU) a portable loop computes the same `i32`.
+
+use crate::artifact::{ArtifactParts, Row};
+
+/// The kernel [`PassWeights::dot`] runs on this target.
+pub const KERNEL: &str = if cfg!(psm_dsp) { "SMLAD" } else { "portable" };
+
+/// Unit roundoff of `f32`, `2⁻²⁴`.
+const UNIT_ROUNDOFF: f32 = 1.0 / 16_777_216.0;
+
+/// Largest magnitude of an `i8` coefficient (`−128` is a valid `i8`).
+const Q_MAX: f32 = 128.0;
+
+/// Largest magnitude of a quantized weight.
+const W_MAX: f32 = 32_767.0;
+
+/// `w` quantized for one pass, with the constants of its error bound.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(4))]
+pub struct PassWeights<const K: usize> {
+    /// `ŵ`, in groups of four stored as `ŵ₀, ŵ₂, ŵ₁, ŵ₃` (the remainder of `K` in order).
+    q: [i16; K],
+    /// The step `s` of `w ≈ s·ŵ`.
+    step: f32,
+    /// Coefficient of `|σ|` in the error bound.
+    per_scale: f32,
+    /// Coefficient of `|b|` in the error bound.
+    per_offset: f32,
+}
+
+impl<const K: usize> PassWeights<K> {
+    /// All-zero weights (`w = 0`, exact).
+    pub const ZERO: Self = PassWeights {
+        q: [0; K],
+        step: 0.0,
+        per_scale: f32::INFINITY,
+        per_offset: f32::INFINITY,
+    };
+
+    /// Quantizes `w` for a pass. A non-finite `w` gives an infinite error bound, so that
+    /// every row is decided in `f32`.
+    pub fn quantize(w: &[f32; K]) -> Self {
+        let mut weights = Self::ZERO;
+        weights.set(w);
+        weights
+    }
+
+    /// [`PassWeights::quantize`] in place (without moving the struct through the stack).
+    pub fn set(&mut self, w: &[f32; K]) {
+        const { assert!(K <= 511, "the i32 accumulator holds at most 511 products") };
+        let max = w.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        let step = max / W_MAX;
+        let inv = if step > 0.0 { 1.0 / step } else { 0.0 };
+        let (mut w_l1, mut e_l1) = (0.0f32, 0.0f32);
+        for (j, &x) in w.iter().enumerate() {
+            // Rounded half away from zero: `as` truncates and saturates (NaN to 0), and the
+            // clamp keeps −32768 out.
+            let r = (x * inv).clamp(-W_MAX, W_MAX);
+            let v = (r + 0.5f32.copysign(r)) as i16;
+            if let Some(slot) = self.q.get_mut(slot_of(j, K)) {
+                *slot = v;
+            }
+            w_l1 += x.abs();
+            e_l1 += (x - step * f32::from(v)).abs();
+        }
+        // |Σqⱼwⱼ − s·Σqⱼŵⱼ| ≤ 128·‖w − sŵ‖₁ is the rounding of w. The f32 value of a row (a
+        // dot product of K terms, a scale and an offset) and the fixed-point one (a conversion,
+        // two products, a sum) are each within γ·(128·|σ|·(‖w‖₁ + ‖w − sŵ‖₁) + |b|) of the
+        // exact value, γ = (K + 8)·u/(1 − (K + 8)·u). Twice the sum leaves room for the
+        // rounding of the comparisons that use the bound.
+        let n = (K + 8) as f32 * UNIT_ROUNDOFF;
+        let gamma = n / (1.0 - n);
+        let per_scale = 2.0 * (Q_MAX * e_l1 + 2.0 * gamma * Q_MAX * (w_l1 + e_l1));
+        self.step = step;
+        self.per_scale = if per_scale.is_finite() && max.is_finite() {
+            per_scale
+        } else {
+            f32::INFINITY
+        };
+        self.per_offset = 2.0 * 2.0 * gamma;
+    }
+
+    /// `Σ qⱼŵⱼ` for the `K` coefficients of a row, exact.
+    #[inline(always)]
+    pub fn dot(&self, q: &[u8; K]) -> i32 {
+        #[cfg(psm_dsp)]
+        {
+            self.dot_dsp(q)
+        }
+        #[cfg(not(psm_dsp))]
+        {
+            self.dot_portable(q)
+        }
+    }
+
+    /// [`PassWeights::dot`] in portable Rust: the reference the DSP kernel must match.
+    pub fn dot_portable(&self, q: &[u8; K]) -> i32 {
+        let product = |q: u8, w: i16| i32::from(q as i8) * i32::from(w);
+        let (rows, _) = q.as_chunks::<4>();
+        let (pairs, _) = self.q.as_chunks::<4>();
+        let mut acc = 0i32;
+        for (&[q0, q1, q2, q3], &[w0, w2, w1, w3]) in rows.iter().zip(pairs) {
+            let four = product(q0, w0) + product(q1, w1) + product(q2, w2) + product(q3, w3);
+            acc = acc.wrapping_add(four);
+        }
+        self.dot_tail(q, K - K % 4, acc)
+    }
+
+    /// `acc` plus the products of entries `from..K`, in portable Rust.
+    #[inline(always)]
+    fn dot_tail(&self, q: &[u8; K], from: usize, mut acc: i32) -> i32 {
+        for (j, &x) in q.iter().enumerate().skip(from) {
+            let w = self.q.get(slot_of(j, K)).copied().unwrap_or(0);
+            acc = acc.wrapping_add(i32::from(x as i8) * i32::from(w));
+        }
+        acc
+    }
+
+    /// [`PassWeights::dot`] on the DSP extension: blocks of 32 and 16 multiply-adds, each 8
+    /// taking two (unaligned) row words, one four-register load of `ŵ`, four `SXTB16` and four
+    /// `SMLAD`; the remainder of `K` in portable Rust.
+    #[cfg(psm_dsp)]
+    #[inline(always)]
+    pub fn dot_dsp(&self, q: &[u8; K]) -> i32 {
+        // Four multiply-adds of the row word at `{pq}` against the `ŵ` pairs in `$lo`, `$hi`.
+        macro_rules! word {
+            ($lo:literal, $hi:literal) => {
+                concat!(
+                    "ldr {x}, [{pq}], #4\n",
+                    "sxtb16 {t}, {x}\n",
+                    "smlad {acc}, {t}, ",
+                    $lo,
+                    ", {acc}\n",
+                    "sxtb16 {t}, {x}, ror #8\n",
+                    "smlad {acc}, {t}, ",
+                    $hi,
+                    ", {acc}\n",
+                )
+            };
+        }
+        // Eight multiply-adds: `{pw}` advances by 16 bytes, `{pq}` by 8.
+        macro_rules! block8 {
+            () => {
+                concat!(
+                    "ldm {pw}!, {{r2, r3, r4, r5}}\n",
+                    word!("r2", "r3"),
+                    word!("r4", "r5"),
+                )
+            };
+        }
+        // SAFETY (each use): the blocks read 2 bytes of `self.q` per byte of `q` from the
+        // current pointers, and their counts (`K / 32` of 32, one of 16 when `K % 32 ≥ 16`) keep
+        // both inside their arrays. `self.q` is 4-byte aligned (`repr(align(4))`, first field)
+        // as LDM needs; the row may be unaligned, which LDR allows on ARMv7-M. Nothing else is
+        // read or written, and the flags are not touched.
+        macro_rules! run {
+            ($pw:ident, $pq:ident, $acc:ident, $($block:expr),+) => {
+                unsafe {
+                    core::arch::asm!(
+                        $($block),+,
+                        pw = inout(reg) $pw,
+                        pq = inout(reg) $pq,
+                        acc = inout(reg) $acc,
+                        x = out(reg) _,
+                        t = out(reg) _,
+                        out("r2") _,
+                        out("r3") _,
+                        out("r4") _,
+                        out("r5") _,
+                        options(pure, readonly, nostack, preserves_flags),
+                    )
+                }
+            };
+        }
+        let mut acc = 0i32;
+        let mut pq = q.as_ptr();
+        let mut pw = self.q.as_ptr();
+        for _ in 0..K / 32 {
+            run!(pw, pq, acc, block8!(), block8!(), block8!(), block8!());
+        }
+        if K % 32 >= 16 {
+            run!(pw, pq, acc, block8!(), block8!());
+        }
+        let _ = (pq, pw);
+        self.dot_tail(q, K - K % 16, acc)
+    }
+
+    /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
+    /// cannot. Rows with a negative `σ` or `b` are never decided here (the exported bases have
+    /// none); the artifact's validation keeps both finite.
+    #[inline(never)]
+    pub fn decided_run(
+        &self,
+        parts: &ArtifactParts<'_>,
+        start: usize,
+        limit: usize,
+        filter: &Filter,
+    ) -> usize {
+        let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
+        let (scales, _) = tail(parts.phi_scales, start, 4).as_chunks::<4>();
+        let (offsets, _) = tail(parts.b, start, 4).as_chunks::<4>();
+        let rows = phi.iter().zip(scales).zip(offsets).take(limit);
+        let mut n = 0;
+        for ((q, &scale), &b) in rows {
+            let (scale, b) = (u32::from_le_bytes(scale), u32::from_le_bytes(b));
+            if (scale | b) >> 31 != 0 {
+                break;
+            }
+            let (scale, b) = (f32::from_bits(scale), f32::from_bits(b));
+            let margin =
+                scale * (self.step * self.dot(q) as f32 + filter.per_scale) + b * filter.per_offset;
+            // NaN is not decided.
+            let decided = margin >= filter.least;
+            if !decided {
+                break;
+            }
+            n += 1;
+        }
+        n
+    }
+
+    /// The filter that decides a row `(σ, b)` when its fixed-point value less the error bound
+    /// is at least `least − (α·σ + β·b)`: then the row's `f32` value is too.
+    pub fn filter(&self, alpha: f32, beta: f32, least: f32) -> Filter {
+        Filter {
+            per_scale: alpha - self.per_scale,
+            per_offset: 1.0 + beta - self.per_offset,
+            least: least + f32::MIN_POSITIVE,
+        }
+    }
+
+    /// The fixed-point value `σ·s·Σqⱼŵⱼ + b` of `row` (given its [`PassWeights::dot`]).
+    #[inline]
+    pub fn value(&self, row: &Row<'_>, dot: i32) -> f32 {
+        dot as f32 * (row.scale * self.step) + row.b
+    }
+
+    /// A bound on `|value − row.value(w)|`: the fixed-point value is within it of the row's
+    /// `f32` value at the `w` this was quantized from (infinite when `w` is not finite).
+    #[inline]
+    pub fn error_bound(&self, row: &Row<'_>) -> f32 {
+        row.scale.abs() * self.per_scale + row.b.abs() * self.per_offset + f32::MIN_POSITIVE
+    }
+}
+
+/// A test on a row's fixed-point value made by [`PassWeights::filter`]: the row is decided
+/// when `σ·(s·Σqⱼŵⱼ + per_scale) + b·per_offset ≥ least`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Filter {
+    per_scale: f32,
+    per_offset: f32,
+    least: f32,
+}
+
+/// `bytes` from entry `start` of `width` bytes on (empty past the end).
+fn tail(bytes: &[u8], start: usize, width: usize) -> &[u8] {
+    start
+        .checked_mul(width)
+        .and_then(|at| bytes.get(at..))
+        .unwrap_or(&[])
+}
+
+/// Where entry `j` of `w` is stored: `0, 2, 1, 3` within each group of four (the two low bits
+/// swapped), the remainder of `k` in order.
+const fn slot_of(j: usize, k: usize) -> usize {
+    if j < k - k % 4 {
+        (j & !3) | ((j & 1) << 1) | ((j >> 1) & 1)
+    } else {
+        j
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::artifact::tests::Owned;
+    use proptest::prelude::*;
+    use std::vec::Vec;
+
+    fn row_of(q: &[u8], scale: f32, b: f32) -> Row<'_> {
+        Row { q, scale, b }
+    }
+
+    fn exact_dot(q: &[u8], w: &[f32]) -> f64 {
+        q.iter()
+            .zip(w)
+            .map(|(&q, &w)| f64::from(q as i8) * f64::from(w))
+            .sum()
+    }
+
+    #[test]
+    fn the_storage_order_pairs_entries_for_sxtb16() {
+        let order: Vec<usize> = (0..10).map(|j| slot_of(j, 10)).collect();
+        assert_eq!(order, [0, 2, 1, 3, 4, 6, 5, 7, 8, 9]);
+    }
+
+    #[test]
+    fn the_product_is_exact_at_the_extremes() {
+        let w = [1.0f32; 32];
+        let weights = PassWeights::<32>::quantize(&w);
+        assert_eq!(weights.step, 1.0 / W_MAX);
+        let q = [0x80u8; 32];
+        assert_eq!(weights.dot(&q), -128 * 32_767 * 32);
+        assert_eq!(weights.dot_portable(&q), -128 * 32_767 * 32);
+    }
+
+    #[test]
+    fn non_finite_weights_send_every_row_to_f32() {
+        let mut w = [0.5f32; 8];
+        w[3] = f32::NAN;
+        let weights = PassWeights::<8>::quantize(&w);
+        let q = [1u8; 8];
+        assert!(weights.error_bound(&row_of(&q, 1.0, 0.0)).is_infinite());
+    }
+
+    proptest! {
+        /// A row the run passes over satisfies the tolerance in `f32` too, so the solver's
+        /// decisions are those of an all-`f32` pass; and most rows are passed over.
+        #[test]
+        fn a_row_the_run_passes_over_is_satisfied_in_f32(
+            q in proptest::collection::vec(any::<i8>(), 32 * 8),
+            w in proptest::collection::vec(-2.0f32..2.0, 8),
+            scales in proptest::collection::vec(1.0e-6f32..1.0e-2, 32),
+            b_exp in proptest::collection::vec(-9i32..0, 32),
+            tight in any::<bool>(),
+        ) {
+            let b: Vec<f32> = b_exp.iter().map(|&e| libm::powf(10.0, e as f32)).collect();
+            let mut owned = Owned::new(4, 2, 8, &q, &b, &[0.0; 32]);
+            owned.scales = scales.iter().flat_map(|s| s.to_le_bytes()).collect();
+            let parts = owned.parts();
+            let w: [f32; 8] = w.try_into().unwrap();
+            let weights = PassWeights::<8>::quantize(&w);
+            // Tolerances as the solver's: a rounding floor per unit of σ, a share of b.
+            let (alpha, beta) = if tight { (1.0e-5, 1.0e-5) } else { (0.1, 0.5) };
+            let filter = weights.filter(alpha, beta, 0.0);
+            let l1: f32 = w.iter().map(|x| x.abs()).sum();
+            for i in 0..32 {
+                let row = Row {
+                    q: &owned.phi[i * 8..(i + 1) * 8],
+                    scale: scales[i],
+                    b: b[i],
+                };
+                let v = row.value(&w);
+                let slack = v + alpha * row.scale + beta * row.b;
+                if weights.decided_run(&parts, i, 1, &filter) == 1 {
+                    prop_assert!(slack >= 0.0, "row {i}: {v}");
+                } else {
+                    // Only rows within a few parts in 10⁴ of the row's range are left to f32.
+                    prop_assert!(slack < 1.0e-3 * 128.0 * row.scale * l1 + 1.0e-5 * row.b);
+                }
+            }
+            // The whole run stops at the first row it cannot decide.
+            let run = weights.decided_run(&parts, 0, 32, &filter);
+            prop_assert!((0..run).all(|i| weights.decided_run(&parts, i, 1, &filter) == 1));
+            prop_assert!(run == 32 || weights.decided_run(&parts, run, 1, &filter) == 0);
+        }
+
+        #[test]
+        fn the_fixed_point_value_is_within_its_bound_of_the_f32_value(
+            q in proptest::collection::vec(any::<u8>(), 37),
+            w in proptest::collection::vec(-3.0f32..3.0, 37),
+            scale_exp in -30i32..4,
+            b in -1.0f32..1.0,
+            zeros in 0usize..37,
+        ) {
+            let mut w: [f32; 37] = w.try_into().unwrap();
+            // Some exact zeros and one dominant entry, as a solver's `w` may have.
+            w.iter_mut().take(zeros).for_each(|x| *x = 0.0);
+            let q: [u8; 37] = q.try_into().unwrap();
+            let scale = libm::powf(2.0, scale_exp as f32) * 0.7;
+            let row = row_of(&q, scale, b * scale);
+            let weights = PassWeights::<37>::quantize(&w);
+            let dot = weights.dot(&q);
+            prop_assert_eq!(dot, weights.dot_portable(&q));
+            let fixed = weights.value(&row, dot);
+            let float = row.value(&w);
+            let bound = weights.error_bound(&row);
+            prop_assert!((fixed - float).abs() <= bound, "{fixed} vs {float}, bound {bound}");
+            // The bound is tight enough to decide almost every row: a few parts in 10⁴ of the
+            // row's range 128·|σ|·‖w‖₁.
+            let exact = f64::from(scale) * exact_dot(&q, &w) + f64::from(row.b);
+            prop_assert!((f64::from(fixed) - exact).abs() <= f64::from(bound));
+            let l1: f32 = w.iter().map(|x| x.abs()).sum();
+            prop_assert!(bound <= 1.0e-3 * 128.0 * scale * l1 + 1.0e-5 * row.b.abs() + 1.0e-30);
+        }
+    }
+}
