@@ -1,6 +1,6 @@
 //! The device's view of its hardware: small traits the application loop is generic over.
 //!
-//! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::host`]);
+//! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::link::Wire`], [`crate::rig::TickClock`]);
 //! the QEMU binary implements them over semihosting and memory. Flash is
 //! [`crate::flash::Flash`].
 

@@ -1,4 +1,4 @@
-//! Quantization and export: a host [`Basis`] becomes the device artifact (DESIGN.md §4).
+//! Quantization and export: a host [`Basis`] becomes the device artifact (`docs/DESIGN.md` §4).
 //!
 //! Scale granularity: one `f32` scale per row `(s, a, s⁺)`. Successor-measure rows span many
 //! orders of magnitude (a neighbour gets `≈ 1-γ`, a far cell `≈ 1e-8`), and the greedy action far

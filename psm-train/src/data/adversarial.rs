@@ -1,5 +1,5 @@
 //! The adversarial codebook: the paper's two-player form, in which the policy player adds the
-//! policies that the current basis serves worst (DESIGN.md §2).
+//! policies that the current basis serves worst (`docs/DESIGN.md` §2).
 //!
 //! It starts from the goal-reaching codebook and grows it in rounds. Each round learns the
 //! basis by TD on the current codes, draws probe rewards (1–3 goal cells of +1, half of them

@@ -1,5 +1,5 @@
 //! The codebook: each code names one deterministic policy (a state → action table) whose
-//! successor measure the basis is fitted to (DESIGN.md §2).
+//! successor measure the basis is fitted to (`docs/DESIGN.md` §2).
 //!
 //! Every kind is computed on the host from the reward-free dataset alone, so PSM stays
 //! zero-shot: no task reward ever enters training.

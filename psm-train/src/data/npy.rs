@@ -204,7 +204,7 @@ pub fn write<T: Element>(path: &Path, shape: &[usize], data: &[T]) -> io::Result
     std::fs::write(path, encode(shape, data)?)
 }
 
-/// [`write`] for `f32`.
+/// [`write`](fn@write) for `f32`.
 pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> io::Result<()> {
     write(path, shape, data)
 }

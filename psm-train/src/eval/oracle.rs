@@ -2,7 +2,7 @@
 //! normalized returns and goal-hitting probabilities. This is the yardstick everything else is
 //! measured against.
 //!
-//! Conventions (DESIGN.md §1): the reward `r` is over states and collected on arrival, returns are
+//! Conventions (`docs/DESIGN.md` §1): the reward `r` is over states and collected on arrival, returns are
 //! normalized by `1 - γ`: `Q(s,a) = Σ_{s'} P(s'|s,a) [(1-γ) r(s') + γ V(s')]`. All vectors are
 //! row-major: `Q[s * nA + a]`, `m[(s * nA + a) * nS + s+]`.
 //!

@@ -1,4 +1,4 @@
-//! The reward-weight problem (DESIGN.md §3) on the host, solved exactly with `clarabel`:
+//! The reward-weight problem (`docs/DESIGN.md` §3) on the host, solved exactly with `clarabel`:
 //! maximize `cᵀw` subject to `Φw + b ≥ 0` (nonnegative cone) and `‖w‖₂ ≤ R` (second-order cone).
 //!
 //! It is the reference the device's cutting-plane solver is measured against. Only a few

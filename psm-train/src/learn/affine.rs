@@ -1,4 +1,4 @@
-//! The Bellman-flow affine set (DESIGN.md §1): visitations `d^π` of all policies satisfy
+//! The Bellman-flow affine set (`docs/DESIGN.md` §1): visitations `d^π` of all policies satisfy
 //! `(E - γP)ᵀ d = (1-γ) μ`, an affine set `d = N w + b` that does not depend on the policy, and every
 //! `d ≥ 0` in it is the visitation of `π(a|s) ∝ d(s,a)`.
 //!

@@ -1,4 +1,4 @@
-//! The PSM learner (DESIGN.md §2): `φ`, `b` and one `w(z)` per code, learned by temporal
+//! The PSM learner (`docs/DESIGN.md` §2): `φ`, `b` and one `w(z)` per code, learned by temporal
 //! differences on the successor measure from dataset transitions only.
 //!
 //! `b` is the successor measure of the uniform random policy, learned by its own expected TD

@@ -107,7 +107,7 @@ pub struct CollectArgs {
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Also write the transitions as NumPy files next to FILE: STEM.transitions.npy, int64
-    /// [N, 3] with columns s, a, s_next, and STEM.weights.npy, float64 [N].
+    /// `[N, 3]` with columns s, a, s_next, and STEM.weights.npy, float64 `[N]`.
     #[arg(long)]
     npy: bool,
     #[command(flatten)]
