@@ -43,6 +43,27 @@ fn psm<S: AsRef<OsStr>>(args: &[S]) -> Output {
         .expect("the psm binary runs")
 }
 
+/// `psm … | head`: a reader that closes the pipe before the output is written ends `psm`
+/// quietly with exit code 0, not with a panic.
+#[test]
+fn a_closed_pipe_ends_psm_quietly() {
+    let artifact = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../firmware-sim/device/basis.psm"
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_psm"))
+        .args(["inspect", artifact])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the psm binary runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
+
 fn inspect_json(path: &Path) -> (Option<i32>, Value) {
     let out = psm(&["inspect", path.to_str().unwrap(), "--json"]);
     let json = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {

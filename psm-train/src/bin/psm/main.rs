@@ -200,7 +200,26 @@ fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), Failure> {
         .map_err(|e| format!("cannot write {}: {e}", path.display()).into())
 }
 
+/// Ends the process quietly, with exit code 0, when its output is closed early (`psm … | head`):
+/// `println!` panics on a broken pipe, and the default hook would report that as a crash.
+fn quiet_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to std") && message.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
+    quiet_on_broken_pipe();
     let args: Vec<OsString> = std::env::args_os().collect();
     let args = match config::expand(&Cli::command(), args) {
         Ok(args) => args,
