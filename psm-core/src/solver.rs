@@ -255,7 +255,7 @@ const ARMIJO: f32 = 1.0e-4;
 /// Passes kept for the final check (and a repair and its check).
 const CHECK_RESERVE: u32 = 3;
 
-/// Cutting-plane solver with `O(K)` state and a fixed working set; `K` must equal the
+/// Cutting-plane solver with `O(K²)` state and a fixed working set; `K` must equal the
 /// artifact's `k`.
 #[derive(Clone, Debug)]
 pub struct Solver<const K: usize> {
