@@ -1093,7 +1093,7 @@ impl<const K: usize> Solver<K> {
 
     /// Offers violated row `index`, which the segment from `o` to `y` crosses at `t`, to the
     /// working set: it replaces the row with the largest key if its key `t` is smaller.
-    fn offer(&mut self, index: usize, t: f32, row: &Row<'_>) {
+    fn offer(&mut self, artifact: &Artifact<'_>, index: usize, t: f32, row: &Row<'_>) {
         let Some(key) = u32::try_from(index).ok().filter(|k| k & ACTIVE == 0) else {
             return;
         };
@@ -1104,6 +1104,14 @@ impl<const K: usize> Solver<K> {
                 e.lambda = t;
                 self.find_worst();
             }
+            return;
+        }
+        let same = |e: &Entry| {
+            artifact
+                .row(e.row())
+                .is_some_and(|other| other.same_as(row))
+        };
+        if self.set.as_flattened().iter().take(len).any(same) {
             return;
         }
         let norm2 = row.norm_squared();
@@ -1209,7 +1217,7 @@ impl<const K: usize> Solver<K> {
                 };
                 if separating {
                     self.t_min = self.t_min.min(t);
-                    self.offer(index, t, &row);
+                    self.offer(artifact, index, t, &row);
                     spent += 1;
                 } else if den > 0.0 {
                     self.t_min = self.t_min.min(t);
@@ -1494,6 +1502,51 @@ mod tests {
             let b = float.solve(&art, &reward, &SolverConfig::DEFAULT).unwrap();
             assert_eq!(a, b, "seed {seed}");
             assert!(a.passes > 2, "seed {seed}: {a:?}");
+        }
+    }
+
+    /// Successor measures repeat rows (every `(s, a)` leading to the same cell of a
+    /// deterministic world has the same row). A basis whose blocks are six copies of four
+    /// blocks solves as the basis with the copies made slack: the working set keeps one copy.
+    #[test]
+    fn repeated_rows_take_one_place_in_the_working_set() {
+        let (n, na, k) = (12usize, 2usize, 4usize);
+        let block = |s: usize, a: usize| (s * na + a) * n;
+        for seed in 0..6 {
+            let mut copies = random_artifact(n as u16, seed);
+            let mut slack = copies.clone();
+            for s in 0..n {
+                for a in 0..na {
+                    let (to, from) = (block(s, a), block(s % 4, 0));
+                    if to == from {
+                        continue;
+                    }
+                    for i in 0..n {
+                        let (t, f) = (to + i, from + i);
+                        copies.phi.copy_within(f * k..(f + 1) * k, t * k);
+                        copies.b.copy_within(f * 4..(f + 1) * 4, t * 4);
+                        slack.b[t * 4..(t + 1) * 4].copy_from_slice(&1.0e3f32.to_le_bytes());
+                    }
+                }
+            }
+            let rewards = [(0u16, 1.0f32), (5, 0.5), (7, -1.0)];
+            let reward = Reward::Sparse(&rewards);
+            let solve = |owned: &Owned| {
+                let bytes = owned.encode();
+                let art = Artifact::decode(&bytes).unwrap();
+                Solver::<4>::new()
+                    .solve(&art, &reward, &SolverConfig::DEFAULT)
+                    .unwrap()
+            };
+            let (a, b) = (solve(&copies), solve(&slack));
+            assert_eq!(a.status, SolveStatus::Converged, "seed {seed}: {a:?}");
+            assert!(a.max_excess <= 0.0, "seed {seed}: {a:?}");
+            let scale = a.objective.abs().max(b.objective.abs()).max(1e-6);
+            assert!(
+                (a.objective - b.objective).abs() <= 2e-3 * scale,
+                "seed {seed}: {a:?} {b:?}"
+            );
+            assert!(a.passes <= b.passes + 10, "seed {seed}: {a:?} {b:?}");
         }
     }
 
