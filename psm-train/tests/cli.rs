@@ -386,6 +386,33 @@ fn open8() -> GridWorld {
     GridWorld::new(GridMap::builtin("open8").unwrap(), 0.0).unwrap()
 }
 
+/// `--learner closed-form` fits the goal codes' exact measures on the data's empirical model:
+/// the report names it, has no TD loss, and the basis fits held-out policies better than `b`.
+#[test]
+fn train_with_the_closed_form_learner_reports_it_and_fits_the_codes() {
+    let dir = TempDir::new("train-closed");
+    let (data, run) = (dir.0.join("walks.json"), dir.0.join("run"));
+    psm_ok(&argv(
+        "collect --mode walks --length 6000 --seed 1 --out {}",
+        &[&data],
+    ));
+    let line = "train --dataset {} --k 16 --codebook goals --learner closed-form --out {}";
+    let out = psm_ok(&argv(line, &[&data, &run]));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("closed-form fit"), "{stdout}");
+    let bytes = std::fs::read(run.join("basis.psm")).unwrap();
+    assert_eq!(Artifact::decode(&bytes).unwrap().k(), 16);
+    let report = json_file(&run.join("train.json"));
+    assert_eq!(report["learner"], "closed_form");
+    assert_eq!(report["codebook"]["size"], 64);
+    assert_eq!(report["loss"], serde_json::json!([]));
+    let fit = &report["held_out"];
+    assert!(
+        f(&fit["relative_error"]) < f(&fit["b_only_relative_error"]),
+        "{fit}"
+    );
+}
+
 #[test]
 fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit() {
     let dir = TempDir::new("train");
@@ -404,6 +431,7 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
         ("open8", 64, 8)
     );
     let report = json_file(&run.join("train.json"));
+    assert_eq!(report["learner"], "td");
     for (key, value) in [
         ("k", 8),
         ("steps", 30),

@@ -17,6 +17,7 @@ use crate::eval::demo::SolverStats;
 use crate::infer::device;
 use crate::infer::exact::WeightProblem;
 use crate::learn::td::TdConfig;
+use crate::learn::training::Learner;
 use crate::learn::training::{self, TrainConfig};
 use crate::methods::uniform_sr;
 use crate::methods::{Setting, ZeroShot};
@@ -36,6 +37,8 @@ pub struct ContinuousDemoConfig {
     pub n_codes: usize,
     /// Which policies the codes are.
     pub codebook: CodebookKind,
+    /// How the basis is fitted.
+    pub learner: Learner,
     /// TD learner settings (`k`, `γ`, steps, …).
     pub td: TdConfig,
     /// The exploration that collects the dataset (its seed is replaced by the demo's).
@@ -58,6 +61,7 @@ impl ContinuousDemoConfig {
             seed: 0,
             n_codes: 256,
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             td: TdConfig::default(),
             explore: ExploreConfig {
                 episode_len: 100,
@@ -263,6 +267,7 @@ pub fn run<E: TaskSource>(
         seed: config.seed,
         n_codes: config.n_codes,
         codebook: config.codebook,
+        learner: config.learner,
         td: config.td.clone(),
         held_out_codes: 0,
     };

@@ -11,7 +11,8 @@ use crate::eval::tasks::{Task, TaskKind};
 use crate::infer::device::{self, LoopStats};
 use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
-use crate::learn::td::{self, TdConfig};
+use crate::learn::td::TdConfig;
+use crate::learn::training::{fit, Learner};
 use crate::world::grid::GridWorld;
 use crate::world::model::{Policy, TabularModel};
 use psm_core::{Artifact, SolverConfig};
@@ -27,6 +28,8 @@ pub struct DemoConfig {
     pub n_codes: usize,
     /// Which policies the codes are.
     pub codebook: CodebookKind,
+    /// How the basis is fitted.
+    pub learner: Learner,
     /// TD learner settings (`k`, `γ`, steps, …).
     pub td: TdConfig,
     /// Size of the task suite.
@@ -41,6 +44,7 @@ impl Default for DemoConfig {
             seed: 0,
             n_codes: 256,
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             td: TdConfig::default(),
             suite: SuiteSize {
                 goals: 10,
@@ -177,7 +181,8 @@ pub struct Trained {
     pub loss_curve: Vec<(usize, f64)>,
 }
 
-/// Collects the enumerated dataset of `world`, learns the basis by TD and exports it.
+/// Collects the enumerated dataset of `world`, fits the basis with the configured learner and
+/// exports it.
 pub fn train(
     world: &GridWorld,
     config: &DemoConfig,
@@ -195,16 +200,16 @@ pub fn train(
     };
     let spec = CodebookSpec::new(config.codebook, config.n_codes);
     let codebook = build_codebook(&spec, &dataset, &td_config);
-    let (mut basis, td_report) = td::train(&dataset, &codebook, &td_config, |_, _| {});
+    let (basis, td_report) = fit(&dataset, &codebook, config.learner, &td_config, |_, _| {})?;
     let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
     log(&format!(
-        "train: k={} codes={} ({}) steps={} final TD loss {final_loss:.3e}",
+        "train: k={} codes={} ({}) learner={} steps={} final TD loss {final_loss:.3e}",
         basis.k,
         codebook.len(),
         codebook.kind,
+        config.learner.name(),
         td_config.steps
     ));
-    basis.orthonormalize();
     let artifact = export(&basis, &world.map)?;
     log(&format!(
         "export: {} bytes (int8 per-row scales)",

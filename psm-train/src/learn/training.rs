@@ -1,5 +1,6 @@
-//! Training from any dataset (`psm train`): TD learning of the basis, orthonormalization,
-//! int8 export, and a report with the loss curve and the fit to held-out policies.
+//! Training from any dataset (`psm train`): the basis fitted by the chosen [`Learner`] (TD, or
+//! the closed form on the empirical model), orthonormalization, int8 export, and a report with
+//! the loss curve and the fit to held-out policies. [`fit`] is the one place a basis is fitted.
 //!
 //! On the enumerated dataset of a world it produces the same artifact as
 //! [`demo::train`](crate::eval::demo::train) with the same settings.
@@ -9,15 +10,60 @@ use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::data::dataset::{Dataset, DatasetSource};
 use crate::learn::basis::Basis;
-use crate::learn::closed_form::code_measures;
-use crate::learn::td::{self, TdConfig};
+use crate::learn::closed_form::{closed_form_basis, code_measures};
+use crate::learn::td::{self, TdConfig, TdReport};
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::error::Error;
 
 /// Mixed into the seed of the held-out codes, so that they are drawn apart from the training codes.
 const HELD_OUT_SEED: u64 = 0x4E1D_0C0D;
+
+/// How the basis is fitted to the codebook's policies, from the reward-free transitions alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Learner {
+    /// Temporal differences on the measures of the transitions (the paper's algorithm).
+    Td,
+    /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model
+    /// (tabular data only; the learned measures TD would reach with an exact, full-rank fit).
+    ClosedForm,
+}
+
+impl Learner {
+    /// The learner `psm demo`, `psm train` and the study use unless told otherwise.
+    pub const DEFAULT: Learner = Learner::Td;
+
+    /// The name used in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Learner::Td => "td",
+            Learner::ClosedForm => "closed_form",
+        }
+    }
+}
+
+/// Fits the orthonormalized basis of `codebook` to `dataset` with `learner`; TD reports its
+/// loss every few steps to `progress` (the closed form has no loss curve).
+pub fn fit(
+    dataset: &Dataset,
+    codebook: &Codebook,
+    learner: Learner,
+    td_config: &TdConfig,
+    progress: impl FnMut(usize, f64),
+) -> Result<(Basis, TdReport), Box<dyn Error>> {
+    let (mut basis, report) = match learner {
+        Learner::Td => td::train(dataset, codebook, td_config, progress),
+        Learner::ClosedForm => {
+            let model = TabularModel::from_dataset(dataset);
+            let basis = closed_form_basis(&model, codebook, td_config.k, td_config.gamma)?;
+            (basis, TdReport::default())
+        }
+    };
+    basis.orthonormalize();
+    Ok((basis, report))
+}
 
 /// Settings of a training run.
 #[derive(Clone, Debug, PartialEq)]
@@ -28,7 +74,10 @@ pub struct TrainConfig {
     pub n_codes: usize,
     /// Which policies the codes are.
     pub codebook: CodebookKind,
-    /// TD learner settings; its seed is replaced by [`TrainConfig::seed`].
+    /// How the basis is fitted.
+    pub learner: Learner,
+    /// TD learner settings (`k` and `γ` also for the closed form); its seed is replaced by
+    /// [`TrainConfig::seed`].
     pub td: TdConfig,
     /// Held-out codes whose exact measures (on the dataset's empirical model) the report fits;
     /// 0 skips the check.
@@ -41,6 +90,7 @@ impl Default for TrainConfig {
             seed: 0,
             n_codes: 256,
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             td: TdConfig::default(),
             held_out_codes: 16,
         }
@@ -84,7 +134,9 @@ pub struct TrainReport {
     pub coverage: f64,
     /// Basis dimension.
     pub k: usize,
-    /// TD steps.
+    /// How the basis was fitted.
+    pub learner: Learner,
+    /// TD steps (unused by the closed form).
     pub steps: usize,
     /// Seed.
     pub seed: u64,
@@ -143,8 +195,7 @@ pub fn train(
     };
     let spec = CodebookSpec::new(config.codebook, config.n_codes);
     let codebook = build_codebook(&spec, dataset, &td_config);
-    let (mut basis, td_report) = td::train(dataset, &codebook, &td_config, progress);
-    basis.orthonormalize();
+    let (basis, td_report) = fit(dataset, &codebook, config.learner, &td_config, progress)?;
     let artifact = export(&basis, map)?;
     let held_out = (config.held_out_codes > 0)
         .then(|| held_out_fit(dataset, &basis, config.held_out_codes, config.seed));
@@ -161,6 +212,7 @@ pub fn train(
         dataset_transitions: dataset.transitions.len(),
         coverage: dataset.coverage(),
         k: basis.k,
+        learner: config.learner,
         steps: td_config.steps,
         seed: config.seed,
         n_codes: codebook.len(),
@@ -206,5 +258,64 @@ fn held_out_fit(dataset: &Dataset, basis: &Basis, codes: usize, seed: u64) -> He
         codes: held.len(),
         relative_error: (fit / norm).sqrt(),
         b_only_relative_error: (b_only / norm).sqrt(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::grid::GridWorld;
+
+    /// The pooled `‖Φw + b − m‖²` over the codes, each at its best weights.
+    fn pooled_error(basis: &Basis, measures: &faer::Mat<f64>) -> f64 {
+        (0..measures.ncols())
+            .map(|z| {
+                let m: Vec<f64> = (0..measures.nrows()).map(|i| measures[(i, z)]).collect();
+                let fit = basis.measure(&basis.fit_weights(&m));
+                fit.iter()
+                    .zip(&m)
+                    .map(|(f, m)| (f - m).powi(2))
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// The closed form is the best rank-`k` fit of the codes' measures (Eckart–Young): exact at
+    /// `k` = codes, and no worse than TD's basis at a smaller `k`; the report names the learner.
+    #[test]
+    fn the_closed_form_learner_is_the_best_fit_of_the_codes_measures() {
+        let world = GridWorld::new(GridMap::builtin("open8").unwrap(), 0.0).unwrap();
+        let dataset = Dataset::enumerate(&world);
+        let model = TabularModel::from_dataset(&dataset);
+        let config = |learner, k| TrainConfig {
+            codebook: CodebookKind::Goals,
+            learner,
+            td: TdConfig {
+                k,
+                ..TdConfig::default()
+            },
+            held_out_codes: 0,
+            ..TrainConfig::default()
+        };
+        let run = |learner, k| train(&dataset, &world.map, &config(learner, k), |_, _| {}).unwrap();
+        let spec = CodebookSpec::new(CodebookKind::Goals, 256);
+        let codebook = build_codebook(&spec, &dataset, &TdConfig::default());
+        assert_eq!(codebook.len(), 64);
+        let measures = code_measures(&model, &codebook, 0.95);
+        let total: f64 = measures.squared_norm_l2();
+
+        let full = run(Learner::ClosedForm, 64);
+        assert_eq!(full.report.learner, Learner::ClosedForm);
+        assert!(full.report.loss.is_empty());
+        assert!(pooled_error(&full.basis, &measures) < 1e-18 * total);
+
+        let closed = pooled_error(&run(Learner::ClosedForm, 32).basis, &measures);
+        let td = run(Learner::Td, 32);
+        assert_eq!(td.report.learner, Learner::Td);
+        assert!(closed <= pooled_error(&td.basis, &measures), "{closed}");
+        assert!(
+            closed > 1e-3 * total,
+            "rank 32 cannot hold 64 goal codes exactly: {closed}"
+        );
     }
 }

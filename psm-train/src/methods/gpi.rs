@@ -69,7 +69,7 @@ mod tests {
     use crate::data::codebook::CodebookKind;
     use crate::data::dataset::Dataset;
     use crate::eval::tasks::SuiteSize;
-    use crate::methods::psm::BasisSource;
+    use crate::learn::training::Learner;
     use crate::methods::testing::{suite_scores_of, world};
 
     #[test]
@@ -86,7 +86,7 @@ mod tests {
         };
         let config = Config {
             codebook: CodebookKind::Goals,
-            basis: BasisSource::ClosedForm,
+            learner: Learner::ClosedForm,
             ..Config::default()
         };
         let gpi = train(&setting, &config).unwrap();
@@ -112,7 +112,7 @@ mod tests {
         };
         let config = Config {
             codes: 12,
-            basis: BasisSource::ClosedForm,
+            learner: Learner::ClosedForm,
             ..Config::default()
         };
         let gpi = train(&setting, &config).unwrap();

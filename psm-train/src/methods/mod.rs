@@ -30,6 +30,7 @@ mod zcond;
 
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::Dataset;
+use crate::learn::training::Learner;
 use crate::world::maps::GridMap;
 use crate::world::model::Policy;
 use serde::Serialize;
@@ -133,18 +134,37 @@ impl Method {
         Method::ALL.into_iter().find(|m| m.name() == name)
     }
 
-    /// The tuning grid with `codebook` in every candidate of the methods that have one (PSM
-    /// and GPI); the other methods' grids are unchanged.
-    pub fn tuning_grid_with(self, codebook: CodebookKind) -> Vec<MethodConfig> {
-        let with = |c: psm::Config| psm::Config { codebook, ..c };
-        self.tuning_grid()
-            .into_iter()
-            .map(|c| match c {
+    /// The tuning grid with `codebook` and `learner` in every candidate of the methods that
+    /// have them (PSM and GPI), without candidates that became the same (the closed form has no
+    /// TD steps); the other methods' grids are unchanged.
+    pub fn tuning_grid_with(self, codebook: CodebookKind, learner: Learner) -> Vec<MethodConfig> {
+        let with = |c: psm::Config| {
+            let c = psm::Config {
+                codebook,
+                learner,
+                ..c
+            };
+            match learner {
+                Learner::Td => c,
+                Learner::ClosedForm => psm::Config {
+                    steps: 0,
+                    lr: 0.0,
+                    ..c
+                },
+            }
+        };
+        let mut grid: Vec<MethodConfig> = Vec::new();
+        for c in self.tuning_grid() {
+            let c = match c {
                 MethodConfig::Psm(c) => MethodConfig::Psm(with(c)),
                 MethodConfig::Gpi(c) => MethodConfig::Gpi(with(c)),
                 other => other,
-            })
-            .collect()
+            };
+            if !grid.contains(&c) {
+                grid.push(c);
+            }
+        }
+        grid
     }
 
     /// The candidate configurations of the tuning protocol, the default first.

@@ -10,24 +10,13 @@ use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::infer::device;
 use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
-use crate::learn::closed_form::closed_form_basis;
-use crate::learn::td::{self, TdConfig};
+use crate::learn::td::TdConfig;
+use crate::learn::training::{fit, Learner};
 use crate::world::maps::GridMap;
-use crate::world::model::TabularModel;
 use faer::Mat;
 use psm_core::{q_value, Artifact, Reward, SolverConfig, MAX_SPARSE_REWARDS};
 use serde::{Deserialize, Serialize};
 use std::error::Error;
-
-/// How the basis is obtained.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BasisSource {
-    /// TD learning from the transitions (the paper's algorithm, what `psm train` does).
-    Td,
-    /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model.
-    ClosedForm,
-}
 
 /// The precision of `φ` the policy is computed from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -52,8 +41,8 @@ pub struct Config {
     pub steps: usize,
     /// TD step size (fraction of the Gauss-Newton step).
     pub lr: f64,
-    /// Where the basis comes from.
-    pub basis: BasisSource,
+    /// How the basis is fitted.
+    pub learner: Learner,
     /// Precision of the basis at inference.
     pub quantization: Quantization,
 }
@@ -66,7 +55,7 @@ impl Default for Config {
             codebook: CodebookKind::DEFAULT,
             steps: td.steps,
             lr: td.lr,
-            basis: BasisSource::Td,
+            learner: Learner::DEFAULT,
             quantization: Quantization::Int8,
         }
     }
@@ -110,7 +99,7 @@ pub enum Psm {
 }
 
 /// Learns the orthonormalized basis from the setting's dataset: the configured codebook, then
-/// TD (or the closed-form fit); GPI uses the same basis and code weights.
+/// its learner; GPI uses the same basis and code weights.
 pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Error>> {
     let data = setting.dataset;
     data.validate()?;
@@ -124,16 +113,7 @@ pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Er
     };
     let spec = CodebookSpec::new(config.codebook, config.codes);
     let codebook = build_codebook(&spec, data, &td_config);
-    let mut basis = match config.basis {
-        BasisSource::Td => td::train(data, &codebook, &td_config, |_, _| {}).0,
-        BasisSource::ClosedForm => closed_form_basis(
-            &TabularModel::from_dataset(data),
-            &codebook,
-            setting.k,
-            setting.gamma,
-        )?,
-    };
-    basis.orthonormalize();
+    let (basis, _) = fit(data, &codebook, config.learner, &td_config, |_, _| {})?;
     Ok(basis)
 }
 
@@ -264,7 +244,7 @@ mod tests {
         for quantization in [Quantization::Int8, Quantization::F32] {
             let config = Config {
                 codes: 64,
-                basis: BasisSource::ClosedForm,
+                learner: Learner::ClosedForm,
                 quantization,
                 ..Config::default()
             };

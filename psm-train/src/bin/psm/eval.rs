@@ -13,6 +13,7 @@ use psm_train::eval::study::continuous::{
 };
 use psm_train::eval::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
 use psm_train::eval::tasks::SuiteSize;
+use psm_train::learn::training::Learner;
 use psm_train::methods::Method;
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
@@ -110,6 +111,11 @@ pub struct EvalArgs {
     /// by the policies the basis serves worst).
     #[arg(long, value_enum)]
     codebook: Option<CodebookKind>,
+    /// Study: how PSM and GPI fit their basis (td: temporal differences, the paper's
+    /// algorithm; closed-form: the best rank-k fit of the codes' exact measures on the data's
+    /// empirical model).
+    #[arg(long, value_enum)]
+    learner: Option<Learner>,
     /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,
     /// basis, or all; default none).
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
@@ -261,6 +267,7 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
     c.ablations.seeds = args.ablation_seeds.unwrap_or(c.ablations.seeds);
     c.resamples = args.resamples;
     c.codebook = args.codebook.unwrap_or(c.codebook);
+    c.learner = args.learner.unwrap_or(c.learner);
     c.threads = args.threads.unwrap_or(c.threads).max(1);
     if c.seeds == 0 {
         return Err("--seeds must be at least 1".into());
@@ -344,6 +351,7 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
         config.k = (k, k);
     }
     config.codebook = args.codebook.unwrap_or(config.codebook);
+    config.learner = args.learner.unwrap_or(config.learner);
     config.threads = args.threads.unwrap_or(config.threads).max(1);
     config.resamples = args.resamples;
     if config.seeds == 0 {

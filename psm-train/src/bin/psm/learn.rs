@@ -9,7 +9,7 @@ use psm_train::data::npy;
 use psm_train::eval::continuous_demo;
 use psm_train::eval::continuous_demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::eval::demo::{self, DemoConfig};
-use psm_train::learn::training::{self, TrainConfig};
+use psm_train::learn::training::{self, Learner, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use psm_train::world::{PendulumEnv, PointMassEnv};
@@ -151,6 +151,7 @@ fn demo_config(
     let mut config = DemoConfig {
         seed,
         codebook: learn.codebook,
+        learner: learn.learner,
         ..DemoConfig::default()
     };
     config.td.k = learn.k;
@@ -187,6 +188,7 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
     };
     config.seed = args.seed;
     config.codebook = args.learn.codebook;
+    config.learner = args.learn.learner;
     config.td.k = args.learn.k;
     if let Some(steps) = args.learn.steps {
         config.td.steps = steps;
@@ -404,6 +406,7 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
         seed: args.seed,
         n_codes: args.codes,
         codebook: args.learn.codebook,
+        learner: args.learn.learner,
         held_out_codes: args.held_out,
         ..TrainConfig::default()
     };
@@ -426,10 +429,16 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
     let r = &trained.report;
     let first = r.loss.first().map_or(f64::NAN, |p| p.loss);
     println!(
-        "trained k = {} on {} transitions of {} ({} cells), {} {} codes, {} TD steps, seed {}",
-        r.k, r.dataset_transitions, r.env, r.n_states, r.n_codes, r.codebook.kind, r.steps, r.seed
+        "trained k = {} on {} transitions of {} ({} cells), {} {} codes, seed {}",
+        r.k, r.dataset_transitions, r.env, r.n_states, r.n_codes, r.codebook.kind, r.seed
     );
-    println!("TD loss {first:.3e} → {:.3e}", r.final_loss);
+    match r.learner {
+        Learner::Td => println!(
+            "TD loss {first:.3e} → {:.3e} in {} steps",
+            r.final_loss, r.steps
+        ),
+        Learner::ClosedForm => println!("closed-form fit on the data's empirical model"),
+    }
     if let Some(fit) = &r.held_out {
         println!(
             "held-out fit ({} codes): relative error {:.3} (b alone {:.3})",

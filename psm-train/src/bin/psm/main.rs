@@ -13,6 +13,7 @@ use psm_core::Artifact;
 use psm_train::artifact::map::{check_map, map_of};
 use psm_train::data::codebook::CodebookKind;
 use psm_train::infer::device;
+use psm_train::learn::training::Learner;
 use psm_train::world::maps::{GridMap, BUILTIN_MAPS};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -113,6 +114,11 @@ struct LearnArgs {
     /// (half of each) or adversarial (goals grown by the policies the basis serves worst).
     #[arg(long, value_enum, default_value_t = CodebookKind::DEFAULT)]
     codebook: CodebookKind,
+    /// How the basis is fitted to the codes: td (temporal differences on the transitions, the
+    /// paper's algorithm) or closed-form (the best rank-k fit of the codes' exact measures on
+    /// the data's empirical model).
+    #[arg(long, value_enum, default_value_t = Learner::DEFAULT)]
+    learner: Learner,
 }
 
 type Failure = Box<dyn std::error::Error>;

@@ -19,6 +19,7 @@ use crate::eval::stats::{bootstrap, paired_test, PairedComparison};
 use crate::eval::study::report::{Estimate, CONFIDENCE};
 use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
+use crate::learn::training::Learner;
 use crate::methods::{Method, MethodConfig, Setting};
 use crate::world::{PendulumEnv, PointMassEnv};
 use rand::SeedableRng;
@@ -50,6 +51,8 @@ pub struct ContinuousStudyConfig {
     pub tuning_seeds: usize,
     /// The codebook of PSM and GPI.
     pub codebook: CodebookKind,
+    /// How PSM and GPI fit their basis.
+    pub learner: Learner,
     /// Discount factor.
     pub gamma: f64,
     /// Exploration ticks per seed: point mass, pendulum.
@@ -76,6 +79,7 @@ impl Default for ContinuousStudyConfig {
             k: (16, 32),
             tuning_seeds: 1,
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             gamma: 0.95,
             transitions: (20_000, 40_000),
             tasks: ((6, 3), (1, 3)),
@@ -260,7 +264,7 @@ fn run_seed<E: TaskSource>(
 
 /// The candidates of `method`: its tuning grid, with the study's codebook for PSM and GPI.
 fn grid(config: &ContinuousStudyConfig, method: Method) -> Vec<MethodConfig> {
-    method.tuning_grid_with(config.codebook)
+    method.tuning_grid_with(config.codebook, config.learner)
 }
 
 /// One method's tuning: the chosen configuration (the first best) and every candidate's mean

@@ -16,7 +16,8 @@ pub mod scoring;
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::{Dataset, DatasetError};
 use crate::eval::tasks::{generate_split, SplitSize, Task};
-use crate::methods::psm::{self, BasisSource, Quantization};
+use crate::learn::training::Learner;
+use crate::methods::psm::{self, Quantization};
 use crate::methods::{Method, MethodConfig, Setting};
 use crate::world::grid::GridWorld;
 use crate::world::maps::GridMap;
@@ -206,6 +207,8 @@ pub struct StudyConfig {
     pub methods: Vec<Method>,
     /// The codebook of PSM and GPI (every candidate of their tuning grids).
     pub codebook: CodebookKind,
+    /// How PSM and GPI fit their basis (every candidate of their tuning grids).
+    pub learner: Learner,
     /// Bootstrap resamples per interval.
     pub resamples: usize,
     /// Worker threads.
@@ -215,10 +218,10 @@ pub struct StudyConfig {
 }
 
 impl StudyConfig {
-    /// The candidates `method` is tuned over: its tuning grid, with the study's codebook for
-    /// the methods that have one.
+    /// The candidates `method` is tuned over: its tuning grid, with the study's codebook and
+    /// learner for the methods that have them.
     pub fn grid(&self, method: Method) -> Vec<MethodConfig> {
-        method.tuning_grid_with(self.codebook)
+        method.tuning_grid_with(self.codebook, self.learner)
     }
 
     /// The full study of the issue: fourrooms and maze, slip 0 and 0.2, 10 seeds.
@@ -247,6 +250,7 @@ impl StudyConfig {
             },
             methods: Method::ALL.to_vec(),
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             resamples: 2000,
             threads: 2,
             ablations: AblationConfig::default(),
@@ -642,7 +646,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             let method_config = match job.method {
                 Method::Psm => MethodConfig::Psm(psm::Config {
                     codes: job.codes.unwrap_or(psm_config.codes),
-                    basis: job.basis.unwrap_or(psm_config.basis),
+                    learner: job.basis.unwrap_or(psm_config.learner),
                     quantization: job.quantization.unwrap_or(psm_config.quantization),
                     ..psm_config.clone()
                 }),
@@ -690,7 +694,7 @@ struct AblationJob {
     dataset: Option<DatasetSpec>,
     quantization: Option<Quantization>,
     slip: Option<f64>,
-    basis: Option<BasisSource>,
+    basis: Option<Learner>,
 }
 
 fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
@@ -758,10 +762,7 @@ fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
                 }
             }
             Ablation::Basis => {
-                for (b, label) in [
-                    (BasisSource::Td, "td"),
-                    (BasisSource::ClosedForm, "closed_form"),
-                ] {
+                for (b, label) in [(Learner::Td, "td"), (Learner::ClosedForm, "closed_form")] {
                     jobs.push(AblationJob {
                         basis: Some(b),
                         ..base(kind, label.into(), None)
@@ -802,6 +803,7 @@ mod tests {
                 Method::ModelBased,
             ],
             codebook: CodebookKind::DEFAULT,
+            learner: Learner::DEFAULT,
             resamples: 200,
             threads: 2,
             ablations: AblationConfig::default(),
