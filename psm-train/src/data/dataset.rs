@@ -48,6 +48,12 @@ pub enum DatasetSource {
         /// Seed of the `ChaCha8Rng`.
         seed: u64,
     },
+    /// Logged transitions of a plant, cut into cells by a cell spec (see
+    /// [`crate::data::transitions`]).
+    Logged {
+        /// The transitions file.
+        file: String,
+    },
 }
 
 /// A dataset of transitions of one environment.

@@ -13,6 +13,7 @@
 //! with one given on the command line (a file's `env` yields to `--map`).
 
 use clap::{error::ErrorKind, Arg, ArgAction, Command};
+use psm_train::data::transitions::line_of;
 use std::collections::BTreeMap;
 use std::ffi::{OsStr, OsString};
 use std::fmt;
@@ -115,15 +116,6 @@ fn user_flags(user: &[OsString]) -> Vec<String> {
             Some(text.split('=').next().unwrap_or(text).to_string())
         })
         .collect()
-}
-
-/// The 1-based line of byte offset `at` in `text`.
-fn line_of(text: &str, at: usize) -> usize {
-    text.as_bytes()[..at.min(text.len())]
-        .iter()
-        .filter(|&&b| b == b'\n')
-        .count()
-        + 1
 }
 
 /// The flags a config file may set for a subcommand: every long flag but `--config`,

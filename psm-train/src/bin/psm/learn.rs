@@ -320,6 +320,7 @@ pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
             episode_len,
             seed,
         } => format!("{episodes} {scheme} exploration runs of {episode_len} ticks, seed {seed}"),
+        DatasetSource::Logged { file } => format!("logged in {file}"),
     };
     println!(
         "wrote {}: {} transitions ({source}) on {} (slip {}), {} cells × {} actions",
