@@ -136,6 +136,16 @@ impl Counts {
 
 /// Explores `env` with `config` and returns the cell-level dataset (weight 1 per tick).
 pub fn explore<E: ContinuousEnv>(env: &E, config: &ExploreConfig) -> Dataset {
+    explore_with(env, config, |_, _, _| {})
+}
+
+/// [`explore`], calling `record(state, action, next_state)` with the plant's continuous states
+/// of every tick the dataset keeps, in the dataset's order.
+pub fn explore_with<E: ContinuousEnv>(
+    env: &E,
+    config: &ExploreConfig,
+    mut record: impl FnMut(&E::State, usize, &E::State),
+) -> Dataset {
     let (ns, na) = (env.n_cells(), env.n_actions());
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let episode_len = config.episode_len.max(1);
@@ -182,10 +192,13 @@ pub fn explore<E: ContinuousEnv>(env: &E, config: &ExploreConfig) -> Dataset {
                 }
             };
             last = s;
+            let before = E::state_of(&plant);
             plant.apply(action);
-            let Some(s2) = env.cell(&E::state_of(&plant)) else {
+            let after = E::state_of(&plant);
+            let Some(s2) = env.cell(&after) else {
                 break;
             };
+            record(&before, action, &after);
             counts.record(s, action, s2);
             transitions.push(Transition {
                 s: s as u32,

@@ -71,6 +71,14 @@ pub trait ContinuousEnv: Sync {
     /// cell `cell`.
     fn state_in(&self, cell: usize, t: &[f64]) -> Self::State;
 
+    /// Names of the state's coordinates, the columns of its logged transitions
+    /// ([`crate::data::transitions`]), in the order of the cell grid's axes: a cell spec that
+    /// lists them in this order with the plant's bins has the plant's cells.
+    fn columns(&self) -> &'static [&'static str];
+
+    /// The state's coordinates in the order of [`ContinuousEnv::columns`].
+    fn values(state: &Self::State) -> Vec<f64>;
+
     /// The two coordinates regions are drawn in (point mass: `x, y`; pendulum: angle, velocity).
     fn coords(state: &Self::State) -> [f64; 2];
 

@@ -92,6 +92,15 @@ impl ContinuousEnv for PendulumEnv {
         self.cells.state_in((row as u16, col as u16), [t[0], t[1]])
     }
 
+    fn columns(&self) -> &'static [&'static str] {
+        // The grid's row is the velocity bin and its column the angle bin.
+        &["velocity", "angle"]
+    }
+
+    fn values(state: &PendulumState) -> Vec<f64> {
+        vec![state.velocity, state.angle]
+    }
+
     fn coords(state: &PendulumState) -> [f64; 2] {
         [state.angle, state.velocity]
     }

@@ -124,6 +124,15 @@ impl ContinuousEnv for PointMassEnv {
             .state_in((row as u16, col as u16), [t[0], t[1], t[2], t[3]])
     }
 
+    fn columns(&self) -> &'static [&'static str] {
+        // The virtual grid's row is `(y bin, vy bin)` and its column `(x bin, vx bin)`.
+        &["y", "vy", "x", "vx"]
+    }
+
+    fn values(state: &PointMassState) -> Vec<f64> {
+        vec![state.y, state.vy, state.x, state.vx]
+    }
+
     fn coords(state: &PointMassState) -> [f64; 2] {
         [state.x, state.y]
     }
