@@ -7,7 +7,8 @@ use psm_core::Artifact;
 use psm_train::artifact::export::{dequantize, stored_phibar};
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::npy;
-use psm_train::world::{GridMap, GridWorld};
+use psm_train::data::transitions;
+use psm_train::world::{ContinuousEnv, GridMap, GridWorld, PointMassEnv};
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::fmt::Debug;
@@ -342,6 +343,156 @@ fn collect_writes_datasets_and_npy_that_read_back_bit_for_bit() {
     );
     let line = "collect --length 10 --out {}";
     psm_fails(&argv(line, &[&walks]), &["--length", "walks"]);
+}
+
+/// The point mass's cells as a cell spec: one bin per map cell along `y` and `x`, one
+/// velocity bin, in the order of its grid's axes.
+const POINTMASS_CELLS: &str = "\
+name = \"pointmass\"
+actions = 5
+
+[[dimension]]
+column = \"y\"
+min = 0
+max = 6
+bins = 6
+
+[[dimension]]
+column = \"vy\"
+min = -8.0
+max = 8.0
+bins = 1
+
+[[dimension]]
+column = \"x\"
+min = 0
+max = 7
+bins = 7
+
+[[dimension]]
+column = \"vx\"
+min = -8.0
+max = 8.0
+bins = 1
+";
+
+#[test]
+fn transitions_logged_on_the_point_mass_train_the_same_basis_bit_for_bit() {
+    let dir = TempDir::new("transitions");
+    let path = |name: &str| dir.0.join(name);
+    let (data, csv, rows_npy, spec) = (
+        path("pm.json"),
+        path("pm.csv"),
+        path("pm.npy"),
+        path("cells.toml"),
+    );
+    std::fs::write(&spec, POINTMASS_CELLS).unwrap();
+    let collect = "collect --env pointmass --length 3000 --seed 2 --out {} --transitions {}";
+    let out = psm_ok(&argv(collect, &[&data, &csv]));
+    let text = stdout(&out);
+    assert!(
+        text.contains("3000 transitions") && text.contains("30 cells × 5 actions"),
+        "{text}"
+    );
+    assert!(text.contains("3000 rows: y, vy, x, vx, action"), "{text}");
+    psm_ok(&argv(collect, &[&path("again.json"), &rows_npy]));
+    let header = std::fs::read_to_string(&csv).unwrap();
+    assert!(
+        header.starts_with("y,vy,x,vx,action,next_y,next_vy,next_x,next_vx\n"),
+        "{}",
+        &header[..80]
+    );
+
+    // The rows cut by the spec are the exploration's cell-level dataset, transition by transition.
+    let explored = Dataset::load(&data).unwrap();
+    for file in [&csv, &rows_npy] {
+        let (imported, map) = transitions::import(file, &spec).unwrap();
+        assert_eq!(imported.transitions, explored.transitions);
+        assert_eq!((imported.n_states, imported.n_actions), (30, 5));
+        assert_eq!(map.cells, PointMassEnv::standard().layout().cells);
+    }
+
+    // And so the basis trained on them is the one trained on the dataset, byte for byte.
+    let train = "train --k 8 --steps 20 --codes 64 --held-out 0 --seed 3";
+    let (a, b, c) = (path("a"), path("b"), path("c"));
+    psm_ok(&argv(
+        &format!("{train} --dataset {{}} --out {{}}"),
+        &[&data, &a],
+    ));
+    let line = format!("{train} --transitions {{}} --cells {{}} --out {{}}");
+    let out = psm_ok(&argv(&line, &[&csv, &spec, &b]));
+    assert!(stdout(&out).contains("3000 transitions of pointmass (30 cells)"));
+    psm_ok(&argv(&line, &[&rows_npy, &spec, &c]));
+    let bytes = |dir: &Path| std::fs::read(dir.join("basis.psm")).unwrap();
+    let direct = bytes(&a);
+    assert!(direct == bytes(&b) && direct == bytes(&c));
+    assert_eq!(Artifact::decode(&direct).unwrap().n_states(), 30);
+    let report = json_file(&b.join("train.json"));
+    assert_eq!(
+        report["dataset_source"]["Logged"]["file"],
+        csv.display().to_string()
+    );
+
+    // Bad input is refused with the file, line and column, and nothing is written.
+    let lines: Vec<&str> = header.lines().collect();
+    let edited = |line: usize, field: usize, value: &str| {
+        let mut rows = lines.clone();
+        let mut fields: Vec<&str> = rows[line - 1].split(',').collect();
+        fields[field] = value;
+        let joined = fields.join(",");
+        rows[line - 1] = &joined;
+        let file = path(&format!("bad-{line}-{field}.csv"));
+        std::fs::write(&file, rows.join("\n")).unwrap();
+        file
+    };
+    let out = path("refused");
+    let refused = |file: &Path, spec: &Path, needles: &[&str]| {
+        psm_fails(&argv(&line, &[file, spec, &out]), needles);
+        assert!(!out.exists(), "{} was written", out.display());
+    };
+    let nan = edited(7, 3, "NaN");
+    refused(
+        &nan,
+        &spec,
+        &[&nan.display().to_string(), "line 7, column `vx`", "NaN"],
+    );
+    let action = edited(12, 4, "5");
+    refused(
+        &action,
+        &spec,
+        &["line 12, column `action`", "out of range", "5 actions"],
+    );
+    let missing = edited(1, 8, "next_speed");
+    refused(
+        &missing,
+        &spec,
+        &["line 1, column `next_speed`", "[[dimension]]"],
+    );
+    let empty = path("empty.csv");
+    std::fs::write(&empty, "").unwrap();
+    refused(&empty, &spec, &["empty.csv", "empty"]);
+    let three = path("three.toml");
+    let without_vx = POINTMASS_CELLS.rsplit_once("\n[[dimension]]").unwrap().0;
+    std::fs::write(&three, without_vx).unwrap();
+    refused(&csv, &three, &["pm.csv, line 1, column `vx`", "three.toml"]);
+    let typo = path("typo.toml");
+    std::fs::write(&typo, POINTMASS_CELLS.replace("bins = 7", "bin = 7")).unwrap();
+    refused(&csv, &typo, &["typo.toml, line 20", "unknown key `bin`"]);
+    psm_fails(
+        &argv(
+            "collect --env open8 --out {} --transitions {}",
+            &[&path("g.json"), &csv],
+        ),
+        &["--transitions", "continuous plant"],
+    );
+    psm_fails(
+        &argv(
+            "collect --env pointmass --out {} --transitions {}",
+            &[&path("p.json"), &path("p.txt")],
+        ),
+        &["p.txt", ".csv or .npy"],
+    );
+    assert!(!path("g.json").exists() && !path("p.json").exists());
 }
 
 #[test]
@@ -763,8 +914,10 @@ fn demo_runs_the_point_mass_in_continuous_physics_and_reports_the_same_fields() 
     }
     assert!(json["controller"]["episodes"].as_u64().unwrap() > 0);
     psm_fails(
-        &["collect", "--env", "pendulum", "--out", "x.json"],
-        &["pendulum", "continuous plant"],
+        &[
+            "collect", "--env", "pendulum", "--mode", "walks", "--out", "x.json",
+        ],
+        &["pendulum", "continuous plant", "--mode explore"],
     );
     psm_fails(
         &["eval", "--worlds", "pointmass", "--quick", "--out", "x"],

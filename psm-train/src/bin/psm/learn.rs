@@ -5,14 +5,16 @@ use crate::progress;
 use psm_core::Artifact;
 use psm_train::artifact::export::stored_phibar;
 use psm_train::data::dataset::{Dataset, DatasetSource};
+use psm_train::data::explore::{self, ExploreConfig};
 use psm_train::data::npy;
+use psm_train::data::transitions;
 use psm_train::eval::continuous_demo;
 use psm_train::eval::continuous_demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::eval::demo::{self, DemoConfig};
 use psm_train::learn::training::{self, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
-use psm_train::world::{PendulumEnv, PointMassEnv};
+use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -84,6 +86,9 @@ pub enum Mode {
     Enumerate,
     /// Random walks with uniformly random starts and actions, weight 1.
     Walks,
+    /// Exploration of a continuous plant (--env pointmass or pendulum): count-based novelty
+    /// from uniformly random starts, recorded between its cells.
+    Explore,
 }
 
 /// `psm collect`.
@@ -91,13 +96,13 @@ pub enum Mode {
 pub struct CollectArgs {
     #[command(flatten)]
     world: WorldArgs,
-    /// How to collect.
-    #[arg(long, value_enum, default_value_t = Mode::Enumerate)]
-    mode: Mode,
-    /// Total transitions of the random walks (--mode walks) [default: 10000].
+    /// How to collect [default: enumerate on a grid world, explore on a continuous plant].
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// Total transitions of the random walks or the exploration [default: 10000].
     #[arg(long, value_name = "N")]
     length: Option<usize>,
-    /// Steps per random walk (--mode walks).
+    /// Steps per random walk or exploration episode.
     #[arg(long, value_name = "N", default_value_t = 50)]
     episode_len: usize,
     /// Seed of the random walks.
@@ -110,6 +115,10 @@ pub struct CollectArgs {
     /// `[N, 3]` with columns s, a, s_next, and STEM.weights.npy, float64 `[N]`.
     #[arg(long)]
     npy: bool,
+    /// Also write the continuous plant's rows (observation, action, next observation) to
+    /// ROWS.csv or ROWS.npy, the format `psm train --transitions` reads.
+    #[arg(long, value_name = "ROWS")]
+    transitions: Option<PathBuf>,
     #[command(flatten)]
     config: ConfigArg,
 }
@@ -120,6 +129,18 @@ pub struct TrainArgs {
     /// A dataset written by `psm collect`; without it, the enumerated dataset of --env/--map.
     #[arg(long, value_name = "FILE", conflicts_with = "slip")]
     dataset: Option<PathBuf>,
+    /// Logged transitions of a plant (.csv with a header, or .npy), cut into cells by --cells.
+    #[arg(
+        long,
+        value_name = "FILE",
+        requires = "cells",
+        conflicts_with_all = ["dataset", "env", "map", "slip"]
+    )]
+    transitions: Option<PathBuf>,
+    /// The cell spec of --transitions (TOML: `actions` and one [[dimension]] per observation
+    /// column with `column`, `min`, `max`, `bins` and optional `wrap`).
+    #[arg(long, value_name = "SPEC.toml", requires = "transitions")]
+    cells: Option<PathBuf>,
     #[command(flatten)]
     world: WorldArgs,
     #[command(flatten)]
@@ -286,22 +307,91 @@ fn dataset_npy_paths(out: &Path) -> (PathBuf, PathBuf) {
     )
 }
 
-/// Runs `psm collect`: the dataset file, its summary and optionally its .npy files.
-pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
-    let world = GridWorld::new(args.world.map()?, args.world.slip)?;
-    let dataset = match args.mode {
+/// Explores the continuous plant `env` (`psm collect --env pointmass|pendulum`) and returns
+/// the cell-level dataset with the plant's rows of every tick.
+fn explore_plant<E: ContinuousEnv>(
+    env: &E,
+    args: &CollectArgs,
+) -> Result<(Dataset, Vec<transitions::Row>, &'static [&'static str]), Failure> {
+    if args.world.slip != 0.0 {
+        return Err("--slip applies to grid worlds; the continuous plants have no slip".into());
+    }
+    if args.mode.is_some_and(|m| m != Mode::Explore) {
+        return Err(format!(
+            "--env {} is a continuous plant: collect it with --mode explore",
+            env.name()
+        )
+        .into());
+    }
+    let length = args.length.unwrap_or(10_000);
+    if length == 0 || args.episode_len == 0 {
+        return Err("--length and --episode-len must be at least 1".into());
+    }
+    let config = ExploreConfig {
+        episode_len: args.episode_len,
+        ..ExploreConfig::novelty(length, args.seed)
+    };
+    let mut rows = Vec::with_capacity(length);
+    let dataset = explore::explore_with(env, &config, |state, action, next| {
+        rows.push(transitions::Row {
+            observation: E::values(state),
+            action: action as u8,
+            next: E::values(next),
+        });
+    });
+    Ok((dataset, rows, env.columns()))
+}
+
+/// The dataset of `psm collect` on a grid world.
+fn grid_dataset(args: &CollectArgs, world: &GridWorld) -> Result<Dataset, Failure> {
+    if args.transitions.is_some() {
+        return Err(
+            "--transitions writes the rows of a continuous plant: use --env pointmass or pendulum"
+                .into(),
+        );
+    }
+    Ok(match args.mode.unwrap_or(Mode::Enumerate) {
         Mode::Enumerate => {
             if args.length.is_some() {
                 return Err("--length applies to --mode walks only".into());
             }
-            Dataset::enumerate(&world)
+            Dataset::enumerate(world)
         }
         Mode::Walks => {
             let length = args.length.unwrap_or(10_000);
             if length == 0 || args.episode_len == 0 {
                 return Err("--length and --episode-len must be at least 1".into());
             }
-            Dataset::random_walks(&world, length, args.episode_len, args.seed)?
+            Dataset::random_walks(world, length, args.episode_len, args.seed)?
+        }
+        Mode::Explore => {
+            return Err(
+                "--mode explore runs a continuous plant: use --env pointmass or pendulum".into(),
+            )
+        }
+    })
+}
+
+/// Runs `psm collect`: the dataset file, its summary and optionally its .npy files and the
+/// plant's rows.
+pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
+    if let Some(path) = &args.transitions {
+        transitions::check_format(path)?;
+    }
+    let (dataset, rows, world) = match args.world.env.as_deref() {
+        Some("pointmass") => {
+            let (d, rows, columns) = explore_plant(&PointMassEnv::standard(), &args)?;
+            (d, Some((rows, columns)), "pointmass".to_string())
+        }
+        Some("pendulum") => {
+            let (d, rows, columns) = explore_plant(&PendulumEnv::standard(), &args)?;
+            (d, Some((rows, columns)), "pendulum".to_string())
+        }
+        _ => {
+            let world = GridWorld::new(args.world.map()?, args.world.slip)?;
+            let dataset = grid_dataset(&args, &world)?;
+            let label = format!("{} (slip {})", dataset.env, world.slip);
+            (dataset, None, label)
         }
     };
     dataset.save(&args.out)?;
@@ -323,11 +413,9 @@ pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
         DatasetSource::Logged { file } => format!("logged in {file}"),
     };
     println!(
-        "wrote {}: {} transitions ({source}) on {} (slip {}), {} cells × {} actions",
+        "wrote {}: {} transitions ({source}) on {world}, {} cells × {} actions",
         args.out.display(),
         dataset.transitions.len(),
-        dataset.env,
-        world.slip,
         dataset.n_states,
         dataset.n_actions
     );
@@ -356,11 +444,23 @@ pub fn collect(args: CollectArgs) -> Result<ExitCode, Failure> {
             weights.display()
         );
     }
+    if let (Some(path), Some((rows, columns))) = (&args.transitions, &rows) {
+        transitions::write(path, columns, rows)?;
+        println!(
+            "wrote {} ({} rows: {}, action, next_…)",
+            path.display(),
+            rows.len(),
+            columns.join(", ")
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
 /// The dataset and map `psm train` learns from.
 fn training_data(args: &TrainArgs) -> Result<(Dataset, GridMap), Failure> {
+    if let (Some(file), Some(spec)) = (&args.transitions, &args.cells) {
+        return Ok(transitions::import(file, spec)?);
+    }
     let Some(path) = &args.dataset else {
         let map = args.world.map()?;
         let world = GridWorld::new(map.clone(), args.world.slip)?;
@@ -377,6 +477,8 @@ fn training_data(args: &TrainArgs) -> Result<(Dataset, GridMap), Failure> {
             )
             .into())
         }
+        (None, _) if dataset.env == "pointmass" => PointMassEnv::standard().layout().clone(),
+        (None, _) if dataset.env == "pendulum" => PendulumEnv::standard().layout().clone(),
         (None, _) => GridMap::builtin(&dataset.env).map_err(|_| {
             format!(
                 "dataset {} was collected on map '{}', which is not built in: pass its map file with --map",

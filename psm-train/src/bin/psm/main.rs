@@ -87,8 +87,8 @@ struct ConfigArg {
 /// The world of the subcommands that build one: a built-in map or a map file, and slip.
 #[derive(clap::Args)]
 struct WorldArgs {
-    /// Built-in environment [default: open8]; `psm demo` also runs the continuous plants
-    /// pointmass and pendulum.
+    /// Built-in environment [default: open8]; `psm demo` and `psm collect` also run the
+    /// continuous plants pointmass and pendulum.
     #[arg(long, conflicts_with = "map", value_parser = clap::builder::PossibleValuesParser::new(BUILTIN_MAPS.iter().chain(&CONTINUOUS_ENVS)))]
     env: Option<String>,
     /// A map file to use instead of a built-in environment (`#` wall, `.` floor).
@@ -148,7 +148,7 @@ impl WorldArgs {
     fn map(&self) -> Result<GridMap, Failure> {
         if let Some(env) = self.env.as_deref().filter(|e| CONTINUOUS_ENVS.contains(e)) {
             return Err(format!(
-                "--env {env} is a continuous plant: only `psm demo` and `psm eval --worlds` run it"
+                "--env {env} is a continuous plant: only `psm demo`, `psm collect` and `psm eval --worlds` run it"
             )
             .into());
         }
