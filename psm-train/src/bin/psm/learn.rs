@@ -137,7 +137,7 @@ pub struct TrainArgs {
         conflicts_with_all = ["dataset", "env", "map", "slip"]
     )]
     transitions: Option<PathBuf>,
-    /// The cell spec of --transitions (TOML: `actions` and one [[dimension]] per observation
+    /// The cell spec of --transitions (TOML: `actions` and one `[[dimension]]` per observation
     /// column with `column`, `min`, `max`, `bins` and optional `wrap`).
     #[arg(long, value_name = "SPEC.toml", requires = "transitions")]
     cells: Option<PathBuf>,
