@@ -470,7 +470,14 @@ fn transitions_logged_on_the_point_mass_train_the_same_basis_bit_for_bit() {
     );
     let empty = path("empty.csv");
     std::fs::write(&empty, "").unwrap();
-    refused(&empty, &spec, &["empty.csv", "empty"]);
+    refused(
+        &empty,
+        &spec,
+        &["empty.csv", "empty, without a header line"],
+    );
+    let header_only = path("header.csv");
+    std::fs::write(&header_only, lines[0]).unwrap();
+    refused(&header_only, &spec, &["header.csv", "no transitions"]);
     let three = path("three.toml");
     let without_vx = POINTMASS_CELLS.rsplit_once("\n[[dimension]]").unwrap().0;
     std::fs::write(&three, without_vx).unwrap();

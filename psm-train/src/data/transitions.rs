@@ -79,12 +79,15 @@ pub enum TransitionsError {
         /// What is wrong.
         message: String,
     },
-    /// The transitions file has no header, or no row after it.
+    /// The transitions file is empty (a CSV file without even a header line).
     Empty {
         /// The file.
         file: PathBuf,
-        /// What is missing (`a header line`, `a row`).
-        missing: &'static str,
+    },
+    /// The transitions file has a header (or a `.npy` shape) but no row.
+    NoRows {
+        /// The file.
+        file: PathBuf,
     },
     /// The file's extension is neither `.csv` nor `.npy`.
     UnknownFormat {
@@ -156,10 +159,17 @@ impl fmt::Display for TransitionsError {
                 line: None,
                 message,
             } => write!(f, "cell spec {}: {message}", file.display()),
-            TransitionsError::Empty { file, missing } => {
+            TransitionsError::Empty { file } => {
                 write!(
                     f,
-                    "{}: the file is empty (it has no {missing})",
+                    "{}: the file is empty, without a header line",
+                    file.display()
+                )
+            }
+            TransitionsError::NoRows { file } => {
+                write!(
+                    f,
+                    "{}: the file has no transitions, only a header",
                     file.display()
                 )
             }
@@ -585,10 +595,7 @@ fn read_csv(path: &Path, text: &str, spec: &CellSpec) -> Result<Vec<Row>, Transi
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty());
     let Some((header_line, header)) = lines.next() else {
-        return Err(TransitionsError::Empty {
-            file: file(),
-            missing: "header line",
-        });
+        return Err(TransitionsError::Empty { file: file() });
     };
     let names: Vec<&str> = header
         .split(',')
@@ -687,10 +694,7 @@ fn read_csv(path: &Path, text: &str, spec: &CellSpec) -> Result<Vec<Row>, Transi
         });
     }
     if rows.is_empty() {
-        return Err(TransitionsError::Empty {
-            file: file(),
-            missing: "row after the header",
-        });
+        return Err(TransitionsError::NoRows { file: file() });
     }
     Ok(rows)
 }
@@ -712,9 +716,8 @@ fn read_npy(path: &Path, bytes: &[u8], spec: &CellSpec) -> Result<Vec<Row>, Tran
         )));
     }
     if shape[0] == 0 {
-        return Err(TransitionsError::Empty {
+        return Err(TransitionsError::NoRows {
             file: path.to_path_buf(),
-            missing: "row",
         });
     }
     let column = |j: usize| match j {
@@ -1042,16 +1045,16 @@ wrap = true
 
     #[test]
     fn an_empty_file_or_one_without_rows_is_refused() {
-        for (text, missing) in [
-            ("", "header line"),
-            ("\n \n", "header line"),
-            (HEADER, "row after the header"),
-        ] {
-            match csv(text).unwrap_err() {
-                TransitionsError::Empty { missing: m, .. } => assert_eq!(m, missing),
-                e => panic!("{e}"),
-            }
+        for text in ["", "\n \n", "\u{feff}"] {
+            let e = csv(text).unwrap_err();
+            assert!(matches!(e, TransitionsError::Empty { .. }), "{e}");
+            assert_eq!(
+                e.to_string(),
+                "rows.csv: the file is empty, without a header line"
+            );
         }
+        let e = csv(HEADER).unwrap_err();
+        assert!(matches!(e, TransitionsError::NoRows { .. }), "{e}");
     }
 
     #[test]
@@ -1097,7 +1100,7 @@ wrap = true
         ));
         assert!(matches!(
             npy(&[0, 5], &[]),
-            Err(TransitionsError::Empty { .. })
+            Err(TransitionsError::NoRows { .. })
         ));
         let ints = npy::encode::<i64>(&[1, 5], &[0; 5]).unwrap();
         let e = read_npy(Path::new("rows.npy"), &ints, &spec()).unwrap_err();

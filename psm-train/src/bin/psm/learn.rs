@@ -105,7 +105,7 @@ pub struct CollectArgs {
     /// Steps per random walk or exploration episode.
     #[arg(long, value_name = "N", default_value_t = 50)]
     episode_len: usize,
-    /// Seed of the random walks.
+    /// Seed of the random walks or the exploration.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// The dataset file (JSON, read by `psm train --dataset`).
