@@ -1106,14 +1106,6 @@ impl<const K: usize> Solver<K> {
             }
             return;
         }
-        let same = |e: &Entry| {
-            artifact
-                .row(e.row())
-                .is_some_and(|other| other.same_as(row))
-        };
-        if self.set.as_flattened().iter().take(len).any(same) {
-            return;
-        }
         let norm2 = row.norm_squared();
         if !(norm2 > 0.0 && norm2.is_finite()) {
             return;
@@ -1125,7 +1117,6 @@ impl<const K: usize> Solver<K> {
         };
         let capacity = Self::WORKING_SET;
         let slot = if len < capacity {
-            self.len += 1;
             len
         } else if self
             .set
@@ -1137,6 +1128,20 @@ impl<const K: usize> Solver<K> {
         } else {
             return;
         };
+        // A copy of a row already held adds no constraint. Only rows of the same norm are
+        // compared byte for byte.
+        let same = |e: &Entry| {
+            e.inv_norm.to_bits() == entry.inv_norm.to_bits()
+                && artifact
+                    .row(e.row())
+                    .is_some_and(|other| other.same_as(row))
+        };
+        if self.set.as_flattened().iter().take(len).any(same) {
+            return;
+        }
+        if slot == len {
+            self.len += 1;
+        }
         if let Some(e) = self.set.as_flattened_mut().get_mut(slot) {
             *e = entry;
         }
