@@ -272,6 +272,16 @@ pub fn line_of(text: &str, at: usize) -> usize {
         + 1
 }
 
+/// Parses a TOML document, or says why not: the 1-based line (when known) and one sentence.
+pub fn parse_toml(text: &str) -> Result<toml::Spanned<DeTable<'_>>, (Option<usize>, String)> {
+    DeTable::parse(text).map_err(|e| {
+        (
+            e.span().map(|s| line_of(text, s.start)),
+            format!("not valid TOML: {}", e.message().trim_end()),
+        )
+    })
+}
+
 /// A TOML number (integer or float) as `f64`.
 fn number(value: &DeValue<'_>) -> Option<f64> {
     match value {
@@ -308,12 +318,7 @@ impl CellSpec {
             line,
             message,
         };
-        let table = DeTable::parse(text).map_err(|e| {
-            error(
-                e.span().map(|s| line_of(text, s.start)),
-                format!("not valid TOML: {}", e.message().trim_end()),
-            )
-        })?;
+        let table = parse_toml(text).map_err(|(line, message)| error(line, message))?;
         let (mut name, mut actions, mut dimensions) = (None, None, Vec::new());
         for (key, value) in table.get_ref().iter() {
             let line = Some(line_of(text, key.span().start));

@@ -13,12 +13,12 @@
 //! with one given on the command line (a file's `env` yields to `--map`).
 
 use clap::{error::ErrorKind, Arg, ArgAction, Command};
-use psm_train::data::transitions::line_of;
+use psm_train::data::transitions::{line_of, parse_toml};
 use std::collections::BTreeMap;
 use std::ffi::{OsStr, OsString};
 use std::fmt;
 use std::path::{Path, PathBuf};
-use toml::de::{DeTable, DeValue};
+use toml::de::DeValue;
 
 /// The id of the flag that names a config file.
 pub const CONFIG_FLAG: &str = "config";
@@ -239,12 +239,7 @@ pub fn merge(
         line,
         message,
     };
-    let table = DeTable::parse(text).map_err(|e| {
-        error(
-            e.span().map(|s| line_of(text, s.start)),
-            format!("not valid TOML: {}", e.message().trim_end()),
-        )
-    })?;
+    let table = parse_toml(text).map_err(|(line, message)| error(line, message))?;
     let sub = cli
         .find_subcommand(name)
         .ok_or_else(|| error(None, format!("`{name}` is not a subcommand")))?;
