@@ -118,3 +118,28 @@ fn int8_artifact_loses_at_most_two_points_of_return_with_slip() {
     );
     assert!(report.solver_gap <= 0.01, "gap {}", report.solver_gap);
 }
+
+#[test]
+fn the_exported_anchor_is_farther_inside_every_row_than_zero() {
+    let fx = fourrooms();
+    let artifact = Artifact::decode(&fx.trained.artifact).unwrap();
+    let anchor: Vec<f32> = artifact.w_feasible().collect();
+    let zero = vec![0.0f32; anchor.len()];
+    // The distance from `w` to the nearest row's hyperplane, relative to the radius.
+    let margin = |w: &[f32]| {
+        artifact
+            .rows()
+            .filter(|row| row.norm_squared() > 0.0)
+            .map(|row| row.value(w) / row.norm_squared().sqrt())
+            .fold(f32::INFINITY, f32::min)
+            / artifact.radius()
+    };
+    let norm = anchor.iter().map(|w| w * w).sum::<f32>().sqrt();
+    let (at_anchor, at_zero) = (margin(&anchor), margin(&zero));
+    eprintln!("anchor norm {norm:.3}, margins: anchor {at_anchor:.2e}, zero {at_zero:.2e}");
+    // The centre maximizes the nearest distance, so it beats `w = 0` (measured: 2.7e-2 against
+    // 1.5e-2 of the radius; on `maze` with slip 0.2 and goal codes, 7.2e-3 against 1.5e-6).
+    assert!(norm > 0.0 && norm < artifact.radius());
+    assert!(at_zero >= 0.0);
+    assert!(at_anchor > 1.5 * at_zero, "{at_anchor} vs {at_zero}");
+}

@@ -7,6 +7,7 @@
 //! global scale would round far rows to zero. `b` is stored as `f32` for the same reason
 //! (4 extra bytes per row).
 
+use crate::artifact::anchor::chebyshev_centre;
 use crate::learn::basis::Basis;
 use crate::world::maps::GridMap;
 use faer::Mat;
@@ -90,7 +91,8 @@ pub fn norm_bound(a: &Mat<f64>) -> f32 {
 /// Writes the artifact of `basis` (learned on `map`) and checks that the core decodes it.
 ///
 /// The basis should be orthonormalized first ([`Basis::orthonormalize`]) so that the device
-/// solver's steps are well scaled; the radius is [`RADIUS_MARGIN`] times the largest code norm.
+/// solver's steps are well scaled; the radius is [`RADIUS_MARGIN`] times the largest code norm,
+/// and the anchor is the Chebyshev centre of the quantized rows ([`chebyshev_centre`]).
 pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
     let (ns, na, k) = (basis.n_states, basis.n_actions, basis.k);
     if map.n_states() != ns {
@@ -124,19 +126,24 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
         .collect();
     let phi_bytes: Vec<u8> = quantized.q.iter().map(|&q| q as u8).collect();
     let scales = le_bytes(quantized.scales.iter().copied());
-    let b = le_bytes(basis.b.iter().map(|&b| b.max(0.0) as f32));
+    let b_stored: Vec<f32> = basis.b.iter().map(|&b| b.max(0.0) as f32).collect();
+    let b = le_bytes(b_stored.iter().copied());
     let phibar = le_bytes(
         (0..ns)
             .flat_map(|s| (0..k).map(move |j| (s, j)))
             .map(|(s, j)| phibar[(s, j)] as f32),
     );
-    let w_feasible = le_bytes(std::iter::repeat_n(0.0, k));
+    let radius = (RADIUS_MARGIN * basis.max_code_norm()) as f32;
+    let b_wide: Vec<f64> = b_stored.iter().map(|&b| f64::from(b)).collect();
+    let centre = chebyshev_centre(&dequantized, &b_wide, f64::from(radius));
+    let mut anchor: Vec<f32> =
+        centre.map_or(vec![0.0; k], |c| c.w.iter().map(|&w| w as f32).collect());
     let parts = ArtifactParts {
         n_states,
         n_actions,
         k: k16,
         gamma: basis.gamma as f32,
-        radius: (RADIUS_MARGIN * basis.max_code_norm()) as f32,
+        radius,
         norm_bound: norm_bound(&dequantized),
         quant: QuantScheme::Int8PerRow,
         env: &map.name,
@@ -146,14 +153,47 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
         phi_scales: &scales,
         b: &b,
         phibar: &phibar,
-        w_feasible: &w_feasible,
+        w_feasible: &[],
         phi: &phi_bytes,
     };
+    // The anchor must satisfy every row as the device evaluates it (in `f32`, on the int8
+    // rows). The centre does so with a margin of `ρ‖φᵢ‖`; should rounding still leave a row
+    // violated, the anchor moves halfway to `w = 0`, which is feasible since `b ≥ 0`.
+    for _ in 0..ANCHOR_HALVINGS {
+        let w_feasible = le_bytes(anchor.iter().copied());
+        let out = encode(&ArtifactParts {
+            w_feasible: &w_feasible,
+            ..parts
+        })?;
+        let artifact = Artifact::decode(&out).map_err(ExportError::Verify)?;
+        if anchor.iter().all(|&w| w == 0.0) || satisfies_every_row(&artifact, &anchor) {
+            return Ok(out);
+        }
+        anchor.iter_mut().for_each(|w| *w *= 0.5);
+    }
+    let w_feasible = le_bytes(std::iter::repeat_n(0.0, k));
+    let out = encode(&ArtifactParts {
+        w_feasible: &w_feasible,
+        ..parts
+    })?;
+    Artifact::decode(&out).map_err(ExportError::Verify)?;
+    Ok(out)
+}
+
+/// Halvings of the anchor toward `w = 0` before export settles for `w = 0` itself.
+const ANCHOR_HALVINGS: usize = 8;
+
+/// The artifact bytes of `parts`.
+fn encode(parts: &ArtifactParts<'_>) -> Result<Vec<u8>, ExportError> {
     let mut out = vec![0u8; parts.max_encoded_len()];
     let len = parts.encode_into(&mut out).map_err(ExportError::Encode)?;
     out.truncate(len);
-    Artifact::decode(&out).map_err(ExportError::Verify)?;
     Ok(out)
+}
+
+/// Whether `w` satisfies every row of `artifact` as the device computes `φᵢᵀw + bᵢ`.
+fn satisfies_every_row(artifact: &Artifact<'_>, w: &[f32]) -> bool {
+    (0..artifact.n_rows()).all(|i| artifact.row(i).is_some_and(|row| row.value(w) >= 0.0))
 }
 
 /// The basis exactly as the device sees it: dequantized `φ`, the stored `b`, no code weights.

@@ -236,22 +236,7 @@ impl<'a> WeightProblem<'a> {
     ) -> Result<ExactSolution, InferenceError> {
         let (rows, k) = (set.len(), self.phi.ncols());
         // Constraints A x + s = h: s = Φw + b ≥ 0 and s = (R, w) in the second-order cone.
-        let mut colptr = Vec::with_capacity(k + 1);
-        let mut rowval = Vec::new();
-        let mut nzval = Vec::new();
-        colptr.push(0);
-        for j in 0..k {
-            for (r, &i) in set.iter().enumerate() {
-                let v = self.phi[(i, j)];
-                if v != 0.0 {
-                    rowval.push(r);
-                    nzval.push(-v);
-                }
-            }
-            rowval.push(rows + 1 + j);
-            nzval.push(-1.0);
-            colptr.push(rowval.len());
-        }
+        let (colptr, rowval, nzval) = w_columns(self.phi, set, rows + 1);
         let a = CscMatrix::new(rows + 1 + k, k, colptr, rowval, nzval);
         let mut h: Vec<f64> = set.iter().map(|&i| self.b[i]).collect();
         h.push(self.radius);
@@ -284,6 +269,35 @@ impl<'a> WeightProblem<'a> {
             other => Err(InferenceError::NotSolved(format!("{other:?}"))),
         }
     }
+}
+
+/// The columns of `w` in clarabel's `A x + s = h` for the rows `set` of `phi` in a ball: `−φᵢ`
+/// in constraint `r` for the `r`-th row of `set`, and `−1` in constraint `cone + j` (the `w`
+/// part of the second-order cone). Returns compressed-column `(colptr, rowval, nzval)`, to
+/// which a caller may append further columns.
+pub(crate) fn w_columns(
+    phi: &Mat<f64>,
+    set: &[usize],
+    cone: usize,
+) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
+    let k = phi.ncols();
+    let mut colptr = Vec::with_capacity(k + 2);
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    colptr.push(0);
+    for j in 0..k {
+        for (r, &i) in set.iter().enumerate() {
+            let v = phi[(i, j)];
+            if v != 0.0 {
+                rowval.push(r);
+                nzval.push(-v);
+            }
+        }
+        rowval.push(cone + j);
+        nzval.push(-1.0);
+        colptr.push(rowval.len());
+    }
+    (colptr, rowval, nzval)
 }
 
 #[cfg(test)]
