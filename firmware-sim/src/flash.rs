@@ -77,7 +77,7 @@ impl<F: Flash + ?Sized> Flash for &mut F {
 
 /// Checks that `len` bytes split into whole pages of `page_size`, a positive multiple of
 /// [`WORD`].
-fn check_geometry(len: usize, page_size: usize) -> Result<(), FlashError> {
+pub(crate) fn check_geometry(len: usize, page_size: usize) -> Result<(), FlashError> {
     if page_size == 0
         || page_size.checked_rem(WORD) != Some(0)
         || len.checked_rem(page_size) != Some(0)
@@ -107,7 +107,7 @@ fn word_mut(mem: &mut [u8], offset: usize) -> Result<&mut [u8; 4], FlashError> {
 }
 
 /// Programs `word` into `target` with NOR semantics.
-fn and_into(target: &mut [u8; 4], word: [u8; 4]) {
+pub(crate) fn and_into(target: &mut [u8; 4], word: [u8; 4]) {
     for (old, new) in target.iter_mut().zip(word) {
         *old &= new;
     }
@@ -363,8 +363,21 @@ mod sim {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// Checks that `flash`, two pages of 16 bytes, refuses a misaligned program and programs
+    /// and erases beyond its end.
+    pub(crate) fn refuses_misaligned_and_out_of_range(flash: &mut impl Flash) {
+        assert_eq!(flash.program_word(5, [0; 4]), Err(FlashError::Misaligned));
+        assert_eq!(flash.program_word(32, [0; 4]), Err(FlashError::OutOfRange));
+        assert_eq!(
+            flash.program_word(usize::MAX - 3, [0; 4]),
+            Err(FlashError::OutOfRange)
+        );
+        assert_eq!(flash.erase_page(2), Err(FlashError::OutOfRange));
+        assert_eq!(flash.erase_page(usize::MAX), Err(FlashError::OutOfRange));
+    }
 
     #[test]
     fn mem_flash_has_nor_semantics() {
@@ -374,14 +387,7 @@ mod tests {
         flash.program_word(4, [0x0F, 0xF0, 0x00, 0xFF]).unwrap();
         flash.program_word(4, [0xF3, 0xFF, 0xFF, 0x00]).unwrap();
         assert_eq!(flash.read()[4..8], [0x03, 0xF0, 0x00, 0x00]);
-        assert_eq!(flash.program_word(5, [0; 4]), Err(FlashError::Misaligned));
-        assert_eq!(flash.program_word(32, [0; 4]), Err(FlashError::OutOfRange));
-        assert_eq!(
-            flash.program_word(usize::MAX - 3, [0; 4]),
-            Err(FlashError::OutOfRange)
-        );
-        assert_eq!(flash.erase_page(2), Err(FlashError::OutOfRange));
-        assert_eq!(flash.erase_page(usize::MAX), Err(FlashError::OutOfRange));
+        refuses_misaligned_and_out_of_range(&mut flash);
         flash.program_word(16, [0; 4]).unwrap();
         flash.erase_page(0).unwrap();
         assert!(flash.read()[..16].iter().all(|&b| b == 0xFF));

@@ -2,7 +2,9 @@
 //!
 //! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::link::Wire`], [`crate::rig::TickClock`]);
 //! the QEMU binary implements them over semihosting and memory. Flash is
-//! [`crate::flash::Flash`].
+//! [`crate::flash::Flash`]. The ecosystem's drivers plug in through
+//! [`crate::io_link::IoLink`] (a serial port as a [`Link`]) and
+//! [`crate::norflash::MappedNorFlash`] (a NOR flash driver as a `Flash`).
 
 /// Where the robot is: a sensor reading already mapped to a grid cell `(row, col)`.
 ///

@@ -5,7 +5,9 @@
 //! slot of the A/B [`storage`] on NOR [`flash`] and is activated only once it verifies; a task
 //! goes to the [`controller`], which solves the reward-weight problem a bounded number of
 //! passes per tick and acts greedily. [`app::App`] ties these together into one loop that is
-//! generic over the hardware traits of [`hal`] and never blocks.
+//! generic over the hardware traits of [`hal`] and never blocks. On a real board,
+//! [`norflash::MappedNorFlash`] and [`io_link::IoLink`] make any `embedded-storage` NOR flash
+//! driver and any `embedded-io` serial port that flash and that link.
 //!
 //! On the host, [`plant::GridPlant`] plays the physical world (walls, slip), or the continuous
 //! [`plant::pointmass`] and [`plant::pendulum`] with their noisy sensors, [`link::Wire`]
@@ -53,7 +55,9 @@ pub mod episode;
 pub mod flash;
 pub mod frame;
 pub mod hal;
+pub mod io_link;
 pub mod link;
+pub mod norflash;
 pub mod plant;
 pub mod protocol;
 pub mod reference;

@@ -1,10 +1,14 @@
 //! Power cuts at every single flash operation of a basis upload (in the manner of MCUboot's
 //! simulator): after each cut and reboot the device runs exactly the old or exactly the new
 //! basis, the new one iff its activation completed, and it accepts a fresh upload.
+//!
+//! Every scenario runs twice: on [`SimFlash`], and on an `embedded-storage` NOR flash driver
+//! ([`NorMock`]) behind the [`MappedNorFlash`] adapter a real board uses.
 
 use firmware_sim::flash::{Flash, FlashError, SimFlash};
+use firmware_sim::norflash::MappedNorFlash;
 use firmware_sim::storage::{SlotInfo, Storage, StorageError};
-use firmware_sim::testkit::synthetic_artifact;
+use firmware_sim::testkit::{synthetic_artifact, NorMock};
 use psm_core::{crc32, Artifact};
 use std::time::Instant;
 
@@ -18,6 +22,75 @@ fn artifact(seed: u32) -> Vec<u8> {
     let out = synthetic_artifact(3, 3, 5, 4, seed);
     assert!(Artifact::decode(&out).is_ok());
     out
+}
+
+/// A flash whose power can be cut after a number of operations.
+trait CutFlash: Flash + Sized {
+    /// The error an operation reports when the power fails during it.
+    const POWER_LOST: FlashError;
+    /// An erased flash of `pages` pages of [`PAGE`] bytes.
+    fn blank_pages(pages: usize) -> Self;
+    /// An independent copy (contents, counters and power state).
+    fn duplicate(&self) -> Self;
+    /// Erases and programs completed so far.
+    fn ops(&self) -> u64;
+    /// Lets the next `n` operations complete and cuts the power during the one after.
+    fn cut_power_after(&mut self, n: u64);
+    /// Powers the flash back on (the reboot).
+    fn restore_power(&mut self);
+    /// Turns torn operations on with a seed, or off.
+    fn set_torn(&mut self, seed: Option<u64>);
+}
+
+impl CutFlash for SimFlash {
+    const POWER_LOST: FlashError = FlashError::PowerLost;
+    fn blank_pages(pages: usize) -> Self {
+        SimFlash::new(PAGE, pages).unwrap()
+    }
+    fn duplicate(&self) -> Self {
+        self.clone()
+    }
+    fn ops(&self) -> u64 {
+        SimFlash::ops(self)
+    }
+    fn cut_power_after(&mut self, n: u64) {
+        SimFlash::cut_power_after(self, n)
+    }
+    fn restore_power(&mut self) {
+        SimFlash::restore_power(self)
+    }
+    fn set_torn(&mut self, seed: Option<u64>) {
+        SimFlash::set_torn(self, seed)
+    }
+}
+
+/// A NOR driver with 4-byte writes and pages of [`PAGE`] bytes, behind the adapter.
+type Adapted = MappedNorFlash<NorMock<4, PAGE>>;
+
+impl CutFlash for Adapted {
+    /// A driver has no power-loss error of its own; the mock reports a hardware failure.
+    const POWER_LOST: FlashError = FlashError::Hardware;
+    fn blank_pages(pages: usize) -> Self {
+        NorMock::new(pages).into_mapped().unwrap()
+    }
+    fn duplicate(&self) -> Self {
+        self.driver().clone().into_mapped().unwrap()
+    }
+    fn ops(&self) -> u64 {
+        self.driver().ops()
+    }
+    fn cut_power_after(&mut self, n: u64) {
+        // SAFETY: the driver is used, not replaced.
+        unsafe { self.driver_mut() }.cut_power_after(n)
+    }
+    fn restore_power(&mut self) {
+        // SAFETY: the driver is used, not replaced.
+        unsafe { self.driver_mut() }.restore_power()
+    }
+    fn set_torn(&mut self, seed: Option<u64>) {
+        // SAFETY: the driver is used, not replaced.
+        unsafe { self.driver_mut() }.set_torn(seed)
+    }
 }
 
 /// Runs a complete upload: begin, 128-byte chunks, commit, bounded verification steps.
@@ -51,20 +124,20 @@ struct Outcomes {
 
 /// Enumerates a power cut after every operation `n` in `0..=T` of uploading `new` onto
 /// `start` (whose active basis is `old`), reboots, and classifies what runs.
-fn enumerate(
+fn enumerate<F: CutFlash>(
     name: &str,
-    start: &SimFlash,
+    start: &F,
     old: (&[u8], u32),
     new: (&[u8], u32),
     torn: bool,
 ) -> (u64, Outcomes) {
     // The operation count of an undisturbed upload and activation.
-    let mut storage = Storage::boot(start.clone());
+    let mut storage = Storage::boot(start.duplicate());
     assert_eq!(storage.active_bytes(), Some(old.0));
     let ops_before = storage.flash().ops();
     let info = upload(&mut storage, new.1, new.0).unwrap();
     let total = storage.flash().ops() - ops_before;
-    let old_slot = Storage::boot(start.clone()).active().unwrap().slot;
+    let old_slot = Storage::boot(start.duplicate()).active().unwrap().slot;
     assert_eq!(
         info.slot,
         1 - old_slot,
@@ -73,7 +146,7 @@ fn enumerate(
 
     let mut outcomes = Outcomes::default();
     for n in 0..=total {
-        let mut flash = start.clone();
+        let mut flash = start.duplicate();
         if torn {
             flash.set_torn(Some(0x5EED_0000 + n));
         }
@@ -81,7 +154,7 @@ fn enumerate(
         let mut storage = Storage::boot(flash);
         let completed = match upload(&mut storage, new.1, new.0) {
             Ok(_) => true,
-            Err(StorageError::Flash(FlashError::PowerLost)) => false,
+            Err(StorageError::Flash(e)) if e == F::POWER_LOST => false,
             Err(e) => panic!("{name}: cut after {n}: unexpected {e}"),
         };
         assert_eq!(completed, n == total, "{name}: cut after {n}");
@@ -91,7 +164,7 @@ fn enumerate(
         }
         let mut flash = storage.into_flash();
         if torn {
-            let mut clean = start.clone();
+            let mut clean = start.duplicate();
             clean.cut_power_after(n);
             let _ = upload(&mut Storage::boot(&mut clean), new.1, new.0);
             if clean.read() != flash.read() {
@@ -141,9 +214,9 @@ fn enumerate(
 }
 
 /// A flash of two slots of `slot_pages` pages each, large enough for the test artifacts.
-fn blank(len: usize) -> SimFlash {
+fn blank<F: CutFlash>(len: usize) -> F {
     let slot_pages = len.div_ceil(PAGE) + 1;
-    SimFlash::new(PAGE, 2 * slot_pages).unwrap()
+    F::blank_pages(2 * slot_pages)
 }
 
 fn check(name: &str, total: u64, outcomes: &Outcomes, torn: bool) {
@@ -165,13 +238,13 @@ fn check(name: &str, total: u64, outcomes: &Outcomes, torn: bool) {
     }
 }
 
-#[test]
-fn power_cut_at_every_operation_of_an_upload_boots_old_or_new() {
+/// A cut at every operation of an upload onto one valid slot.
+fn every_operation_of_an_upload<F: CutFlash>(flash: &str) {
     let timer = Instant::now();
     let (old, new) = (artifact(1), artifact(2));
     assert_ne!(old, new);
     assert_eq!(old.len(), new.len());
-    let mut storage = Storage::boot(blank(old.len().max(new.len())));
+    let mut storage = Storage::boot(blank::<F>(old.len().max(new.len())));
     upload(&mut storage, 10, &old).unwrap();
     let start = storage.into_flash();
     let pages = new.len().div_ceil(PAGE);
@@ -181,7 +254,7 @@ fn power_cut_at_every_operation_of_an_upload_boots_old_or_new() {
         new.len()
     );
     for torn in [false, true] {
-        let name = "one slot";
+        let name = &format!("{flash}, one slot");
         let (total, outcomes) = enumerate(name, &start, (&old, 10), (&new, 20), torn);
         // Header erase, data page erases, one program per word, six header words.
         assert_eq!(total as usize, 1 + pages + new.len().div_ceil(4) + 6);
@@ -194,37 +267,36 @@ fn power_cut_at_every_operation_of_an_upload_boots_old_or_new() {
     );
 }
 
-#[test]
-fn power_cut_with_both_slots_full_overwrites_only_the_older() {
+/// A cut at every operation of an upload when both slots hold a valid basis.
+fn both_slots_full<F: CutFlash>(flash: &str) {
     let timer = Instant::now();
     let (a, b, c) = (artifact(1), artifact(2), artifact(3));
     assert!(a != b && b != c && a != c);
-    let mut storage = Storage::boot(blank(a.len()));
+    let mut storage = Storage::boot(blank::<F>(a.len()));
     assert_eq!(upload(&mut storage, 1, &a).unwrap().sequence, 1);
     assert_eq!(upload(&mut storage, 2, &b).unwrap().sequence, 2);
     let start = storage.into_flash();
-    let booted = Storage::boot(start.clone());
+    let booted = Storage::boot(start.duplicate());
     assert_eq!(booted.active().map(|s| (s.slot, s.sequence)), Some((1, 2)));
     assert_eq!(booted.verify_slot(0).map(|s| s.sequence), Some(1));
     for torn in [false, true] {
-        let name = "two slots";
+        let name = &format!("{flash}, two slots");
         let (total, outcomes) = enumerate(name, &start, (&b, 2), (&c, 3), torn);
         check(name, total, &outcomes, torn);
     }
     // After a completed upload of C, B remains the valid fallback.
-    let mut storage = Storage::boot(start.clone());
+    let mut storage = Storage::boot(start.duplicate());
     let info = upload(&mut storage, 3, &c).unwrap();
     assert_eq!((info.slot, info.sequence), (0, 3));
     assert_eq!(storage.verify_slot(1).map(|s| s.basis_id), Some(2));
     println!("{:.2?}", timer.elapsed());
 }
 
-#[test]
-fn power_cut_during_verification_has_no_effect() {
-    // Verification only reads: a device that loses power while checking an upload
-    // (no flash operation pending) reboots to the old basis and the upload restarts cleanly.
+/// Verification only reads: a device that loses power while checking an upload (no flash
+/// operation pending) reboots to the old basis and the upload restarts cleanly.
+fn during_verification<F: CutFlash>() {
     let (old, new) = (artifact(4), artifact(5));
-    let mut storage = Storage::boot(blank(old.len()));
+    let mut storage = Storage::boot(blank::<F>(old.len()));
     upload(&mut storage, 1, &old).unwrap();
     storage
         .begin_upload(2, new.len() as u32, crc32(&new))
@@ -242,4 +314,34 @@ fn power_cut_during_verification_has_no_effect() {
         Storage::boot(storage.into_flash()).active_bytes(),
         Some(&new[..])
     );
+}
+
+#[test]
+fn power_cut_at_every_operation_of_an_upload_boots_old_or_new() {
+    every_operation_of_an_upload::<SimFlash>("SimFlash");
+}
+
+#[test]
+fn power_cut_with_both_slots_full_overwrites_only_the_older() {
+    both_slots_full::<SimFlash>("SimFlash");
+}
+
+#[test]
+fn power_cut_during_verification_has_no_effect() {
+    during_verification::<SimFlash>();
+}
+
+#[test]
+fn power_cut_through_the_norflash_adapter_at_every_operation_boots_old_or_new() {
+    every_operation_of_an_upload::<Adapted>("NorFlash adapter");
+}
+
+#[test]
+fn power_cut_through_the_norflash_adapter_with_both_slots_full_overwrites_only_the_older() {
+    both_slots_full::<Adapted>("NorFlash adapter");
+}
+
+#[test]
+fn power_cut_through_the_norflash_adapter_during_verification_has_no_effect() {
+    during_verification::<Adapted>();
 }
