@@ -6,19 +6,22 @@
 //! the readiness traits truthfully. A HAL that splits its UART into a receiver and a
 //! transmitter is joined into one port by [`Duplex`].
 //!
-//! Outgoing bytes wait in a queue of `N` bytes and leave as fast as the transmitter takes them:
-//! on every [`Link`] call and on [`IoLink::poll`], which the main loop calls between ticks.
-//! Bytes that find the queue full are dropped and counted; the framed protocol's host side
-//! retransmits a request whose reply it did not get. A port error is counted and the call
-//! returns as if the port were not ready.
+//! Bytes move on every [`Link`] call and on [`IoLink::poll`], which the main loop calls while
+//! it waits for the next tick: received bytes go into a queue of `N` bytes, so a port with a
+//! small receive buffer does not overflow between ticks, and outgoing bytes wait in another
+//! queue of `N` and leave as fast as the transmitter takes them. Outgoing bytes that find their
+//! queue full are dropped and counted; received ones stay in the port until there is room. The
+//! framed protocol's host side retransmits a request whose reply it did not get. A port error
+//! is counted and the call returns as if the port were not ready.
 use crate::hal::Link;
 use embedded_io::{Error, ErrorKind, ErrorType, Read, ReadReady, Write, WriteReady};
 use heapless::Deque;
 
-/// A serial port as a non-blocking [`Link`], with an `N`-byte transmit queue.
+/// A serial port as a non-blocking [`Link`], with `N`-byte receive and transmit queues.
 #[derive(Debug)]
 pub struct IoLink<P, const N: usize> {
     port: P,
+    received: Deque<u8, N>,
     queue: Deque<u8, N>,
     dropped: u64,
     errors: u64,
@@ -28,18 +31,29 @@ impl<P, const N: usize> IoLink<P, N>
 where
     P: Read + ReadReady + Write + WriteReady,
 {
-    /// A link over `port`, with an empty queue.
+    /// A link over `port`, with empty queues.
     pub fn new(port: P) -> Self {
         IoLink {
             port,
+            received: Deque::new(),
             queue: Deque::new(),
             dropped: 0,
             errors: 0,
         }
     }
 
-    /// Hands queued bytes to the port while it is ready; returns how many it took.
+    /// Moves received bytes into the receive queue while the port has some and the queue has
+    /// room, then hands queued bytes to the port while it is ready; returns how many it took.
     pub fn poll(&mut self) -> usize {
+        while !self.received.is_full() {
+            match self.read_port() {
+                Some(byte) => {
+                    // Cannot fail: the queue is not full.
+                    let _ = self.received.push_back(byte);
+                }
+                None => break,
+            }
+        }
         let mut sent = 0;
         loop {
             if self.queue.is_empty() || !self.ready(|port| port.write_ready()) {
@@ -78,9 +92,33 @@ where
         self.queue.len()
     }
 
-    /// Gives the port back (queued bytes are lost).
+    /// Bytes received and not yet read.
+    pub fn received(&self) -> usize {
+        self.received.len()
+    }
+
+    /// Gives the port back (queued and received bytes are lost).
     pub fn into_port(self) -> P {
         self.port
+    }
+
+    /// The next byte from the port, if it has one ready.
+    fn read_port(&mut self) -> Option<u8> {
+        if !self.ready(|port| port.read_ready()) {
+            return None;
+        }
+        let mut byte = [0u8; 1];
+        match self.port.read(&mut byte) {
+            Ok(1) => {
+                let [b] = byte;
+                Some(b)
+            }
+            Ok(_) => None,
+            Err(_) => {
+                self.errors += 1;
+                None
+            }
+        }
     }
 
     /// Whether a readiness query says yes; an error counts and reads as no.
@@ -101,21 +139,7 @@ where
 {
     fn read_byte(&mut self) -> Option<u8> {
         self.poll();
-        if !self.ready(|port| port.read_ready()) {
-            return None;
-        }
-        let mut byte = [0u8; 1];
-        match self.port.read(&mut byte) {
-            Ok(1) => {
-                let [b] = byte;
-                Some(b)
-            }
-            Ok(_) => None,
-            Err(_) => {
-                self.errors += 1;
-                None
-            }
-        }
+        self.received.pop_front()
     }
 
     fn write(&mut self, bytes: &[u8]) {
@@ -187,13 +211,14 @@ mod tests {
         /// Transmitter readiness queries left before `tx_room` drops to 0.
         tx_ready_for: usize,
         sent: Vec<u8>,
-        /// Whether the next readiness query or transfer fails.
-        fail: bool,
+        /// The method whose next call fails.
+        fail: Option<&'static str>,
     }
 
     impl Port {
-        fn fail(&mut self) -> Result<(), ErrorKind> {
-            if std::mem::take(&mut self.fail) {
+        fn fail(&mut self, method: &'static str) -> Result<(), ErrorKind> {
+            if self.fail == Some(method) {
+                self.fail = None;
                 Err(ErrorKind::Other)
             } else {
                 Ok(())
@@ -207,7 +232,7 @@ mod tests {
 
     impl ReadReady for Port {
         fn read_ready(&mut self) -> Result<bool, ErrorKind> {
-            self.fail()?;
+            self.fail("read_ready")?;
             Ok(self.rx_ready && !self.incoming.is_empty())
         }
     }
@@ -218,7 +243,7 @@ mod tests {
                 self.rx_ready && !self.incoming.is_empty(),
                 "read would block"
             );
-            self.fail()?;
+            self.fail("read")?;
             let n = buf.len().min(self.incoming.len());
             for slot in &mut buf[..n] {
                 *slot = self.incoming.pop_front().unwrap();
@@ -229,7 +254,7 @@ mod tests {
 
     impl WriteReady for Port {
         fn write_ready(&mut self) -> Result<bool, ErrorKind> {
-            self.fail()?;
+            self.fail("write_ready")?;
             if self.tx_ready_for == 0 {
                 self.tx_room = 0;
             } else {
@@ -242,7 +267,7 @@ mod tests {
     impl Write for Port {
         fn write(&mut self, buf: &[u8]) -> Result<usize, ErrorKind> {
             assert!(self.tx_room > 0, "write would block");
-            self.fail()?;
+            self.fail("write")?;
             let n = buf.len().min(self.tx_room);
             self.sent.extend_from_slice(&buf[..n]);
             Ok(n)
@@ -303,23 +328,43 @@ mod tests {
     }
 
     #[test]
-    fn io_link_counts_port_errors_as_not_ready() {
-        let mut link = IoLink::<_, 8>::new(Port {
-            incoming: VecDeque::from([5]),
+    fn io_link_buffers_received_bytes_until_they_are_read() {
+        let mut link = IoLink::<_, 4>::new(Port {
+            incoming: VecDeque::from([1, 2, 3, 4, 5, 6]),
             rx_ready: true,
-            fail: true,
             ..Port::default()
         });
-        // The readiness query fails (the poll before it found nothing to send).
+        // A poll between ticks takes what the queue holds; the rest waits in the port.
+        link.poll();
+        assert_eq!((link.received(), link.port.incoming.len()), (4, 2));
+        let read: Vec<_> = std::iter::from_fn(|| link.read_byte()).collect();
+        assert_eq!(read, [1, 2, 3, 4, 5, 6]);
+        assert_eq!((link.received(), link.errors()), (0, 0));
+    }
+
+    #[test]
+    fn io_link_counts_port_errors_as_not_ready() {
+        let mut link = IoLink::<_, 8>::new(Port {
+            incoming: VecDeque::from([5, 6]),
+            rx_ready: true,
+            fail: Some("read_ready"),
+            ..Port::default()
+        });
+        // The receiver's readiness query fails, then a read.
         assert_eq!(link.read_byte(), None);
-        assert_eq!(link.errors(), 1);
-        assert_eq!(link.read_byte(), Some(5));
+        link.port.fail = Some("read");
+        assert_eq!(link.read_byte(), None);
+        assert_eq!(link.errors(), 2);
+        assert_eq!((link.read_byte(), link.read_byte()), (Some(5), Some(6)));
+        // The transmitter's readiness query fails, then a write: the bytes stay queued.
         link.port.tx_room = 4;
         link.port.tx_ready_for = 100;
-        link.port.fail = true;
-        // Now the transmitter's readiness query fails: the bytes stay queued.
+        link.port.fail = Some("write_ready");
         link.write(&[1, 2]);
-        assert_eq!((link.errors(), link.queued()), (2, 2));
+        assert_eq!((link.errors(), link.queued()), (3, 2));
+        link.port.fail = Some("write");
+        assert_eq!(link.poll(), 0);
+        assert_eq!((link.errors(), link.queued()), (4, 2));
         assert_eq!(link.poll(), 2);
         assert_eq!(link.into_port().sent, [1, 2]);
     }
@@ -334,7 +379,7 @@ mod tests {
         let tx = Port {
             tx_room: 4,
             tx_ready_for: 100,
-            fail: true,
+            fail: Some("write_ready"),
             ..Port::default()
         };
         let mut link = IoLink::<_, 8>::new(Duplex { rx, tx });
@@ -346,7 +391,7 @@ mod tests {
         assert_eq!((rx.incoming.len(), tx.sent.as_slice()), (0, &[1, 2, 3][..]));
         let mut failing = Duplex {
             rx: Port {
-                fail: true,
+                fail: Some("read_ready"),
                 ..Port::default()
             },
             tx: Port::default(),
