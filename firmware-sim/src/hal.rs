@@ -34,3 +34,26 @@ pub trait Clock {
     /// Ticks since boot (wrapping).
     fn now(&self) -> u32;
 }
+
+/// A [`Sensor`] that reports a reading taken before the tick.
+///
+/// For a plant that is both sensor and actuator: read it into a `Reading`, tick with a
+/// [`Recorded`] as the actuator, then apply the recorded action to the plant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Reading(pub Option<(u16, u16)>);
+
+impl Sensor for Reading {
+    fn cell(&mut self) -> Option<(u16, u16)> {
+        self.0
+    }
+}
+
+/// An [`Actuator`] that records the action of a tick, to be applied afterwards.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recorded(pub Option<usize>);
+
+impl Actuator for Recorded {
+    fn apply(&mut self, action: usize) {
+        self.0 = Some(action);
+    }
+}

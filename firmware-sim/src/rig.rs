@@ -6,7 +6,7 @@
 use crate::app::{App, TickReport};
 use crate::flash::Flash;
 use crate::frame::{self, Deframer};
-use crate::hal::{Actuator, Clock, Sensor};
+use crate::hal::{Actuator, Clock, Reading, Recorded, Sensor};
 use crate::link::Wire;
 use crate::protocol::{
     NackReason, Reply, ReplyBody, Request, RequestBody, CHUNK_BYTES, MAX_FRAME_BYTES,
@@ -216,23 +216,5 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
             self.tick();
         }
         self.app.controller().is_solved()
-    }
-}
-
-/// The plant's reading at the start of a tick.
-struct Reading(Option<(u16, u16)>);
-
-impl Sensor for Reading {
-    fn cell(&mut self) -> Option<(u16, u16)> {
-        self.0
-    }
-}
-
-/// The action the device chose in a tick, applied to the plant afterwards.
-struct Recorded(Option<usize>);
-
-impl Actuator for Recorded {
-    fn apply(&mut self, action: usize) {
-        self.0 = Some(action);
     }
 }
