@@ -399,4 +399,54 @@ mod tests {
         assert_eq!(failing.read_ready(), Err(ErrorKind::Other));
         assert_eq!(failing.write_ready(), Ok(false));
     }
+
+    #[test]
+    fn io_link_carries_the_apps_exchanges_over_a_slow_port() {
+        use crate::app::{App, Budget};
+        use crate::flash::SimFlash;
+        use crate::frame::{self, Deframer};
+        use crate::hal::{Reading, Recorded};
+        use crate::protocol::{Reply, ReplyBody, Request, RequestBody, MAX_FRAME_BYTES};
+        use crate::rig::TickClock;
+
+        let mut buf = [0u8; MAX_FRAME_BYTES];
+        let request = Request {
+            seq: 3,
+            body: RequestBody::Status,
+        };
+        let len = frame::encode(&request, &mut buf).unwrap();
+        // The port takes 2 bytes per write, and is ready for 3 writes per tick.
+        let mut link = IoLink::<_, 64>::new(Port {
+            incoming: buf[..len].iter().copied().collect(),
+            rx_ready: true,
+            ..Port::default()
+        });
+        let flash = SimFlash::new(256, 8).unwrap();
+        let mut app = App::<_, 4>::boot(flash, psm_core::SolverConfig::DEFAULT, Budget::DEFAULT);
+        let mut replies = Deframer::<MAX_FRAME_BYTES>::new();
+        let mut reply = None;
+        for tick in 0..100 {
+            link.port.tx_room = 2;
+            link.port.tx_ready_for = 3;
+            app.tick(
+                &mut link,
+                &mut Reading(None),
+                &mut Recorded(None),
+                &TickClock(tick),
+            );
+            for byte in link.port.sent.drain(..) {
+                if let Some(Ok(payload)) = replies.push(byte) {
+                    reply = Some((tick, frame::decode::<Reply>(payload).unwrap()));
+                }
+            }
+            if reply.is_some() {
+                break;
+            }
+        }
+        let (tick, reply) = reply.expect("the status reply arrives");
+        assert!(tick > 0, "in pieces, over several ticks");
+        assert_eq!(reply.seq, Some(3));
+        assert!(matches!(reply.body, ReplyBody::Status(s) if s.basis_id.is_none()));
+        assert_eq!((link.dropped(), link.errors()), (0, 0));
+    }
 }
