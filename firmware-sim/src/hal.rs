@@ -4,7 +4,8 @@
 //! the QEMU binary implements them over semihosting and memory. Flash is
 //! [`crate::flash::Flash`]. The ecosystem's drivers plug in through
 //! [`crate::io_link::IoLink`] (a serial port as a [`Link`]) and
-//! [`crate::norflash::MappedNorFlash`] (a NOR flash driver as a `Flash`).
+//! [`crate::norflash::MappedNorFlash`] (a NOR flash driver as a `Flash`). [`Reading`] and
+//! [`Recorded`] let one plant be both sensor and actuator of a tick.
 
 /// Where the robot is: a sensor reading already mapped to a grid cell `(row, col)`.
 ///

@@ -54,7 +54,8 @@ mod board {
     /// buffer, losing the new bytes, unless a `flush` cleaned the ended transfer up first. This
     /// calls that `flush` before every write (it returns at once: the transfer has ended, as
     /// `write_ready` said), and after the write waits the few cycles until the UARTE reports
-    /// the new transfer started, so the next `write_ready` cannot mistake it for an idle one.
+    /// the new transfer started (as the HAL's receiver does after starting a read), so the next
+    /// `write_ready` cannot mistake it for an idle one.
     struct Transmitter(UarteTx<UARTE0>);
 
     impl ErrorType for Transmitter {
