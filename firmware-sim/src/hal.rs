@@ -2,7 +2,10 @@
 //!
 //! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::link::Wire`], [`crate::rig::TickClock`]);
 //! the QEMU binary implements them over semihosting and memory. Flash is
-//! [`crate::flash::Flash`].
+//! [`crate::flash::Flash`]. The ecosystem's drivers plug in through
+//! [`crate::io_link::IoLink`] (a serial port as a [`Link`]) and
+//! [`crate::norflash::MappedNorFlash`] (a NOR flash driver as a `Flash`). [`Reading`] and
+//! [`Recorded`] let one plant be both sensor and actuator of a tick.
 
 /// Where the robot is: a sensor reading already mapped to a grid cell `(row, col)`.
 ///
@@ -31,4 +34,27 @@ pub trait Link {
 pub trait Clock {
     /// Ticks since boot (wrapping).
     fn now(&self) -> u32;
+}
+
+/// A [`Sensor`] that reports a reading taken before the tick.
+///
+/// For a plant that is both sensor and actuator: read it into a `Reading`, tick with a
+/// [`Recorded`] as the actuator, then apply the recorded action to the plant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Reading(pub Option<(u16, u16)>);
+
+impl Sensor for Reading {
+    fn cell(&mut self) -> Option<(u16, u16)> {
+        self.0
+    }
+}
+
+/// An [`Actuator`] that records the action of a tick, to be applied afterwards.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recorded(pub Option<usize>);
+
+impl Actuator for Recorded {
+    fn apply(&mut self, action: usize) {
+        self.0 = Some(action);
+    }
 }
