@@ -14,8 +14,9 @@ use psm_train::eval::continuous_rollout::{
     evaluate_cells, evaluate_random, normalize, starts, Runs,
 };
 use psm_train::eval::continuous_tasks::{device_reward, pendulum_tasks, pointmass_tasks};
+use psm_train::learn::td::TdConfig;
 use psm_train::learn::training::{self, TrainConfig};
-use psm_train::methods::{Method, MethodConfig, Setting};
+use psm_train::methods::{Method, Setting};
 use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 
 /// Standard deviation of the position and velocity readings, in cells and cells/s.
@@ -25,16 +26,22 @@ const SENSOR_NOISE: f64 = 0.05;
 fn the_device_drives_the_point_mass_to_goals_from_random_starts_through_a_noisy_sensor() {
     let env = PointMassEnv::standard();
     let dataset = explore(&env, &ExploreConfig::novelty(20_000, 0));
+    // The point-mass study's k: the closed form's rank is at most the 30 cells' goal codes.
+    let defaults = TrainConfig::default();
     let config = TrainConfig {
         held_out_codes: 0,
-        ..TrainConfig::default()
+        td: TdConfig {
+            k: 16,
+            ..defaults.td.clone()
+        },
+        ..defaults
     };
     let trained = training::train(&dataset, env.layout(), &config, |_, _| {}).unwrap();
 
     let flash = SimFlash::new(4096, 128).unwrap();
-    let app = App::<_, 32>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
+    let app = App::<_, 16>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
     let plant = env.plant(env.home(), 5, SENSOR_NOISE);
-    let mut rig: Rig<_, _, 32, 4096> = Rig::new(app, Wire::new(), plant);
+    let mut rig: Rig<_, _, 16, 4096> = Rig::new(app, Wire::new(), plant);
     rig.upload(3, &trained.artifact).unwrap();
 
     let solve_ticks = SolverConfig::DEFAULT
@@ -77,14 +84,8 @@ fn psm_on_the_pendulum_is_far_above_random_and_near_the_baselines_on_the_same_da
         gamma: 0.95,
         seed: 0,
     };
-    // Half the default TD steps: they are most of the test's time, and over seeds 0..10 of
-    // this test PSM's mean was the same with 100 as with 200 (0.858 and 0.859).
-    let mut psm = Method::Psm.tuning_grid()[0].clone();
-    if let MethodConfig::Psm(c) = &mut psm {
-        c.steps = 100;
-    }
     let configs = [
-        psm,
+        Method::Psm.tuning_grid()[0].clone(),
         Method::UniformSrGreedy.tuning_grid()[0].clone(),
         Method::ModelBased.tuning_grid()[0].clone(),
     ];

@@ -3,9 +3,11 @@
 use psm_core::Artifact;
 use psm_integration::fourrooms;
 use psm_train::artifact::export::{dequantize, quantize_rows};
-use psm_train::data::codebook::Codebook;
+use psm_train::data::codebook::{Codebook, CodebookKind};
+use psm_train::eval::demo::{self, DemoConfig};
 use psm_train::learn::basis::Basis;
 use psm_train::learn::closed_form::{closed_form_basis, code_measures};
+use psm_train::learn::training::Learner;
 use psm_train::world::grid::N_ACTIONS;
 use psm_train::world::model::TabularModel;
 
@@ -27,20 +29,21 @@ fn held_out_error(basis: &Basis, measures: &faer::Mat<f64>) -> f64 {
 
 #[test]
 fn td_basis_is_within_1_5x_of_the_closed_form_fit_on_held_out_policies() {
+    // The paper's learner on the paper's codebook (the default fits goal codes in closed form).
     let fx = fourrooms();
+    let config = DemoConfig {
+        codebook: CodebookKind::Random,
+        learner: Learner::Td,
+        ..fx.config.clone()
+    };
+    let td = demo::train(&fx.world, &config, |_| {}).unwrap();
     let ns = fx.world.n_states();
-    let model = TabularModel::from_dataset(&fx.trained.dataset);
+    let model = TabularModel::from_dataset(&td.dataset);
     let train_codes = Codebook::sample(fx.config.n_codes, ns, N_ACTIONS, fx.config.seed);
     let held_out = Codebook::sample(64, ns, N_ACTIONS, 0xDEAD_BEEF);
-    let measures = code_measures(&model, &held_out, fx.trained.basis.gamma);
-    let closed = closed_form_basis(
-        &model,
-        &train_codes,
-        fx.trained.basis.k,
-        fx.trained.basis.gamma,
-    )
-    .unwrap();
-    let td_err = held_out_error(&fx.trained.basis, &measures);
+    let measures = code_measures(&model, &held_out, td.basis.gamma);
+    let closed = closed_form_basis(&model, &train_codes, td.basis.k, td.basis.gamma).unwrap();
+    let td_err = held_out_error(&td.basis, &measures);
     let cf_err = held_out_error(&closed, &measures);
     // The offset alone (w = 0, the uniform policy's measure) is the floor any basis must beat.
     let (mut b_num, mut b_den) = (0.0, 0.0);

@@ -40,7 +40,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
                 exact.rows_used, all_rows.rows_used
             );
             assert!(gap <= 1e-7, "constraint generation gap {gap}");
-            assert!(exact.rows_used * 10 < all_rows.rows_used);
+            // It needs a fraction of the rows (measured on the default goal basis: 6 920 of
+            // 23 120, where the random TD basis needed under a tenth).
+            assert!(exact.rows_used * 2 < all_rows.rows_used);
         }
         let solved =
             device::solve(&artifact, &task.device_reward(), &SolverConfig::DEFAULT).unwrap();
@@ -49,7 +51,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         // Recomputed in f64 on the dequantized rows, not taken from the device's report.
         max_excess = max_excess.max(problem.max_excess(&w, &allowed));
         assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
-        assert!(solved.passes <= 60, "task {i}: {} passes", solved.passes);
+        // The default goal basis is degenerate (repeated rows): 75 passes on task 0, where the
+        // random TD basis stayed within the earlier bound of 60; the budget is 199.
+        assert!(solved.passes <= 150, "task {i}: {} passes", solved.passes);
         max_passes = max_passes.max(solved.passes);
         // The device's dual bound is a valid upper bound on the exact optimum (up to f32
         // rounding), and the solve stops once it is within the gap tolerance.
@@ -137,9 +141,9 @@ fn the_exported_anchor_is_farther_inside_every_row_than_zero() {
     let norm = anchor.iter().map(|w| w * w).sum::<f32>().sqrt();
     let (at_anchor, at_zero) = (margin(&anchor), margin(&zero));
     eprintln!("anchor norm {norm:.3}, margins: anchor {at_anchor:.2e}, zero {at_zero:.2e}");
-    // The centre maximizes the nearest distance, so it beats `w = 0` (measured: 2.7e-2 against
-    // 1.5e-2 of the radius; on `maze` with slip 0.2 and goal codes, 7.2e-3 against 1.5e-6).
+    // The centre maximizes the nearest distance, so it beats `w = 0`: on this default goal
+    // basis 1.6e-2 against 2.3e-4 of the radius (on the random TD basis, 2.7e-2 against 1.5e-2).
     assert!(norm > 0.0 && norm < artifact.radius());
     assert!(at_zero >= 0.0);
-    assert!(at_anchor > 1.5 * at_zero, "{at_anchor} vs {at_zero}");
+    assert!(at_anchor > 10.0 * at_zero, "{at_anchor} vs {at_zero}");
 }

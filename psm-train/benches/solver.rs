@@ -1,8 +1,8 @@
 //! The device solver (`psm-core`) against clarabel on every row, per world and per `k`.
 //!
 //! Cases: `open8`, `fourrooms` and `maze` at `k = 32`, and `fourrooms` at `k = 16` and `64`.
-//! Setup of each, untimed: the world's enumerated dataset, the default `TrainConfig` (seed 0)
-//! at that `k`, its int8 artifact, 20 tasks (seed 0) and the exact optimum of each on the
+//! Setup of each, untimed: the world's enumerated dataset, the device tests' training (random codes,
+//! TD, seed 0) at that `k`, its int8 artifact, 20 tasks (seed 0) and the exact optimum of each on the
 //! dequantized artifact (clarabel by constraint generation, tolerances 1e-9). It prints
 //! psm-core's relative gap to the optimum, its certified gap, its passes and multiply-adds per
 //! solve over the 20 tasks. Timed by criterion: three of the tasks (a goal, weighted goals, a
@@ -16,11 +16,12 @@
 use criterion::Criterion;
 use psm_core::{Artifact, Reward, Solver, SolverConfig};
 use psm_train::artifact::export::dequantize;
+use psm_train::data::codebook::CodebookKind;
 use psm_train::data::dataset::Dataset;
 use psm_train::eval::tasks::{generate, SuiteSize};
 use psm_train::infer::exact::{Tolerances, WeightProblem};
 use psm_train::learn::td::TdConfig;
-use psm_train::learn::training::{self, TrainConfig};
+use psm_train::learn::training::{self, Learner, TrainConfig};
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use std::cell::RefCell;
@@ -58,7 +59,10 @@ fn case<const K: usize>(c: &mut Criterion, world_name: &str, timed: bool) -> Row
     let world = GridWorld::new(GridMap::builtin(world_name).unwrap(), 0.0).unwrap();
     let dataset = Dataset::enumerate(&world);
     let defaults = TrainConfig::default();
+    // The device tests' basis: random codes fitted by TD (the Footprint's reference).
     let config = TrainConfig {
+        codebook: CodebookKind::Random,
+        learner: Learner::Td,
         held_out_codes: 0,
         td: TdConfig {
             k: K,

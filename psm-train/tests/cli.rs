@@ -579,8 +579,8 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
         "collect --mode walks --length 6000 --seed 1 --out {}",
         &[&data],
     ));
-    // The default codebook, random policies: the held-out fit below is to random policies too.
-    let line = "train --dataset {} --k 8 --steps 30 --codes 64 --seed 2 --out {}";
+    // TD on random policies: the held-out fit below is to random policies too.
+    let line = "train --dataset {} --codebook random --learner td --k 8 --steps 30 --codes 64 --seed 2 --out {}";
     let out = psm_ok(&argv(line, &[&data, &run]));
     let bytes = std::fs::read(run.join("basis.psm")).unwrap();
     let artifact = Artifact::decode(&bytes).unwrap();
@@ -968,7 +968,6 @@ fn plot_draws_the_readme_figures_from_real_runs() {
     let out = psm_ok(&argv(line, &[&out_dir]));
     for name in [
         "value_map.png",
-        "loss.png",
         "eval.png",
         "quant_error.png",
         "k_ablation.png",
@@ -977,6 +976,8 @@ fn plot_draws_the_readme_figures_from_real_runs() {
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
         assert!(stdout(&out).contains(name), "{name}");
     }
+    // The default closed form has no TD loss to draw.
+    assert!(!out_dir.join("loss.png").exists());
     let figures: Value =
         serde_json::from_str(&std::fs::read_to_string(out_dir.join("figures.json")).unwrap())
             .unwrap();

@@ -57,10 +57,10 @@ pub enum CodebookKind {
 }
 
 impl CodebookKind {
-    /// The codebook of `psm demo`, `psm train` and the study unless one is chosen: the paper's.
-    /// Goal-reaching codes win the hazard tasks but lose single goals in the study's task mix,
-    /// so they do not win its mean yet (README, "Codebooks").
-    pub const DEFAULT: CodebookKind = CodebookKind::Random;
+    /// The codebook of `psm demo`, `psm train` and the study unless one is chosen: goal-reaching
+    /// codes, the best measured (with the closed-form learner; README, "Goal codes fitted in
+    /// closed form"). `Random` is the paper's.
+    pub const DEFAULT: CodebookKind = CodebookKind::Goals;
 
     /// Every kind.
     pub const ALL: [CodebookKind; 4] = [

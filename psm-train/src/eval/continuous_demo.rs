@@ -54,15 +54,19 @@ pub struct ContinuousDemoConfig {
 }
 
 impl ContinuousDemoConfig {
-    /// The defaults of the point mass: 20 000 novelty-exploration ticks, 10 reach and 5
-    /// reach-avoid tasks, 100 starts each, sensor noise 0.05 cells.
+    /// The defaults of the point mass: 20 000 novelty-exploration ticks, `k = 16` (the study's:
+    /// below its 30 cells, which bound the closed form's rank), 10 reach and 5 reach-avoid
+    /// tasks, 100 starts each, sensor noise 0.05 cells.
     pub fn pointmass() -> ContinuousDemoConfig {
         ContinuousDemoConfig {
             seed: 0,
             n_codes: 256,
             codebook: CodebookKind::DEFAULT,
             learner: Learner::DEFAULT,
-            td: TdConfig::default(),
+            td: TdConfig {
+                k: 16,
+                ..TdConfig::default()
+            },
             explore: ExploreConfig {
                 episode_len: 100,
                 ..ExploreConfig::novelty(20_000, 0)
@@ -85,6 +89,7 @@ impl ContinuousDemoConfig {
             },
             tasks: (1, 3),
             sensor_noise: 0.02,
+            td: TdConfig::default(),
             ..ContinuousDemoConfig::pointmass()
         }
     }
@@ -275,9 +280,9 @@ pub fn run<E: TaskSource>(
     let (basis, bytes) = (&trained.basis, &trained.artifact);
     let gamma = basis.gamma;
     log(&format!(
-        "train + export: k={} final TD loss {:.3e}, artifact {} bytes",
+        "train + export: k={} {}, artifact {} bytes",
         basis.k,
-        trained.report.final_loss,
+        config.learner.describe(trained.report.final_loss),
         bytes.len()
     ));
     let artifact = Artifact::decode(bytes)?;

@@ -203,12 +203,11 @@ pub fn train(
     let (basis, td_report) = fit(&dataset, &codebook, config.learner, &td_config, |_, _| {})?;
     let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
     log(&format!(
-        "train: k={} codes={} ({}) learner={} steps={} final TD loss {final_loss:.3e}",
+        "train: k={} codes={} ({}) {}",
         basis.k,
         codebook.len(),
         codebook.kind,
-        config.learner.name(),
-        td_config.steps
+        config.learner.describe(final_loss),
     ));
     let artifact = export(&basis, &world.map)?;
     log(&format!(

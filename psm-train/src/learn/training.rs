@@ -32,8 +32,20 @@ pub enum Learner {
 }
 
 impl Learner {
-    /// The learner `psm demo`, `psm train` and the study use unless told otherwise.
-    pub const DEFAULT: Learner = Learner::Td;
+    /// The learner `psm demo`, `psm train` and the study use unless told otherwise: the closed
+    /// form, which on goal codes gives the basis the LP needs where TD does not (README).
+    pub const DEFAULT: Learner = Learner::ClosedForm;
+
+    /// One line for logs: the learner and, for TD, its final loss (the closed form has none).
+    pub fn describe(self, final_loss: f64) -> String {
+        match self {
+            Learner::Td => format!("learner=td, final TD loss {final_loss:.3e}"),
+            Learner::ClosedForm => {
+                "learner=closed_form (best rank-k fit of the codes' measures on the data's model)"
+                    .to_string()
+            }
+        }
+    }
 
     /// The name used in reports and on the command line.
     pub fn name(self) -> &'static str {

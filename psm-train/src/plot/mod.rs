@@ -405,7 +405,11 @@ mod tests {
     fn readme_figures_run_the_pipeline_on_a_small_map() {
         let map = GridMap::parse("tiny", "...\n.#.\n...\n").unwrap();
         let world = GridWorld::new(map, 0.0).unwrap();
+        // TD on random codes, whose loss curves make `loss.png` (`psm plot`'s test in
+        // `tests/cli.rs` runs the default closed form, which has none).
         let mut demo = DemoConfig {
+            codebook: crate::data::codebook::CodebookKind::Random,
+            learner: crate::learn::training::Learner::Td,
             n_codes: 16,
             suite: SuiteSize {
                 goals: 1,
@@ -445,7 +449,7 @@ mod tests {
         assert_eq!(set.reports.len(), 2);
         // No weighted task in the suite: that metric is left out of the bars.
         assert_eq!(set.bars.metrics.len(), 4);
-        assert_eq!(set.losses.series.len(), 2);
+        assert_eq!(set.losses.as_ref().map(|l| l.series.len()), Some(2));
         assert!(set
             .quantization
             .values

@@ -11,6 +11,7 @@ use crate::eval::demo::{self, DemoConfig, DemoReport, MethodScores};
 use crate::eval::oracle::policy_evaluation;
 use crate::eval::tasks::{generate, SuiteSize, TaskKind};
 use crate::infer::device;
+use crate::learn::training::Learner;
 use crate::world::grid::{GridWorld, N_ACTIONS};
 use crate::world::model::Policy;
 use psm_core::{Artifact, SolverConfig};
@@ -45,8 +46,8 @@ impl Default for FigureConfig {
 pub struct FigureSet {
     /// The PNG files, in the order value map, loss, evaluation, quantization error, ablation.
     pub files: Vec<PathBuf>,
-    /// The training-loss curves (first seed, one per `k`).
-    pub losses: LossCurves,
+    /// The training-loss curves (first seed, one per `k`), when the learner is TD.
+    pub losses: Option<LossCurves>,
     /// The evaluation bars at `demo.td.k`.
     pub bars: EvalBars,
     /// The `k` ablation of the normalized return, if at least two dimensions were run.
@@ -82,7 +83,8 @@ fn metric_values(s: &MethodScores) -> [f64; 5] {
 
 /// Trains and evaluates `world` for every seed and `k` of `config` and writes the README's
 /// figures into `out_dir`: `value_map.png` (the device policy's exact value on a goal task),
-/// `loss.png`, `eval.png`, `quant_error.png` and, with two or more `k`, `k_ablation.png`.
+/// `loss.png` (TD only), `eval.png`, `quant_error.png` and, with two or more `k`,
+/// `k_ablation.png`.
 pub fn readme_figures(
     out_dir: &Path,
     world: &GridWorld,
@@ -188,16 +190,19 @@ pub fn readme_figures(
     )?;
     files.push(path);
 
-    let losses = LossCurves {
+    // The closed form has no loss curve: the figure is drawn for TD only.
+    let losses = (config.demo.learner == Learner::Td).then(|| LossCurves {
         title: format!(
             "{}: TD loss (seed {}, weighted minibatch loss)",
             world.map.name, config.seeds[0]
         ),
         series: losses,
-    };
-    let path = out_dir.join("loss.png");
-    loss_curves(&path, &losses)?;
-    files.push(path);
+    });
+    if let Some(losses) = &losses {
+        let path = out_dir.join("loss.png");
+        loss_curves(&path, losses)?;
+        files.push(path);
+    }
 
     // Bars at the main k, intervals over seeds.
     let at_k = |k: usize| reports.iter().filter(move |r| r.k == k);

@@ -30,8 +30,8 @@ subcommand only; flags given on the command line override the file.
 Exit codes:
   0  success
   1  usage, input or config error: one sentence on stderr naming the flag, file or line
-  3  --quick: PSM's normalized return on fourrooms fell below the uniform-SR greedy
-     baseline's lower 95% CI bound";
+  3  --quick: PSM's normalized return on fourrooms was not above the uniform-SR greedy
+     baseline's upper 95% CI bound";
 
 /// `psm eval`.
 #[derive(clap::Args)]
@@ -69,7 +69,7 @@ pub struct EvalArgs {
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
     /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 6 validation and 9 test tasks); it fails
-    /// (exit 3) if PSM falls below uniform-SR greedy's lower CI bound.
+    /// (exit 3) unless PSM's mean is above uniform-SR greedy's upper CI bound.
     #[arg(long)]
     quick: bool,
     /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms);
@@ -397,8 +397,8 @@ fn parse_methods(names: &[String]) -> Result<Vec<Method>, Failure> {
         .collect()
 }
 
-/// The CI check: PSM's mean normalized return on fourrooms at or above uniform-SR greedy's lower
-/// 95% bound.
+/// The CI check: PSM's mean normalized return on fourrooms above uniform-SR greedy's upper 95%
+/// bound (a real margin, not a tie).
 fn quick_check(results: &report::Results) -> ExitCode {
     let get = |m: &str| {
         results
@@ -408,17 +408,17 @@ fn quick_check(results: &report::Results) -> ExitCode {
             .map(|r| r.normalized_return)
     };
     match (get("psm"), get("uniform_sr_greedy")) {
-        (Some(psm), Some(usr)) if psm.mean >= usr.ci_low => {
+        (Some(psm), Some(usr)) if psm.mean > usr.ci_high => {
             eprintln!(
-                "quick check passed: PSM {:.3} >= uniform-SR greedy's lower bound {:.3} on fourrooms",
-                psm.mean, usr.ci_low
+                "quick check passed: PSM {:.3} > uniform-SR greedy's upper bound {:.3} on fourrooms",
+                psm.mean, usr.ci_high
             );
             ExitCode::SUCCESS
         }
         (Some(psm), Some(usr)) => {
             eprintln!(
-                "quick check FAILED: PSM {:.3} < uniform-SR greedy's lower bound {:.3} on fourrooms",
-                psm.mean, usr.ci_low
+                "quick check FAILED: PSM {:.3} <= uniform-SR greedy's upper bound {:.3} on fourrooms",
+                psm.mean, usr.ci_high
             );
             ExitCode::from(3)
         }

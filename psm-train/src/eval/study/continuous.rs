@@ -553,14 +553,15 @@ mod tests {
             assert!(e.ci_low <= e.mean && e.mean <= e.ci_high, "{m:?}");
             assert_eq!(m.per_kind.len(), 2);
             assert_eq!(m.psm_minus_this.is_none(), m.method == Method::Psm);
-            // PSM and GPI try their whole grid on the tuning seed and run the best of it.
+            // PSM and GPI try their whole grid on the tuning seed and run the best of it: two
+            // candidates in closed form (the TD settings drop out), four for the others.
             let tried = m.tuning.len();
             assert_eq!(
                 tried,
-                if m.method == Method::UniformSrGreedy {
-                    0
-                } else {
-                    4
+                match m.method {
+                    Method::UniformSrGreedy => 0,
+                    Method::Psm | Method::Gpi => 2,
+                    _ => 4,
                 }
             );
             if tried > 0 {
@@ -569,7 +570,8 @@ mod tests {
                 assert_eq!(m.tuning[chosen.unwrap()], best, "{m:?}");
             }
         }
-        assert_eq!(job_count(&config), 8 + 2);
+        // Tuning: PSM's and GPI's two candidates on one seed; then the two evaluation seeds.
+        assert_eq!(job_count(&config), 2 + 2 + 2);
         let table = markdown(&results);
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {
