@@ -82,6 +82,10 @@ pub struct App<F: Flash, const K: usize> {
     committing: Option<u16>,
     task_id: Option<u32>,
     last_chunk_at: u32,
+    /// Ticks run, the last sensed cell and the last action, for status replies.
+    ticks: u32,
+    cell: Option<(u16, u16)>,
+    action: Option<u8>,
 }
 
 impl<F: Flash, const K: usize> App<F, K> {
@@ -97,6 +101,9 @@ impl<F: Flash, const K: usize> App<F, K> {
             committing: None,
             task_id: None,
             last_chunk_at: 0,
+            ticks: 0,
+            cell: None,
+            action: None,
         }
     }
 
@@ -143,6 +150,9 @@ impl<F: Flash, const K: usize> App<F, K> {
             task_id: self.task_id,
             solve,
             upload_offset: self.storage.upload_offset(),
+            ticks: self.ticks,
+            cell: self.cell,
+            action: self.action,
         }
     }
 
@@ -205,15 +215,18 @@ impl<F: Flash, const K: usize> App<F, K> {
                 report.verified_bytes = self.budget.verify_bytes;
             }
         }
+        self.cell = sensor.cell();
         let (action, passes, solved) = match active_artifact::<F, K>(&self.storage) {
             Some(artifact) => {
-                let cell = sensor.cell().unwrap_or((u16::MAX, u16::MAX));
+                let cell = self.cell.unwrap_or((u16::MAX, u16::MAX));
                 let tick = self.controller.tick(&artifact, cell);
                 (tick.action, tick.passes, tick.solved)
             }
             None => (SAFE_ACTION, 0, false),
         };
         actuator.apply(action);
+        self.ticks = self.ticks.wrapping_add(1);
+        self.action = u8::try_from(action).ok();
         report.action = action;
         report.passes = passes;
         report.solved = solved;

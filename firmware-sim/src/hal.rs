@@ -58,3 +58,20 @@ impl Actuator for Recorded {
         self.0 = Some(action);
     }
 }
+
+/// A plant that may not exist yet (say, until a basis gives its map): `None` reads as an
+/// unusable sensor and ignores actions.
+impl<S: Sensor> Sensor for Option<S> {
+    fn cell(&mut self) -> Option<(u16, u16)> {
+        self.as_mut().and_then(Sensor::cell)
+    }
+}
+
+/// See the [`Sensor`] implementation of `Option`.
+impl<A: Actuator> Actuator for Option<A> {
+    fn apply(&mut self, action: usize) {
+        if let Some(actuator) = self {
+            actuator.apply(action);
+        }
+    }
+}

@@ -62,6 +62,7 @@ pub mod plant;
 pub mod protocol;
 pub mod reference;
 pub mod rig;
+pub mod standalone;
 pub mod storage;
 #[cfg(not(target_os = "none"))]
 pub mod testkit;

@@ -10,6 +10,7 @@ pub mod pointmass;
 
 use crate::hal::{Actuator, Sensor};
 use crate::MOVES;
+use psm_core::Artifact;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -51,6 +52,25 @@ impl<'w> GridPlant<'w> {
             position: start,
             rng: ChaCha8Rng::seed_from_u64(seed),
         }
+    }
+
+    /// A slip-free plant over the map of `artifact`'s own cell table, starting in its cell 0:
+    /// `walls` (at least width × height long, else `None`) is filled with that map's walls.
+    pub fn of_artifact(artifact: &Artifact<'_>, walls: &'w mut [bool], seed: u64) -> Option<Self> {
+        let parts = artifact.parts();
+        let (width, height) = (usize::from(parts.width), usize::from(parts.height));
+        let walls = walls.get_mut(..width * height)?;
+        walls.fill(true);
+        for s in 0..artifact.n_states() {
+            if let Some((r, c)) = artifact.cell(s) {
+                if let Some(w) = walls.get_mut(usize::from(r) * width + usize::from(c)) {
+                    *w = false;
+                }
+            }
+        }
+        let home = artifact.cell(0).unwrap_or((0, 0));
+        let start = (usize::from(home.0), usize::from(home.1));
+        Some(GridPlant::new(width, height, walls, 0.0, start, seed))
     }
 
     /// Moves the robot to `position` (the start of an episode).

@@ -137,6 +137,14 @@ pub struct DeviceStatus {
     pub solve: SolveState,
     /// The next offset an upload in progress expects, or `None` when no upload is in progress.
     pub upload_offset: Option<u32>,
+    /// Control ticks run since boot (wrapping).
+    pub ticks: u32,
+    /// The cell the sensor reported at the last tick, or `None` before the first tick or when
+    /// the reading was unusable.
+    pub cell: Option<(u16, u16)>,
+    /// The action applied at the last tick (stay, up, down, left, right as 0 to 4), or `None`
+    /// before the first tick.
+    pub action: Option<u8>,
 }
 
 /// Where the solve of the current task stands.
@@ -166,6 +174,7 @@ const fn varint_max(bits: usize) -> usize {
 }
 const U16: usize = varint_max(16);
 const U32: usize = varint_max(32);
+const U8: usize = 1;
 const F32: usize = 4;
 const BOOL: usize = 1;
 const TAG: usize = 1; // variant indices and `Option` tags, all < 128
@@ -195,7 +204,8 @@ const CHUNK: usize = TAG + U32 + seq_len(CHUNK_BYTES) + CHUNK_BYTES;
 pub const MAX_REQUEST_BYTES: usize = U16 + max(SET_TASK, max(BEGIN_UPLOAD, CHUNK));
 
 const NACK: usize = TAG + TAG + U32; // `Nack(OutOfOrder { expected })`
-const STATUS: usize = TAG + (TAG + U32) * 3 + TAG + U32 + BOOL; // `Status(..Solved..)`
+                                     // `Status(..Solved..)` with every option set.
+const STATUS: usize = TAG + (TAG + U32) * 3 + TAG + U32 + BOOL + U32 + TAG + 2 * U16 + TAG + U8;
 
 /// The largest postcard encoding of a [`Reply`] (a full `Status`).
 pub const MAX_REPLY_BYTES: usize = TAG + U16 + max(NACK, STATUS);
@@ -246,6 +256,9 @@ pub(crate) mod tests {
                     converged: true,
                 },
                 upload_offset: Some(u32::MAX),
+                ticks: u32::MAX,
+                cell: Some((u16::MAX, u16::MAX)),
+                action: Some(u8::MAX),
             }),
         }
     }
@@ -302,6 +315,9 @@ pub(crate) mod tests {
                 task_id: Some(7),
                 solve,
                 upload_offset,
+                ticks: 3,
+                cell: Some((2, 5)),
+                action: Some(4),
             }),
         };
         [
@@ -338,6 +354,9 @@ pub(crate) mod tests {
                     task_id: None,
                     solve: SolveState::Idle,
                     upload_offset: None,
+                    ticks: 0,
+                    cell: None,
+                    action: None,
                 }),
             },
         ]

@@ -1,12 +1,15 @@
 //! A test bench: the device application, a simulated line and a plant, with the host's end of
 //! the protocol (sequence numbers, retransmission, basis upload) and budget statistics.
 //!
+//! The host end itself, [`HostEnd`] and [`upload_requests`], does not depend on the bench:
+//! `psm device` drives a device over a serial port or a socket with them.
+//!
 //! It is `no_std`, so the host scenario tests and the QEMU binary drive the device the same way.
 
 use crate::app::{App, TickReport};
 use crate::flash::Flash;
 use crate::frame::{self, Deframer};
-use crate::hal::{Actuator, Clock, Reading, Recorded, Sensor};
+use crate::hal::{Actuator, Clock, Link, Reading, Recorded, Sensor};
 use crate::link::Wire;
 use crate::protocol::{
     NackReason, Reply, ReplyBody, Request, RequestBody, CHUNK_BYTES, MAX_FRAME_BYTES,
@@ -62,6 +65,119 @@ pub enum RigError {
     Encode,
 }
 
+/// Runs one tick of `app` on a plant that is both its sensor and its actuator: reads the
+/// plant, ticks, then applies the tick's action to it.
+pub fn tick_plant<F: Flash, const K: usize>(
+    app: &mut App<F, K>,
+    link: &mut impl Link,
+    plant: &mut (impl Sensor + Actuator),
+    clock: &impl Clock,
+) -> TickReport {
+    let mut reading = Reading(plant.cell());
+    let mut action = Recorded(None);
+    let report = app.tick(link, &mut reading, &mut action, clock);
+    if let Some(a) = action.0 {
+        plant.apply(a);
+    }
+    report
+}
+
+/// The host's end of the protocol, whatever carries the bytes: it numbers and frames requests
+/// and picks the reply to the request in flight out of the device's byte stream.
+pub struct HostEnd {
+    seq: u16,
+    replies: Deframer<MAX_FRAME_BYTES>,
+}
+
+/// What one byte from the device completed, as [`HostEnd::hear`] reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Heard {
+    /// The reply to the request in flight (a busy nack is reported as [`Heard::Busy`]).
+    Reply(ReplyBody),
+    /// The device is still working on the request in flight (a commit's verification, say).
+    Busy,
+    /// The device could not read a frame; as ours is the only one in flight, it should be resent.
+    Unreadable,
+    /// A reply that could not be read (corrupted on the way back).
+    Garbled,
+    /// A reply to another request (a late answer to an earlier attempt).
+    Stale,
+}
+
+impl HostEnd {
+    /// A host end whose first request gets sequence number 1.
+    pub const fn new() -> Self {
+        HostEnd {
+            seq: 0,
+            replies: Deframer::new(),
+        }
+    }
+
+    /// Numbers `body` with the next sequence number and frames it; returns the number and the
+    /// frame's bytes, to be sent (and resent) as they are.
+    pub fn request(
+        &mut self,
+        body: RequestBody,
+    ) -> Result<(u16, HVec<u8, MAX_FRAME_BYTES>), RigError> {
+        self.seq = self.seq.wrapping_add(1);
+        let seq = self.seq;
+        let mut buf = [0u8; MAX_FRAME_BYTES];
+        let len = frame::encode(&Request { seq, body }, &mut buf).map_err(|_| RigError::Encode)?;
+        let frame = buf.get(..len).ok_or(RigError::Encode)?;
+        Ok((seq, HVec::from_slice(frame).map_err(|_| RigError::Encode)?))
+    }
+
+    /// Takes the next byte from the device while request `seq` is in flight; `Some` when the
+    /// byte completed a frame.
+    pub fn hear(&mut self, seq: u16, byte: u8) -> Option<Heard> {
+        let reply = match self.replies.push(byte)? {
+            Err(_) => None,
+            Ok(payload) => frame::decode::<Reply>(payload).ok(),
+        };
+        let Some(reply) = reply else {
+            return Some(Heard::Garbled);
+        };
+        Some(match (reply.seq, reply.body) {
+            (Some(s), ReplyBody::Nack(NackReason::Busy)) if s == seq => Heard::Busy,
+            (Some(s), body) if s == seq => Heard::Reply(body),
+            (None, _) => Heard::Unreadable,
+            _ => Heard::Stale,
+        })
+    }
+
+    /// Forgets a partly received reply, e.g. before a retransmission.
+    pub fn reset(&mut self) {
+        self.replies.reset();
+    }
+}
+
+impl Default for HostEnd {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The requests of a basis upload in order: `BeginUpload`, one `Chunk` per [`CHUNK_BYTES`] of
+/// `bytes`, then `Commit`. Each is to be acknowledged before the next is sent.
+pub fn upload_requests(
+    basis_id: u32,
+    bytes: &[u8],
+) -> Result<impl Iterator<Item = RequestBody> + '_, RigError> {
+    let len = u32::try_from(bytes.len()).map_err(|_| RigError::Encode)?;
+    let crc = psm_core::crc32(bytes);
+    let chunks = bytes.chunks(CHUNK_BYTES).zip(0u32..).map(|(chunk, i)| {
+        // Fits: `len` fits a u32, and every offset is below it.
+        let offset = i.wrapping_mul(CHUNK_BYTES as u32);
+        let data = HVec::from_slice(chunk).unwrap_or_default();
+        RequestBody::Chunk { offset, data }
+    });
+    Ok(
+        core::iter::once(RequestBody::BeginUpload { basis_id, len, crc })
+            .chain(chunks)
+            .chain(core::iter::once(RequestBody::Commit)),
+    )
+}
+
 /// The device, its line and its plant, driven from the host's end.
 pub struct Rig<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> {
     /// The device application.
@@ -75,8 +191,7 @@ pub struct Rig<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> {
     /// Attempts per request before [`RigError::NoReply`].
     pub max_attempts: u32,
     clock: TickClock,
-    seq: u16,
-    replies: Deframer<MAX_FRAME_BYTES>,
+    host: HostEnd,
     stats: RigStats,
 }
 
@@ -90,8 +205,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
             reply_timeout: 20,
             max_attempts: 100,
             clock: TickClock(0),
-            seq: 0,
-            replies: Deframer::new(),
+            host: HostEnd::new(),
             stats: RigStats::default(),
         }
     }
@@ -103,15 +217,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
 
     /// Runs one device tick and records its budget use.
     pub fn tick(&mut self) -> TickReport {
-        // The plant is both sensor and actuator: read it, let the device act, then move it.
-        let mut reading = Reading(self.plant.cell());
-        let mut action = Recorded(None);
-        let report = self
-            .app
-            .tick(&mut self.wire, &mut reading, &mut action, &self.clock);
-        if let Some(a) = action.0 {
-            self.plant.apply(a);
-        }
+        let report = tick_plant(&mut self.app, &mut self.wire, &mut self.plant, &self.clock);
         self.clock.0 = self.clock.0.wrapping_add(1);
         let s = &mut self.stats;
         s.ticks += 1;
@@ -124,18 +230,14 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
     /// Sends one request and ticks the device until its reply arrives, retransmitting (same
     /// sequence number) after a timeout, a corrupt-frame nack or a busy nack.
     pub fn exchange(&mut self, body: RequestBody) -> Result<ReplyBody, RigError> {
-        self.seq = self.seq.wrapping_add(1);
-        let seq = self.seq;
-        let mut buf = [0u8; MAX_FRAME_BYTES];
-        let len = frame::encode(&Request { seq, body }, &mut buf).map_err(|_| RigError::Encode)?;
-        let frame = buf.get(..len).ok_or(RigError::Encode)?;
+        let (seq, frame) = self.host.request(body)?;
         self.stats.requests += 1;
         for attempt in 0..self.max_attempts {
             if attempt > 0 {
                 self.stats.retransmissions += 1;
             }
             self.stats.frames_sent += 1;
-            if self.wire.host_send(frame) > 0 {
+            if self.wire.host_send(&frame) > 0 {
                 self.stats.corrupted_frames_sent += 1;
             }
             if let Some(reply) = self.await_reply(seq) {
@@ -150,24 +252,14 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
         for _ in 0..self.reply_timeout {
             self.tick();
             while let Some(byte) = self.wire.host_read() {
-                let reply = match self.replies.push(byte) {
-                    None => continue,
-                    Some(Err(_)) => None,
-                    Some(Ok(payload)) => frame::decode::<Reply>(payload).ok(),
-                };
-                let Some(reply) = reply else {
-                    self.stats.unreadable_replies += 1;
-                    continue;
-                };
-                match (reply.seq, reply.body) {
-                    (Some(s), ReplyBody::Nack(NackReason::Busy)) if s == seq => {}
-                    (Some(s), body) if s == seq => return Some(body),
-                    // The device could not read a frame; ours is the only one in flight.
-                    (None, _) => {
+                match self.host.hear(seq, byte) {
+                    Some(Heard::Reply(body)) => return Some(body),
+                    Some(Heard::Garbled) => self.stats.unreadable_replies += 1,
+                    Some(Heard::Unreadable) => {
                         self.drain();
                         return None;
                     }
-                    _ => {}
+                    Some(Heard::Busy | Heard::Stale) | None => {}
                 }
             }
         }
@@ -177,6 +269,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
     /// Drops what is left of the device's replies, so a retransmission starts clean.
     fn drain(&mut self) {
         while self.wire.host_read().is_some() {}
+        self.host.reset();
     }
 
     /// Sends `body` and expects an ack.
@@ -190,15 +283,10 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
 
     /// Uploads a basis (begin, chunks, commit) and waits until the device has activated it.
     pub fn upload(&mut self, basis_id: u32, bytes: &[u8]) -> Result<(), RigError> {
-        let len = u32::try_from(bytes.len()).map_err(|_| RigError::Encode)?;
-        let crc = psm_core::crc32(bytes);
-        self.expect_ack(RequestBody::BeginUpload { basis_id, len, crc })?;
-        for (i, chunk) in bytes.chunks(CHUNK_BYTES).enumerate() {
-            let offset = u32::try_from(i * CHUNK_BYTES).map_err(|_| RigError::Encode)?;
-            let data = HVec::from_slice(chunk).map_err(|_| RigError::Encode)?;
-            self.expect_ack(RequestBody::Chunk { offset, data })?;
+        for body in upload_requests(basis_id, bytes)? {
+            self.expect_ack(body)?;
         }
-        self.expect_ack(RequestBody::Commit)
+        Ok(())
     }
 
     /// Sends a task and expects an ack.

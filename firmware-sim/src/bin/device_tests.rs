@@ -307,25 +307,13 @@ fn app_loop_test<P: Platform>(
         Ok(flash) => flash,
         Err(e) => return runner.check(name.as_str(), Err(line!("flash: {e}"))),
     };
-    let parts = artifact.parts();
-    let (width, height) = (usize::from(parts.width), usize::from(parts.height));
     let mut walls = [true; MAX_GRID];
-    for s in 0..artifact.n_states() {
-        if let Some((r, c)) = artifact.cell(s) {
-            if let Some(w) = walls.get_mut(usize::from(r) * width + usize::from(c)) {
-                *w = false;
-            }
-        }
-    }
-    let home = artifact.cell(0).unwrap_or((0, 0));
-    let plant = GridPlant::new(
-        width,
-        height,
-        walls.get(..width * height).unwrap_or(&[]),
-        0.0,
-        (usize::from(home.0), usize::from(home.1)),
-        1,
-    );
+    let Some(plant) = GridPlant::of_artifact(artifact, &mut walls, 1) else {
+        return runner.check(
+            name.as_str(),
+            Err(line!("map larger than {MAX_GRID} cells")),
+        );
+    };
     let app = App::<_, K>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
     let mut rig = Rig::<_, _, K, WIRE_BYTES>::new(app, Wire::new(), plant);
     let (uploaded, upload_instructions) = runner.measure(|| rig.upload(1, ARTIFACT));

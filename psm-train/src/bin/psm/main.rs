@@ -7,6 +7,7 @@ mod inspect;
 mod learn;
 mod progress;
 mod render;
+mod serial;
 
 use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
@@ -60,6 +61,9 @@ enum Command {
     /// Print a summary of an artifact: header, CRC, quantization and per-block statistics.
     #[command(after_help = inspect::EXIT_CODES)]
     Inspect(inspect::InspectArgs),
+    /// Talk to a device over a serial port or TCP: upload a basis, send tasks, show its state.
+    #[command(after_help = device_help())]
+    Device(serial::DeviceArgs),
 }
 
 /// The exit codes of every subcommand but `inspect`.
@@ -71,6 +75,14 @@ command line override the file.
 Exit codes:
   0  success
   1  usage, input or config error: one sentence on stderr naming the flag, file or line";
+
+fn device_help() -> String {
+    format!(
+        "The flags --port, --tcp, --baud, --timeout, --attempts and --config go before or after the\n\
+         command's name; a config file's [device] section sets them (tcp = \"127.0.0.1:4444\").\n\n{}\n\n{EXIT_CODES}",
+        psm_train::eval::task_spec::SYNTAX
+    )
+}
 
 fn task_help() -> String {
     format!("{}\n\n{EXIT_CODES}", psm_train::eval::task_spec::SYNTAX)
@@ -257,6 +269,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => act::sim(args),
         Command::Plot(args) => learn::plot(args),
         Command::Inspect(args) => inspect::inspect(args),
+        Command::Device(args) => serial::device(args),
     };
     match result {
         Ok(code) => code,
