@@ -6,3 +6,4 @@ mod device_loop;
 mod device_reference;
 mod learning;
 mod pipeline;
+mod uart_device;

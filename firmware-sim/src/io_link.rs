@@ -22,6 +22,8 @@ use heapless::Deque;
 pub struct IoLink<P, const N: usize> {
     port: P,
     received: Deque<u8, N>,
+    /// Zero bytes in `received`: frame delimiters, each ending a frame that is waiting.
+    delimiters: usize,
     queue: Deque<u8, N>,
     dropped: u64,
     errors: u64,
@@ -36,6 +38,7 @@ where
         IoLink {
             port,
             received: Deque::new(),
+            delimiters: 0,
             queue: Deque::new(),
             dropped: 0,
             errors: 0,
@@ -50,6 +53,7 @@ where
                 Some(byte) => {
                     // Cannot fail: the queue is not full.
                     let _ = self.received.push_back(byte);
+                    self.delimiters += usize::from(byte == 0);
                 }
                 None => break,
             }
@@ -97,6 +101,12 @@ where
         self.received.len()
     }
 
+    /// Zero bytes received and not yet read: with the framed protocol, the frames that are
+    /// complete, so a main loop can tick as soon as one is.
+    pub fn delimiters(&self) -> usize {
+        self.delimiters
+    }
+
     /// Gives the port back (queued and received bytes are lost).
     pub fn into_port(self) -> P {
         self.port
@@ -139,7 +149,9 @@ where
 {
     fn read_byte(&mut self) -> Option<u8> {
         self.poll();
-        self.received.pop_front()
+        let byte = self.received.pop_front();
+        self.delimiters = self.delimiters.saturating_sub(usize::from(byte == Some(0)));
+        byte
     }
 
     fn write(&mut self, bytes: &[u8]) {
@@ -301,6 +313,23 @@ mod tests {
         assert_eq!(link.read_byte(), Some(2));
         assert_eq!(link.read_byte(), None);
         assert_eq!((link.dropped(), link.errors()), (0, 0));
+    }
+
+    #[test]
+    fn io_link_counts_the_frames_waiting_by_their_delimiters() {
+        let mut link = IoLink::<_, 16>::new(Port {
+            incoming: VecDeque::from([5, 0, 6, 7, 0, 8]),
+            rx_ready: true,
+            ..Port::default()
+        });
+        assert_eq!(link.poll(), 0);
+        assert_eq!((link.received(), link.delimiters()), (6, 2));
+        assert_eq!(link.read_byte(), Some(5));
+        assert_eq!(link.delimiters(), 2);
+        assert_eq!(link.read_byte(), Some(0));
+        assert_eq!(link.delimiters(), 1);
+        while link.read_byte().is_some() {}
+        assert_eq!((link.received(), link.delimiters()), (0, 0));
     }
 
     #[test]
