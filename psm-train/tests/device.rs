@@ -177,7 +177,11 @@ fn a_config_file_names_the_device() {
     let dir = std::env::temp_dir().join(format!("psm-device-config-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("device.toml");
-    std::fs::write(&config, format!("[device]\ntcp = \"{addr}\"\ntimeout = 500\n")).unwrap();
+    std::fs::write(
+        &config,
+        format!("[device]\ntcp = \"{addr}\"\ntimeout = 500\n"),
+    )
+    .unwrap();
     let config = config.to_str().unwrap();
     let out = psm(&["device", "status", "--config", config]);
     let _ = std::fs::remove_dir_all(&dir);
