@@ -113,18 +113,17 @@ impl HostEnd {
         }
     }
 
-    /// Numbers `body` with the next sequence number and frames it; returns the number and the
-    /// frame's bytes, to be sent (and resent) as they are.
-    pub fn request(
+    /// Numbers `body` with the next sequence number and frames it into `buf`; returns the
+    /// number and the frame's bytes, to be sent (and resent) as they are.
+    pub fn request<'b>(
         &mut self,
         body: RequestBody,
-    ) -> Result<(u16, HVec<u8, MAX_FRAME_BYTES>), RigError> {
+        buf: &'b mut [u8; MAX_FRAME_BYTES],
+    ) -> Result<(u16, &'b [u8]), RigError> {
         self.seq = self.seq.wrapping_add(1);
         let seq = self.seq;
-        let mut buf = [0u8; MAX_FRAME_BYTES];
-        let len = frame::encode(&Request { seq, body }, &mut buf).map_err(|_| RigError::Encode)?;
-        let frame = buf.get(..len).ok_or(RigError::Encode)?;
-        Ok((seq, HVec::from_slice(frame).map_err(|_| RigError::Encode)?))
+        let len = frame::encode(&Request { seq, body }, buf).map_err(|_| RigError::Encode)?;
+        Ok((seq, buf.get(..len).ok_or(RigError::Encode)?))
     }
 
     /// Takes the next byte from the device while request `seq` is in flight; `Some` when the
@@ -165,17 +164,23 @@ pub fn upload_requests(
 ) -> Result<impl Iterator<Item = RequestBody> + '_, RigError> {
     let len = u32::try_from(bytes.len()).map_err(|_| RigError::Encode)?;
     let crc = psm_core::crc32(bytes);
-    let chunks = bytes.chunks(CHUNK_BYTES).zip(0u32..).map(|(chunk, i)| {
-        // Fits: `len` fits a u32, and every offset is below it.
-        let offset = i.wrapping_mul(CHUNK_BYTES as u32);
-        let data = HVec::from_slice(chunk).unwrap_or_default();
-        RequestBody::Chunk { offset, data }
-    });
-    Ok(
-        core::iter::once(RequestBody::BeginUpload { basis_id, len, crc })
-            .chain(chunks)
-            .chain(core::iter::once(RequestBody::Commit)),
-    )
+    let chunks = bytes.len().div_ceil(CHUNK_BYTES);
+    // Made one at a time: a request body is some 530 bytes, too many to hold a few of on a
+    // device's stack.
+    Ok((0..chunks + 2).map(move |i| match i {
+        0 => RequestBody::BeginUpload { basis_id, len, crc },
+        i if i <= chunks => {
+            let start = (i - 1) * CHUNK_BYTES;
+            let chunk = bytes.get(start..).unwrap_or_default();
+            let chunk = chunk.get(..CHUNK_BYTES).unwrap_or(chunk);
+            RequestBody::Chunk {
+                // Fits: every offset is below `len`, which fits a u32.
+                offset: start as u32,
+                data: HVec::from_slice(chunk).unwrap_or_default(),
+            }
+        }
+        _ => RequestBody::Commit,
+    }))
 }
 
 /// The device, its line and its plant, driven from the host's end.
@@ -230,14 +235,15 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
     /// Sends one request and ticks the device until its reply arrives, retransmitting (same
     /// sequence number) after a timeout, a corrupt-frame nack or a busy nack.
     pub fn exchange(&mut self, body: RequestBody) -> Result<ReplyBody, RigError> {
-        let (seq, frame) = self.host.request(body)?;
+        let mut buf = [0u8; MAX_FRAME_BYTES];
+        let (seq, frame) = self.host.request(body, &mut buf)?;
         self.stats.requests += 1;
         for attempt in 0..self.max_attempts {
             if attempt > 0 {
                 self.stats.retransmissions += 1;
             }
             self.stats.frames_sent += 1;
-            if self.wire.host_send(&frame) > 0 {
+            if self.wire.host_send(frame) > 0 {
                 self.stats.corrupted_frames_sent += 1;
             }
             if let Some(reply) = self.await_reply(seq) {
@@ -304,5 +310,65 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
             self.tick();
         }
         self.app.controller().is_solved()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_upload_is_begin_then_chunks_in_order_then_commit() {
+        let bytes: std::vec::Vec<u8> = (0..300u32).map(|i| i as u8).collect();
+        let requests: std::vec::Vec<RequestBody> = upload_requests(7, &bytes).unwrap().collect();
+        assert_eq!(requests.len(), 5);
+        assert_eq!(
+            requests[0],
+            RequestBody::BeginUpload {
+                basis_id: 7,
+                len: 300,
+                crc: psm_core::crc32(&bytes)
+            }
+        );
+        let mut joined = std::vec::Vec::new();
+        for (i, request) in requests[1..4].iter().enumerate() {
+            let RequestBody::Chunk { offset, data } = request else {
+                panic!("{request:?}");
+            };
+            assert_eq!(*offset as usize, i * CHUNK_BYTES);
+            joined.extend_from_slice(data);
+        }
+        assert_eq!(joined, bytes);
+        assert_eq!(requests[4], RequestBody::Commit);
+        let empty: std::vec::Vec<RequestBody> = upload_requests(1, &[]).unwrap().collect();
+        assert_eq!(empty.len(), 2);
+        assert_eq!(empty[1], RequestBody::Commit);
+    }
+
+    #[test]
+    fn the_host_end_matches_replies_to_the_request_in_flight() {
+        let mut host = HostEnd::new();
+        let mut buf = [0u8; MAX_FRAME_BYTES];
+        let (seq, _) = host.request(RequestBody::Status, &mut buf).unwrap();
+        assert_eq!(seq, 1);
+        let mut heard = |reply: &Reply| {
+            let mut out = [0u8; MAX_FRAME_BYTES];
+            let n = frame::encode(reply, &mut out).unwrap();
+            out[..n].iter().filter_map(|&b| host.hear(seq, b)).last()
+        };
+        let reply = |seq, body| Reply { seq, body };
+        assert_eq!(
+            heard(&reply(Some(1), ReplyBody::Ack)),
+            Some(Heard::Reply(ReplyBody::Ack))
+        );
+        assert_eq!(
+            heard(&reply(Some(1), ReplyBody::Nack(NackReason::Busy))),
+            Some(Heard::Busy)
+        );
+        assert_eq!(
+            heard(&reply(None, ReplyBody::Nack(NackReason::Corrupt))),
+            Some(Heard::Unreadable)
+        );
+        assert_eq!(heard(&reply(Some(9), ReplyBody::Ack)), Some(Heard::Stale));
     }
 }

@@ -52,6 +52,47 @@ fn a_missing_serial_port_is_one_line() {
 }
 
 #[test]
+fn a_busy_serial_port_is_one_line() {
+    let (mut master, mut slave) = (0, 0);
+    // SAFETY: openpty writes the two descriptors; no name, settings or size are passed.
+    let opened = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(opened, 0, "openpty");
+    let name = std::fs::read_link(format!("/proc/self/fd/{slave}")).unwrap();
+    let name = name.to_str().unwrap();
+    // The first psm holds the port (nothing answers on it); the second finds it taken.
+    let first = Command::new(env!("CARGO_BIN_EXE_psm"))
+        .args(["device", "watch", "--port", name, "--timeout", "3000"])
+        .args(["--attempts", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let second = psm(&["device", "status", "--port", name]);
+    fails_with_one_line(
+        &second,
+        &[
+            &format!("cannot open serial port {name}"),
+            "another program has it open",
+        ],
+    );
+    let first = first.wait_with_output().unwrap();
+    fails_with_one_line(&first, &["no reply from the device on serial port"]);
+    // SAFETY: the descriptors openpty returned, closed once.
+    unsafe {
+        libc::close(master);
+        libc::close(slave);
+    }
+}
+
+#[test]
 fn a_device_named_by_neither_flag_is_one_line() {
     let out = psm(&["device", "status"]);
     fails_with_one_line(&out, &["--port PATH or --tcp ADDR"]);

@@ -6,7 +6,9 @@
 
 use super::{artifact_world_map, decode, read_artifact, Failure};
 use crate::progress;
-use firmware_sim::protocol::{DeviceStatus, NackReason, ReplyBody, RequestBody, SolveState};
+use firmware_sim::protocol::{
+    DeviceStatus, NackReason, ReplyBody, RequestBody, SolveState, MAX_FRAME_BYTES,
+};
 use firmware_sim::rig::{upload_requests, Heard, HostEnd};
 use psm_train::eval::task_spec;
 use psm_train::world::grid::ACTION_NAMES;
@@ -183,15 +185,16 @@ impl Device {
     /// Sends `body` and waits for its reply, resending it after a timeout or when the device
     /// could not read it; a busy device gets more time.
     fn exchange(&mut self, body: RequestBody) -> Result<ReplyBody, Failure> {
+        let mut buf = [0u8; MAX_FRAME_BYTES];
         let (seq, frame) = self
             .host
-            .request(body)
+            .request(body, &mut buf)
             .map_err(|e| format!("the request does not fit a frame: {e:?}"))?;
         let (mut attempts, mut busy) = (0, 0);
         while attempts < self.attempts {
             // A lone delimiter first ends any partial frame the device holds.
             self.send(&[0])?;
-            self.send(&frame)?;
+            self.send(frame)?;
             match self.await_reply(seq)? {
                 Some(Heard::Reply(body)) => return Ok(body),
                 Some(Heard::Busy) if busy < MAX_BUSY => busy += 1,
@@ -295,10 +298,11 @@ fn is_timeout(e: &std::io::Error) -> bool {
 
 /// Why a serial port did not open, with a hint for the usual causes.
 fn open_error(e: &serialport::Error) -> String {
+    let busy = ["busy", "lock"].iter().any(|w| e.description.contains(w));
     let hint = match e.kind() {
+        _ if busy => " (another program has it open)",
         serialport::ErrorKind::NoDevice => " (is the board plugged in?)",
         serialport::ErrorKind::Io(ErrorKind::NotFound) => " (no such port)",
-        _ if e.description.contains("busy") => " (another program has it open)",
         _ => "",
     };
     format!("{}{hint}", e.description)
