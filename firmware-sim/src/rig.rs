@@ -1,12 +1,15 @@
 //! A test bench: the device application, a simulated line and a plant, with the host's end of
 //! the protocol (sequence numbers, retransmission, basis upload) and budget statistics.
 //!
+//! The host end itself, [`HostEnd`] and [`upload_requests`], does not depend on the bench:
+//! `psm device` drives a device over a serial port or a socket with them.
+//!
 //! It is `no_std`, so the host scenario tests and the QEMU binary drive the device the same way.
 
 use crate::app::{App, TickReport};
 use crate::flash::Flash;
 use crate::frame::{self, Deframer};
-use crate::hal::{Actuator, Clock, Reading, Recorded, Sensor};
+use crate::hal::{Actuator, Clock, Link, Reading, Recorded, Sensor};
 use crate::link::Wire;
 use crate::protocol::{
     NackReason, Reply, ReplyBody, Request, RequestBody, CHUNK_BYTES, MAX_FRAME_BYTES,
@@ -62,6 +65,124 @@ pub enum RigError {
     Encode,
 }
 
+/// Runs one tick of `app` on a plant that is both its sensor and its actuator: reads the
+/// plant, ticks, then applies the tick's action to it.
+pub fn tick_plant<F: Flash, const K: usize>(
+    app: &mut App<F, K>,
+    link: &mut impl Link,
+    plant: &mut (impl Sensor + Actuator),
+    clock: &impl Clock,
+) -> TickReport {
+    let mut reading = Reading(plant.cell());
+    let mut action = Recorded(None);
+    let report = app.tick(link, &mut reading, &mut action, clock);
+    if let Some(a) = action.0 {
+        plant.apply(a);
+    }
+    report
+}
+
+/// The host's end of the protocol, whatever carries the bytes: it numbers and frames requests
+/// and picks the reply to the request in flight out of the device's byte stream.
+pub struct HostEnd {
+    seq: u16,
+    replies: Deframer<MAX_FRAME_BYTES>,
+}
+
+/// What one byte from the device completed, as [`HostEnd::hear`] reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Heard {
+    /// The reply to the request in flight (a busy nack is reported as [`Heard::Busy`]).
+    Reply(ReplyBody),
+    /// The device is still working on the request in flight (a commit's verification, say).
+    Busy,
+    /// The device could not read a frame; as ours is the only one in flight, it should be resent.
+    Unreadable,
+    /// A reply that could not be read (corrupted on the way back).
+    Garbled,
+    /// A reply to another request (a late answer to an earlier attempt).
+    Stale,
+}
+
+impl HostEnd {
+    /// A host end whose first request gets sequence number 1.
+    pub const fn new() -> Self {
+        HostEnd {
+            seq: 0,
+            replies: Deframer::new(),
+        }
+    }
+
+    /// Numbers `body` with the next sequence number and frames it into `buf`; returns the
+    /// number and the frame's bytes, to be sent (and resent) as they are.
+    pub fn request<'b>(
+        &mut self,
+        body: RequestBody,
+        buf: &'b mut [u8; MAX_FRAME_BYTES],
+    ) -> Result<(u16, &'b [u8]), RigError> {
+        self.seq = self.seq.wrapping_add(1);
+        let seq = self.seq;
+        let len = frame::encode(&Request { seq, body }, buf).map_err(|_| RigError::Encode)?;
+        Ok((seq, buf.get(..len).ok_or(RigError::Encode)?))
+    }
+
+    /// Takes the next byte from the device while request `seq` is in flight; `Some` when the
+    /// byte completed a frame.
+    pub fn hear(&mut self, seq: u16, byte: u8) -> Option<Heard> {
+        let reply = match self.replies.push(byte)? {
+            Err(_) => None,
+            Ok(payload) => frame::decode::<Reply>(payload).ok(),
+        };
+        let Some(reply) = reply else {
+            return Some(Heard::Garbled);
+        };
+        Some(match (reply.seq, reply.body) {
+            (Some(s), ReplyBody::Nack(NackReason::Busy)) if s == seq => Heard::Busy,
+            (Some(s), body) if s == seq => Heard::Reply(body),
+            (None, _) => Heard::Unreadable,
+            _ => Heard::Stale,
+        })
+    }
+
+    /// Forgets a partly received reply, e.g. before a retransmission.
+    pub fn reset(&mut self) {
+        self.replies.reset();
+    }
+}
+
+impl Default for HostEnd {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The requests of a basis upload in order: `BeginUpload`, one `Chunk` per [`CHUNK_BYTES`] of
+/// `bytes`, then `Commit`. Each is to be acknowledged before the next is sent.
+pub fn upload_requests(
+    basis_id: u32,
+    bytes: &[u8],
+) -> Result<impl Iterator<Item = RequestBody> + '_, RigError> {
+    let len = u32::try_from(bytes.len()).map_err(|_| RigError::Encode)?;
+    let crc = psm_core::crc32(bytes);
+    let chunks = bytes.len().div_ceil(CHUNK_BYTES);
+    // Made one at a time: a request body is some 530 bytes, too many to hold a few of on a
+    // device's stack.
+    Ok((0..chunks + 2).map(move |i| match i {
+        0 => RequestBody::BeginUpload { basis_id, len, crc },
+        i if i <= chunks => {
+            let start = (i - 1) * CHUNK_BYTES;
+            let chunk = bytes.get(start..).unwrap_or_default();
+            let chunk = chunk.get(..CHUNK_BYTES).unwrap_or(chunk);
+            RequestBody::Chunk {
+                // Fits: every offset is below `len`, which fits a u32.
+                offset: start as u32,
+                data: HVec::from_slice(chunk).unwrap_or_default(),
+            }
+        }
+        _ => RequestBody::Commit,
+    }))
+}
+
 /// The device, its line and its plant, driven from the host's end.
 pub struct Rig<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> {
     /// The device application.
@@ -75,8 +196,7 @@ pub struct Rig<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> {
     /// Attempts per request before [`RigError::NoReply`].
     pub max_attempts: u32,
     clock: TickClock,
-    seq: u16,
-    replies: Deframer<MAX_FRAME_BYTES>,
+    host: HostEnd,
     stats: RigStats,
 }
 
@@ -90,8 +210,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
             reply_timeout: 20,
             max_attempts: 100,
             clock: TickClock(0),
-            seq: 0,
-            replies: Deframer::new(),
+            host: HostEnd::new(),
             stats: RigStats::default(),
         }
     }
@@ -103,15 +222,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
 
     /// Runs one device tick and records its budget use.
     pub fn tick(&mut self) -> TickReport {
-        // The plant is both sensor and actuator: read it, let the device act, then move it.
-        let mut reading = Reading(self.plant.cell());
-        let mut action = Recorded(None);
-        let report = self
-            .app
-            .tick(&mut self.wire, &mut reading, &mut action, &self.clock);
-        if let Some(a) = action.0 {
-            self.plant.apply(a);
-        }
+        let report = tick_plant(&mut self.app, &mut self.wire, &mut self.plant, &self.clock);
         self.clock.0 = self.clock.0.wrapping_add(1);
         let s = &mut self.stats;
         s.ticks += 1;
@@ -124,11 +235,8 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
     /// Sends one request and ticks the device until its reply arrives, retransmitting (same
     /// sequence number) after a timeout, a corrupt-frame nack or a busy nack.
     pub fn exchange(&mut self, body: RequestBody) -> Result<ReplyBody, RigError> {
-        self.seq = self.seq.wrapping_add(1);
-        let seq = self.seq;
         let mut buf = [0u8; MAX_FRAME_BYTES];
-        let len = frame::encode(&Request { seq, body }, &mut buf).map_err(|_| RigError::Encode)?;
-        let frame = buf.get(..len).ok_or(RigError::Encode)?;
+        let (seq, frame) = self.host.request(body, &mut buf)?;
         self.stats.requests += 1;
         for attempt in 0..self.max_attempts {
             if attempt > 0 {
@@ -150,24 +258,14 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
         for _ in 0..self.reply_timeout {
             self.tick();
             while let Some(byte) = self.wire.host_read() {
-                let reply = match self.replies.push(byte) {
-                    None => continue,
-                    Some(Err(_)) => None,
-                    Some(Ok(payload)) => frame::decode::<Reply>(payload).ok(),
-                };
-                let Some(reply) = reply else {
-                    self.stats.unreadable_replies += 1;
-                    continue;
-                };
-                match (reply.seq, reply.body) {
-                    (Some(s), ReplyBody::Nack(NackReason::Busy)) if s == seq => {}
-                    (Some(s), body) if s == seq => return Some(body),
-                    // The device could not read a frame; ours is the only one in flight.
-                    (None, _) => {
+                match self.host.hear(seq, byte) {
+                    Some(Heard::Reply(body)) => return Some(body),
+                    Some(Heard::Garbled) => self.stats.unreadable_replies += 1,
+                    Some(Heard::Unreadable) => {
                         self.drain();
                         return None;
                     }
-                    _ => {}
+                    Some(Heard::Busy | Heard::Stale) | None => {}
                 }
             }
         }
@@ -177,6 +275,7 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
     /// Drops what is left of the device's replies, so a retransmission starts clean.
     fn drain(&mut self) {
         while self.wire.host_read().is_some() {}
+        self.host.reset();
     }
 
     /// Sends `body` and expects an ack.
@@ -190,15 +289,10 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
 
     /// Uploads a basis (begin, chunks, commit) and waits until the device has activated it.
     pub fn upload(&mut self, basis_id: u32, bytes: &[u8]) -> Result<(), RigError> {
-        let len = u32::try_from(bytes.len()).map_err(|_| RigError::Encode)?;
-        let crc = psm_core::crc32(bytes);
-        self.expect_ack(RequestBody::BeginUpload { basis_id, len, crc })?;
-        for (i, chunk) in bytes.chunks(CHUNK_BYTES).enumerate() {
-            let offset = u32::try_from(i * CHUNK_BYTES).map_err(|_| RigError::Encode)?;
-            let data = HVec::from_slice(chunk).map_err(|_| RigError::Encode)?;
-            self.expect_ack(RequestBody::Chunk { offset, data })?;
+        for body in upload_requests(basis_id, bytes)? {
+            self.expect_ack(body)?;
         }
-        self.expect_ack(RequestBody::Commit)
+        Ok(())
     }
 
     /// Sends a task and expects an ack.
@@ -216,5 +310,65 @@ impl<F: Flash, P: Sensor + Actuator, const K: usize, const N: usize> Rig<F, P, K
             self.tick();
         }
         self.app.controller().is_solved()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_upload_is_begin_then_chunks_in_order_then_commit() {
+        let bytes: std::vec::Vec<u8> = (0..300u32).map(|i| i as u8).collect();
+        let requests: std::vec::Vec<RequestBody> = upload_requests(7, &bytes).unwrap().collect();
+        assert_eq!(requests.len(), 5);
+        assert_eq!(
+            requests[0],
+            RequestBody::BeginUpload {
+                basis_id: 7,
+                len: 300,
+                crc: psm_core::crc32(&bytes)
+            }
+        );
+        let mut joined = std::vec::Vec::new();
+        for (i, request) in requests[1..4].iter().enumerate() {
+            let RequestBody::Chunk { offset, data } = request else {
+                panic!("{request:?}");
+            };
+            assert_eq!(*offset as usize, i * CHUNK_BYTES);
+            joined.extend_from_slice(data);
+        }
+        assert_eq!(joined, bytes);
+        assert_eq!(requests[4], RequestBody::Commit);
+        let empty: std::vec::Vec<RequestBody> = upload_requests(1, &[]).unwrap().collect();
+        assert_eq!(empty.len(), 2);
+        assert_eq!(empty[1], RequestBody::Commit);
+    }
+
+    #[test]
+    fn the_host_end_matches_replies_to_the_request_in_flight() {
+        let mut host = HostEnd::new();
+        let mut buf = [0u8; MAX_FRAME_BYTES];
+        let (seq, _) = host.request(RequestBody::Status, &mut buf).unwrap();
+        assert_eq!(seq, 1);
+        let mut heard = |reply: &Reply| {
+            let mut out = [0u8; MAX_FRAME_BYTES];
+            let n = frame::encode(reply, &mut out).unwrap();
+            out[..n].iter().filter_map(|&b| host.hear(seq, b)).last()
+        };
+        let reply = |seq, body| Reply { seq, body };
+        assert_eq!(
+            heard(&reply(Some(1), ReplyBody::Ack)),
+            Some(Heard::Reply(ReplyBody::Ack))
+        );
+        assert_eq!(
+            heard(&reply(Some(1), ReplyBody::Nack(NackReason::Busy))),
+            Some(Heard::Busy)
+        );
+        assert_eq!(
+            heard(&reply(None, ReplyBody::Nack(NackReason::Corrupt))),
+            Some(Heard::Unreadable)
+        );
+        assert_eq!(heard(&reply(Some(9), ReplyBody::Ack)), Some(Heard::Stale));
     }
 }
