@@ -1,7 +1,8 @@
 //! Shared fixtures of the cross-crate tests: one trained basis per world, built once per test
 //! binary and shared by its tests.
 
-use psm_train::eval::demo::{self, DemoConfig, Trained};
+use psm_train::eval::demo::{self, DemoConfig};
+use psm_train::learn::training::Trained;
 use psm_train::world::grid::GridWorld;
 use psm_train::world::maps::GridMap;
 use std::sync::OnceLock;

@@ -1,8 +1,7 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
-use crate::artifact::export::{dequantize, export};
-use crate::data::adversarial::build_codebook;
-use crate::data::codebook::{CodebookKind, CodebookSpec};
+use crate::artifact::export::dequantize;
+use crate::data::codebook::CodebookKind;
 use crate::data::dataset::Dataset;
 use crate::eval::oracle::successor_measure;
 use crate::eval::scoring::{horizons, optimal_policy, score, ScoreSum, Scores};
@@ -12,7 +11,7 @@ use crate::infer::device::{self, LoopStats};
 use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
 use crate::learn::td::TdConfig;
-use crate::learn::training::{fit, Learner};
+use crate::learn::training::{self, Learner, TrainConfig, Trained};
 use crate::world::grid::GridWorld;
 use crate::world::model::{Policy, TabularModel};
 use psm_core::{Artifact, SolverConfig};
@@ -166,61 +165,41 @@ pub struct DemoReport {
     pub final_td_loss: f64,
 }
 
-/// A trained, orthonormalized basis with its dataset and its exported artifact.
-#[derive(Clone, Debug)]
-pub struct Trained {
-    /// The transitions it was learned from.
-    pub dataset: Dataset,
-    /// The basis (orthonormal columns).
-    pub basis: Basis,
-    /// The exported artifact.
-    pub artifact: Vec<u8>,
-    /// The final TD loss.
-    pub final_loss: f64,
-    /// `(step, loss)` of the TD learner every few steps (the curve `final_loss` ends).
-    pub loss_curve: Vec<(usize, f64)>,
-}
-
 /// Collects the enumerated dataset of `world`, fits the basis with the configured learner and
-/// exports it.
+/// exports it ([`training::train`]).
 pub fn train(
     world: &GridWorld,
     config: &DemoConfig,
     mut log: impl FnMut(&str),
 ) -> Result<Trained, Box<dyn Error>> {
-    let ns = world.n_states();
     let dataset = Dataset::enumerate(world);
     log(&format!(
-        "dataset: {} enumerated transitions over {ns} cells",
-        dataset.transitions.len()
+        "dataset: {} enumerated transitions over {} cells",
+        dataset.transitions.len(),
+        world.n_states()
     ));
-    let td_config = TdConfig {
+    let train_config = TrainConfig {
         seed: config.seed,
-        ..config.td.clone()
+        n_codes: config.n_codes,
+        codebook: config.codebook,
+        learner: config.learner,
+        td: config.td.clone(),
+        held_out_codes: 0,
     };
-    let spec = CodebookSpec::new(config.codebook, config.n_codes);
-    let codebook = build_codebook(&spec, &dataset, &td_config);
-    let (basis, td_report) = fit(&dataset, &codebook, config.learner, &td_config, |_, _| {})?;
-    let final_loss = td_report.loss_curve.last().map_or(f64::NAN, |l| l.1);
+    let trained = training::train(&dataset, &world.map, &train_config, |_, _| {})?;
+    let report = &trained.report;
     log(&format!(
         "train: k={} codes={} ({}) {}",
-        basis.k,
-        codebook.len(),
-        codebook.kind,
-        config.learner.describe(final_loss),
+        report.k,
+        report.n_codes,
+        report.codebook.kind,
+        config.learner.describe(report.final_loss),
     ));
-    let artifact = export(&basis, &world.map)?;
     log(&format!(
         "export: {} bytes (int8 per-row scales)",
-        artifact.len()
+        trained.artifact.len()
     ));
-    Ok(Trained {
-        dataset,
-        basis,
-        artifact,
-        final_loss,
-        loss_curve: td_report.loss_curve,
-    })
+    Ok(trained)
 }
 
 /// Runs the whole pipeline on `world`; `log` receives one line per stage.
@@ -244,7 +223,7 @@ pub fn evaluate(
     let (ns, na) = (world.n_states(), crate::world::grid::N_ACTIONS);
     let (dataset, basis, bytes) = (&trained.dataset, &trained.basis, &trained.artifact);
     let gamma = basis.gamma;
-    let final_loss = trained.final_loss;
+    let final_loss = trained.report.final_loss;
     let artifact = Artifact::decode(bytes)?;
     let device_basis = dequantize(&artifact);
     let radius = artifact.radius() as f64;

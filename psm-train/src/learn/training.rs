@@ -2,8 +2,9 @@
 //! the closed form on the empirical model), orthonormalization, int8 export, and a report with
 //! the loss curve and the fit to held-out policies. [`fit`] is the one place a basis is fitted.
 //!
-//! On the enumerated dataset of a world it produces the same artifact as
-//! [`demo::train`](crate::eval::demo::train) with the same settings.
+//! [`train`] is the one training entry: `psm train`, `psm export`, the demo
+//! ([`demo::train`](crate::eval::demo::train), on a world's enumerated dataset) and the tests
+//! all go through it.
 
 use crate::artifact::export::export;
 use crate::data::adversarial::build_codebook;
@@ -172,9 +173,12 @@ pub struct TrainReport {
     pub artifact_bytes: usize,
 }
 
-/// A trained, orthonormalized basis, its artifact and the report.
+/// A trained, orthonormalized basis with the dataset it was learned from, its artifact and
+/// the report.
 #[derive(Clone, Debug)]
 pub struct Trained {
+    /// The transitions it was learned from.
+    pub dataset: Dataset,
     /// The basis (orthonormal columns).
     pub basis: Basis,
     /// The exported artifact.
@@ -238,6 +242,7 @@ pub fn train(
         artifact_bytes: artifact.len(),
     };
     Ok(Trained {
+        dataset: dataset.clone(),
         basis,
         artifact,
         report,

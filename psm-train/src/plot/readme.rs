@@ -127,7 +127,12 @@ pub fn readme_figures(
             if si == 0 {
                 losses.push(LossSeries {
                     name: format!("k = {k}"),
-                    points: trained.loss_curve.clone(),
+                    points: trained
+                        .report
+                        .loss
+                        .iter()
+                        .map(|p| (p.step, p.loss))
+                        .collect(),
                 });
                 if k == main_k {
                     main_trained = Some((trained, demo_config));
