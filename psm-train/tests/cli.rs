@@ -1095,3 +1095,32 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
         assert_eq!(&bytes[1..4], b"PNG", "{png}");
     }
 }
+
+#[test]
+fn eval_with_only_map_files_studies_those_maps_and_the_codebook_kind_ablation() {
+    let dir = TempDir::new("eval-map");
+    let map = dir.0.join("ell.txt");
+    std::fs::write(&map, "#######\n#.....#\n#.###.#\n#.#...#\n#######\n").unwrap();
+    let out = dir.0.join("study");
+    psm_ok(&argv(
+        "eval --map {} --slips 0 --seeds 2 --tuning-seeds 1 --methods uniform_sr_greedy,model_based \
+         --ablations codebook_kind --ablation-codebooks random,goals --ablation-k 8 \
+         --ablation-seeds 2 --goals 4 --weighted 1 --hazards 1 --dense 1 --out {}",
+        &[&map, &out],
+    ));
+    let results = json_file(&out.join("results.json"));
+    assert_eq!(results["config"]["worlds"], serde_json::json!(["ell"]));
+    let rows = results["ablations"]["codebook_kind"].as_array().unwrap();
+    let values: Vec<&str> = rows.iter().map(|r| r["value"].as_str().unwrap()).collect();
+    assert_eq!(values, ["random f64", "random int8", "goals f64", "goals int8"]);
+    for r in rows {
+        assert_eq!(r["condition"], "ell");
+        assert_eq!(r["x"], 8.0);
+        assert_eq!(r["per_seed"].as_array().unwrap().len(), 2);
+        let mean = f(&r["normalized_return"]["mean"]);
+        assert!(mean > 0.5 && mean <= 1.0 + 1e-9, "{r}");
+    }
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| goals: int8 − f64 |"), "{md}");
+    assert!(out.join("ablation_codebook_kind_ell.png").exists());
+}

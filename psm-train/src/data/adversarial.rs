@@ -1,8 +1,8 @@
 //! The adversarial codebook: the paper's two-player form, in which the policy player adds the
 //! policies that the current basis serves worst (`docs/DESIGN.md` §2).
 //!
-//! It starts from the goal-reaching codebook and grows it in rounds. Each round learns the
-//! basis by TD on the current codes, draws probe rewards (1–3 goal cells of +1, half of them
+//! It starts from the goal-reaching codebook and grows it in rounds. Each round fits the
+//! basis to the current codes with the run's learner (TD or the closed form), draws probe rewards (1–3 goal cells of +1, half of them
 //! with 4 hazard cells of −1, on cells the data visits), solves the reward-weight LP for each
 //! exactly, and scores the LP's greedy policy on the dataset's empirical model. The optimal
 //! policies (on the same model) of the probes it loses most on join the codebook. Everything
@@ -15,11 +15,13 @@ use crate::data::dataset::Dataset;
 use crate::eval::oracle::{normalized_return, value_iteration};
 use crate::infer::exact::WeightProblem;
 use crate::learn::basis::Basis;
-use crate::learn::td::{self, TdConfig};
+use crate::learn::td::TdConfig;
+use crate::learn::training::{fit, Learner};
 use crate::world::model::{Policy, TabularModel};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::error::Error;
 
 /// Mixed into the seed of the probe rewards, apart from every other draw.
 const PROBE_SEED: u64 = 0xAD7E_25A1;
@@ -49,22 +51,28 @@ impl Default for AdversarialConfig {
 }
 
 /// The codebook `spec` names, learned from `dataset`: an adversarial one grows a goal codebook
-/// of `spec.size` codes with the TD learner `td` (its `k`, `γ`, steps and seed), every other
-/// kind is built directly ([`CodebookSpec::build`]).
-pub fn build_codebook(spec: &CodebookSpec, dataset: &Dataset, td: &TdConfig) -> Codebook {
+/// of `spec.size` codes, fitting each round's basis with `learner` and `td` (its `k`, `γ`,
+/// steps and seed); every other kind is built directly ([`CodebookSpec::build`]).
+pub fn build_codebook(
+    spec: &CodebookSpec,
+    dataset: &Dataset,
+    learner: Learner,
+    td: &TdConfig,
+) -> Result<Codebook, Box<dyn Error>> {
     if spec.kind != CodebookKind::Adversarial {
-        return spec.build(dataset, td.gamma, td.seed);
+        return Ok(spec.build(dataset, td.gamma, td.seed));
     }
-    grow(spec, dataset, td, &AdversarialConfig::default())
+    grow(spec, dataset, learner, td, &AdversarialConfig::default())
 }
 
 /// The adversarial rounds of `config` on the goal codebook of `spec.size` codes.
 pub fn grow(
     spec: &CodebookSpec,
     dataset: &Dataset,
+    learner: Learner,
     td: &TdConfig,
     config: &AdversarialConfig,
-) -> Codebook {
+) -> Result<Codebook, Box<dyn Error>> {
     let goals = CodebookSpec::new(CodebookKind::Goals, spec.size);
     let mut book = goals.build(dataset, td.gamma, td.seed);
     let model = TabularModel::from_dataset(dataset);
@@ -78,8 +86,7 @@ pub fn grow(
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(td.seed ^ PROBE_SEED);
     for round in 0..config.rounds {
-        let mut basis = td::train(dataset, &book, td, |_, _| {}).0;
-        basis.orthonormalize();
+        let (basis, _) = fit(dataset, &book, learner, td, |_, _| {})?;
         let mut losses: Vec<(f64, Vec<f64>)> = (0..config.probes)
             .map(|i| {
                 let reward = probe_reward(&mut rng, &cells, model.n_states, i % 2 == 1);
@@ -96,7 +103,7 @@ pub fn grow(
         }
     }
     book.kind = CodebookKind::Adversarial;
-    book
+    Ok(book)
 }
 
 /// A probe: 1–3 distinct goal cells of +1 and, with `hazards`, 4 other cells of −1.
@@ -146,7 +153,7 @@ mod tests {
             probes: 10,
             per_round: 3,
         };
-        let book = grow(&spec, &data, &td, &config);
+        let book = grow(&spec, &data, Learner::Td, &td, &config).unwrap();
         assert_eq!(book.kind, CodebookKind::Adversarial);
         assert_eq!(book.len(), 20 + 2 * 3);
         let added: Vec<CodeOrigin> = book.origins[20..].to_vec();
@@ -171,6 +178,10 @@ mod tests {
             assert!(best > 1.0 - 1e-9, "code {z}: {best}");
         }
         // The same seed gives the same codebook.
-        assert_eq!(grow(&spec, &data, &td, &config), book);
+        assert_eq!(grow(&spec, &data, Learner::Td, &td, &config).unwrap(), book);
+        // The closed form grows the same number of codes, from its own basis's losses.
+        let closed = grow(&spec, &data, Learner::ClosedForm, &td, &config).unwrap();
+        assert_eq!(closed.len(), 20 + 2 * 3);
+        assert_eq!(closed.tables[..20], book.tables[..20]);
     }
 }

@@ -210,7 +210,7 @@ pub fn train(
         ..config.td.clone()
     };
     let spec = CodebookSpec::new(config.codebook, config.n_codes);
-    let codebook = build_codebook(&spec, dataset, &td_config);
+    let codebook = build_codebook(&spec, dataset, config.learner, &td_config)?;
     let (basis, td_report) = fit(dataset, &codebook, config.learner, &td_config, progress)?;
     let artifact = export(&basis, map)?;
     let held_out = (config.held_out_codes > 0)
@@ -316,7 +316,8 @@ mod tests {
         };
         let run = |learner, k| train(&dataset, &world.map, &config(learner, k), |_, _| {}).unwrap();
         let spec = CodebookSpec::new(CodebookKind::Goals, 256);
-        let codebook = build_codebook(&spec, &dataset, &TdConfig::default());
+        let codebook =
+            build_codebook(&spec, &dataset, Learner::ClosedForm, &TdConfig::default()).unwrap();
         assert_eq!(codebook.len(), 64);
         let measures = code_measures(&model, &codebook, 0.95);
         let total: f64 = measures.squared_norm_l2();

@@ -1,7 +1,7 @@
 //! PSM as an entry of the evaluation: a basis learned from the dataset (TD, or the closed-form
 //! fit on the empirical model for the ablation), exported to the int8 artifact and solved by the
 //! `psm-core` solver exactly as the device runs it; or, for the quantization ablation, kept at
-//! f32 / int16 precision and solved exactly on the host.
+//! f64 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
 use crate::artifact::export::{export, RADIUS_MARGIN};
@@ -26,8 +26,19 @@ pub enum Quantization {
     Int8,
     /// `φ` rounded to int16 per row, solved exactly on the host.
     Int16,
-    /// `φ` unrounded, solved exactly on the host.
-    F32,
+    /// `φ` unrounded (the learner's f64), solved exactly on the host.
+    F64,
+}
+
+impl Quantization {
+    /// The name used in reports: `int8`, `int16` or `f64`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Quantization::Int8 => "int8",
+            Quantization::Int16 => "int16",
+            Quantization::F64 => "f64",
+        }
+    }
 }
 
 /// Hyperparameters of PSM.
@@ -89,7 +100,7 @@ pub enum Psm {
         /// The artifact bytes.
         artifact: Vec<u8>,
     },
-    /// A basis at f32 or int16 precision with its ball radius, solved exactly.
+    /// A basis at f64 or int16 precision with its ball radius, solved exactly.
     Host {
         /// The (rounded) basis.
         basis: Basis,
@@ -112,7 +123,7 @@ pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Er
         ..TdConfig::default()
     };
     let spec = CodebookSpec::new(config.codebook, config.codes);
-    let codebook = build_codebook(&spec, data, &td_config);
+    let codebook = build_codebook(&spec, data, config.learner, &td_config)?;
     let (basis, _) = fit(data, &codebook, config.learner, &td_config, |_, _| {})?;
     Ok(basis)
 }
@@ -120,14 +131,23 @@ pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Er
 /// Learns the basis from the setting's dataset (collected on `map`) and prepares it at the
 /// configured precision.
 pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Psm, Box<dyn Error>> {
-    let mut basis = learn(setting, config)?;
-    Ok(match config.quantization {
+    prepare(learn(setting, config)?, map, config.quantization)
+}
+
+/// A learned basis of `map` at `quantization`: exported to the artifact, or rounded (int16) or
+/// kept (f64) for the host's exact solve.
+pub fn prepare(
+    mut basis: Basis,
+    map: &GridMap,
+    quantization: Quantization,
+) -> Result<Psm, Box<dyn Error>> {
+    Ok(match quantization {
         Quantization::Int8 => Psm::Device {
             artifact: export(&basis, map)?,
         },
-        Quantization::Int16 | Quantization::F32 => {
+        Quantization::Int16 | Quantization::F64 => {
             let radius = RADIUS_MARGIN * basis.max_code_norm();
-            if config.quantization == Quantization::Int16 {
+            if quantization == Quantization::Int16 {
                 basis.phi = round_rows_int16(&basis.phi);
             }
             Psm::Host { basis, radius }
@@ -241,7 +261,7 @@ mod tests {
             hazards: 2,
         };
         let mut means = Vec::new();
-        for quantization in [Quantization::Int8, Quantization::F32] {
+        for quantization in [Quantization::Int8, Quantization::F64] {
             let config = Config {
                 codes: 64,
                 learner: Learner::ClosedForm,

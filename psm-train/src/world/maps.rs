@@ -325,14 +325,13 @@ mod tests {
         }
     }
 
-    #[test]
-    fn maze_has_dead_ends_and_loops() {
-        let maze = GridMap::builtin("maze").unwrap();
-        let free = |r: usize, c: usize| maze.state_at(r, c).is_some();
+    /// Dead ends (cells with one free neighbour) and independent loops of a connected map.
+    fn dead_ends_and_loops(map: &GridMap) -> (usize, usize) {
+        let free = |r: usize, c: usize| map.state_at(r, c).is_some();
         let mut dead_ends = 0;
         let mut edges = 0;
-        for &(r, c) in &maze.cells {
-            let deg = neighbours(r, c, maze.height, maze.width)
+        for &(r, c) in &map.cells {
+            let deg = neighbours(r, c, map.height, map.width)
                 .filter(|&(nr, nc)| free(nr, nc))
                 .count();
             if deg == 1 {
@@ -340,18 +339,41 @@ mod tests {
             }
             edges += deg;
         }
-        edges /= 2;
-        assert_eq!(dead_ends, 7);
-        assert!(dead_ends >= 3);
         // Cyclomatic number of a connected graph: independent loops.
-        let loops = edges + 1 - maze.n_states();
-        assert_eq!(loops, 2);
+        (dead_ends, edges / 2 + 1 - map.n_states())
+    }
+
+    #[test]
+    fn maze_has_dead_ends_and_loops() {
+        let maze = GridMap::builtin("maze").unwrap();
+        let free = |r: usize, c: usize| maze.state_at(r, c).is_some();
+        assert_eq!(dead_ends_and_loops(&maze), (7, 2));
         // No 2x2 open block: the loops are corridors, not rooms.
         for r in 0..maze.height - 1 {
             for c in 0..maze.width - 1 {
                 assert!(!(free(r, c) && free(r + 1, c) && free(r, c + 1) && free(r + 1, c + 1)));
             }
         }
+    }
+
+    #[test]
+    fn the_held_out_maps_have_the_corridors_and_dead_ends_their_readme_states() {
+        let load = |name: &str| {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("maps/{name}.txt"));
+            GridMap::load(&path).unwrap()
+        };
+        let comb = load("comb");
+        assert_eq!((comb.n_states(), dead_ends_and_loops(&comb).0), (71, 7));
+        let spiral = load("spiral");
+        assert_eq!(
+            (spiral.n_states(), dead_ends_and_loops(&spiral)),
+            (71, (2, 0))
+        );
+        let corridor = load("corridor");
+        assert_eq!(
+            (corridor.n_states(), dead_ends_and_loops(&corridor).0),
+            (76, 16)
+        );
     }
 
     #[test]

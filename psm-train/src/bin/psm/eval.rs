@@ -58,7 +58,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// A map file: artifact mode, the world to check the artifact against; study, a world added
-    /// to --worlds under its file stem (repeatable).
+    /// to --worlds under its file stem (repeatable; without --worlds, the maps alone).
     #[arg(long, value_name = "FILE")]
     map: Vec<PathBuf>,
     /// Print the results as JSON instead of the table.
@@ -117,12 +117,25 @@ pub struct EvalArgs {
     #[arg(long, value_enum)]
     learner: Option<Learner>,
     /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,
-    /// basis, or all; default none).
+    /// basis, codebook_kind, or all; default none). codebook_kind runs on every condition of
+    /// the study, the others on the first world.
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     ablations: Vec<String>,
     /// Study: seeds per ablation variant.
     #[arg(long, value_name = "N")]
     ablation_seeds: Option<usize>,
+    /// Study: basis dimensions of the k and codebook_kind ablations, comma-separated (default
+    /// 8,16,32,64,128,256 and 8,16,32,64).
+    #[arg(long, value_delimiter = ',', value_name = "LIST", value_parser = parse_k)]
+    ablation_k: Vec<usize>,
+    /// Study: codebook kinds of the codebook_kind ablation, comma-separated (default all:
+    /// random, goals, mixed, adversarial).
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "LIST")]
+    ablation_codebooks: Vec<CodebookKind>,
+    /// Study: codebook sizes of the codebook ablation, comma-separated (default
+    /// 32,64,128,256,512).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    ablation_codes: Vec<usize>,
     /// Study: worker threads.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
@@ -209,6 +222,8 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
                 })
             })
             .collect::<Result<_, Failure>>()?;
+    } else if !args.map.is_empty() {
+        c.worlds.clear();
     }
     for path in &args.map {
         let map = GridMap::load(path)?;
@@ -258,13 +273,30 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
             continue;
         }
         let a = Ablation::parse(name).ok_or_else(|| {
-            format!("--ablations: unknown ablation '{name}' (known: k, codebook, coverage, quantization, slip, basis, all)")
+            let known: Vec<&str> = Ablation::ALL.iter().map(|a| a.name()).collect();
+            format!(
+                "--ablations: unknown ablation '{name}' (known: {}, all)",
+                known.join(", ")
+            )
         })?;
         if !c.ablations.kinds.contains(&a) {
             c.ablations.kinds.push(a);
         }
     }
     c.ablations.seeds = args.ablation_seeds.unwrap_or(c.ablations.seeds);
+    if !args.ablation_k.is_empty() {
+        c.ablations.k_values = args.ablation_k.clone();
+        c.ablations.kind_k_values = args.ablation_k.clone();
+    }
+    if args.ablation_codes.contains(&0) {
+        return Err("--ablation-codes: a codebook needs at least one code".into());
+    }
+    if !args.ablation_codebooks.is_empty() {
+        c.ablations.codebooks = args.ablation_codebooks.clone();
+    }
+    if !args.ablation_codes.is_empty() {
+        c.ablations.codes = args.ablation_codes.clone();
+    }
     c.resamples = args.resamples;
     c.codebook = args.codebook.unwrap_or(c.codebook);
     c.learner = args.learner.unwrap_or(c.learner);

@@ -1,7 +1,7 @@
 //! The study's PNGs: method comparison with confidence intervals, the `k` ablation curve and a
 //! value heatmap with greedy arrows for one test task per method.
 
-use super::report::{Estimate, Results};
+use super::report::{AblationResult, Estimate, Results};
 use super::{StudyConfig, StudyRuns};
 use crate::eval::oracle::policy_evaluation;
 use crate::plot::bars::{self, EvalBars, MethodBars};
@@ -70,19 +70,7 @@ pub fn write(
         files.push(path);
     }
     if let Some(rows) = results.ablations.get("k") {
-        let mut curves: Vec<KCurve> = Vec::new();
-        for r in rows {
-            let Some(x) = r.x else { continue };
-            let name = r.method.name().to_string();
-            let point = (x as usize, interval(&r.normalized_return));
-            match curves.iter_mut().find(|c| c.method == name) {
-                Some(c) => c.points.push(point),
-                None => curves.push(KCurve {
-                    method: name,
-                    points: vec![point],
-                }),
-            }
-        }
+        let curves = k_curves(rows, |r| r.method.name().to_string());
         let path = dir.join("ablation_k.png");
         k_ablation::k_ablation(
             &path,
@@ -97,6 +85,28 @@ pub fn write(
             },
         )?;
         files.push(path);
+    }
+    if let Some(rows) = results.ablations.get("codebook_kind") {
+        for condition in &results.order.conditions {
+            let mine = rows.iter().filter(|r| &r.condition == condition);
+            let curves = k_curves(mine, |r| r.value.clone());
+            if curves.is_empty() {
+                continue;
+            }
+            let path = dir.join(format!("ablation_codebook_kind_{condition}.png"));
+            k_ablation::k_ablation(
+                &path,
+                &KAblation {
+                    title: format!(
+                        "{condition}: codebook kind × encoding vs k ({} seeds)",
+                        results.config.ablation_seeds
+                    ),
+                    y_label: "normalized return".into(),
+                    curves,
+                },
+            )?;
+            files.push(path);
+        }
     }
     // Value heatmaps: the first test task of seed 0 in the first condition, every method.
     if let (Some(cond), Some(seed)) = (
@@ -141,4 +151,25 @@ pub fn write(
         }
     }
     Ok(files)
+}
+
+/// Normalized return against `k` of the ablation rows that have one, a curve per `name`.
+fn k_curves<'a>(
+    rows: impl IntoIterator<Item = &'a AblationResult>,
+    name: impl Fn(&AblationResult) -> String,
+) -> Vec<KCurve> {
+    let mut curves: Vec<KCurve> = Vec::new();
+    for r in rows {
+        let Some(x) = r.x else { continue };
+        let point = (x as usize, interval(&r.normalized_return));
+        let name = name(r);
+        match curves.iter_mut().find(|c| c.method == name) {
+            Some(c) => c.points.push(point),
+            None => curves.push(KCurve {
+                method: name,
+                points: vec![point],
+            }),
+        }
+    }
+    curves
 }

@@ -18,7 +18,7 @@ use crate::data::dataset::{Dataset, DatasetError};
 use crate::eval::tasks::{generate_split, SplitSize, Task};
 use crate::learn::training::Learner;
 use crate::methods::psm::{self, Quantization};
-use crate::methods::{Method, MethodConfig, Setting};
+use crate::methods::{Method, MethodConfig, Setting, ZeroShot};
 use crate::world::grid::GridWorld;
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
@@ -100,17 +100,21 @@ pub enum Ablation {
     Slip,
     /// TD-learned vs closed-form basis.
     Basis,
+    /// Codebook kind × `k` × encoding (f64 on the host, the shipped int8 on the device solver)
+    /// on every condition of the study, each basis trained once for both encodings.
+    Kind,
 }
 
 impl Ablation {
     /// Every ablation.
-    pub const ALL: [Ablation; 6] = [
+    pub const ALL: [Ablation; 7] = [
         Ablation::K,
         Ablation::Codebook,
         Ablation::Coverage,
         Ablation::Quantization,
         Ablation::Slip,
         Ablation::Basis,
+        Ablation::Kind,
     ];
 
     /// The report name.
@@ -122,6 +126,7 @@ impl Ablation {
             Ablation::Quantization => "quantization",
             Ablation::Slip => "slip",
             Ablation::Basis => "basis",
+            Ablation::Kind => "codebook_kind",
         }
     }
 
@@ -146,6 +151,10 @@ pub struct AblationConfig {
     pub coverage: Vec<DatasetSpec>,
     /// Slips of the slip ablation.
     pub slips: Vec<f64>,
+    /// Codebook kinds of the kind ablation.
+    pub codebooks: Vec<CodebookKind>,
+    /// Basis dimensions of the kind ablation.
+    pub kind_k_values: Vec<usize>,
     /// Task split of the ablations (smaller than the main one: the host-exact variants are slow).
     pub split: SplitSize,
 }
@@ -173,6 +182,8 @@ impl Default for AblationConfig {
                 },
             ],
             slips: vec![0.0, 0.1, 0.2, 0.3],
+            codebooks: CodebookKind::ALL.to_vec(),
+            kind_k_values: vec![8, 16, 32, 64],
             split: SplitSize {
                 goals: 20,
                 validation_share: 0.0,
@@ -364,6 +375,9 @@ pub struct SeedRun {
 pub struct AblationRun {
     /// The ablation.
     pub ablation: Ablation,
+    /// Key of the condition it ran in (the first world's for every ablation but the kind one;
+    /// the slip ablation varies the slip of that world).
+    pub condition: String,
     /// The variant's value as a label (`32`, `int8`, `walks 2000x50`, …).
     pub value: String,
     /// The variant's numeric value where it has one (for curves).
@@ -461,6 +475,16 @@ fn seed_data(
     })
 }
 
+/// What a method learns from on the seed's data, at basis dimension `k`.
+fn setting<'a>(config: &StudyConfig, data: &'a SeedData, k: usize, seed: u64) -> Setting<'a> {
+    Setting {
+        dataset: &data.dataset,
+        k,
+        gamma: config.gamma,
+        seed: seed ^ METHOD_SEED,
+    }
+}
+
 /// Trains `method_config` on the seed's data and scores it on `tasks`.
 fn fit_and_score(
     config: &StudyConfig,
@@ -470,15 +494,19 @@ fn fit_and_score(
     tasks: &[TaskOracle],
     seed: u64,
 ) -> Result<(Vec<TaskScore>, Vec<usize>), String> {
-    let setting = Setting {
-        dataset: &data.dataset,
-        k,
-        gamma: config.gamma,
-        seed: seed ^ METHOD_SEED,
-    };
     let method = method_config
-        .train(&setting, &data.world.map)
+        .train(&setting(config, data, k, seed), &data.world.map)
         .map_err(|e| format!("{}: {e}", method_config.method().name()))?;
+    Ok(score(config, data, method.as_ref(), tasks))
+}
+
+/// Scores a trained method on `tasks`, with its greedy actions on the first.
+fn score(
+    config: &StudyConfig,
+    data: &SeedData,
+    method: &dyn ZeroShot,
+    tasks: &[TaskOracle],
+) -> (Vec<TaskScore>, Vec<usize>) {
     let mut first_actions = Vec::new();
     let scores = tasks
         .iter()
@@ -492,7 +520,7 @@ fn fit_and_score(
             score
         })
         .collect();
-    Ok((scores, first_actions))
+    (scores, first_actions)
 }
 
 /// Jobs of a study, for the progress bar.
@@ -505,7 +533,8 @@ pub fn job_count(config: &StudyConfig) -> usize {
         .filter(|&n| n > 1)
         .sum::<usize>()
         * config.tuning_seeds;
-    n_conditions * (tuning + config.seeds * config.methods.len()) + ablation_jobs(config).len()
+    n_conditions * (tuning + config.seeds * config.methods.len())
+        + ablation_jobs(config, n_conditions).len()
 }
 
 /// Runs the study, calling `progress()` after each job (one training with its scoring).
@@ -619,61 +648,90 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             last.runs.push(run);
         }
     }
-    // Ablations: each method's configuration chosen on the first world at slip 0 (its default
-    // when the method is not in the study), one factor varied.
+    // Ablations: each method's configuration chosen in the ablation's condition (the first
+    // world at slip 0 unless the ablation runs on every condition; the method's default when it
+    // is not in the study), one factor varied.
     let base = conditions
         .iter()
         .position(|c| c.world == 0 && c.slip == 0.0)
         .unwrap_or(0);
-    let chosen = |method: Method| {
+    let chosen = |c: usize, method: Method| {
         config
             .methods
             .iter()
             .position(|&m| m == method)
-            .map(|m| tuning[base][m].chosen_config().clone())
+            .map(|m| tuning[c][m].chosen_config().clone())
             .unwrap_or_else(|| config.grid(method).swap_remove(0))
     };
-    let psm_config = match chosen(Method::Psm) {
-        MethodConfig::Psm(c) => c,
-        _ => psm::Config::default(),
-    };
-    let jobs = ablation_jobs(config);
+    let jobs = ablation_jobs(config, conditions.len());
     let ablations = run_parallel(
         &jobs,
         config.threads,
         |job| {
-            let map = &config.worlds[0].map;
-            let method_config = match job.method {
-                Method::Psm => MethodConfig::Psm(psm::Config {
-                    codes: job.codes.unwrap_or(psm_config.codes),
-                    learner: job.basis.unwrap_or(psm_config.learner),
-                    quantization: job.quantization.unwrap_or(psm_config.quantization),
-                    ..psm_config.clone()
+            let (world, slip, key) = match job.condition {
+                Some(c) => (conditions[c].world, conditions[c].slip, &conditions[c].key),
+                None => (0, job.slip.unwrap_or(0.0), &config.worlds[0].name),
+            };
+            let map = &config.worlds[world].map;
+            let method_config = match chosen(job.condition.unwrap_or(base), job.method) {
+                MethodConfig::Psm(c) => MethodConfig::Psm(psm::Config {
+                    codes: job.codes.unwrap_or(c.codes),
+                    codebook: job.codebook.unwrap_or(c.codebook),
+                    learner: job.basis.unwrap_or(c.learner),
+                    ..c
                 }),
-                other => chosen(other),
+                other => other,
             };
             let k = job.k.unwrap_or(config.k);
             let dataset = job.dataset.unwrap_or(config.dataset);
-            let slip = job.slip.unwrap_or(0.0);
             let split = config.ablations.split;
-            let per_seed = (0..config.ablations.seeds as u64)
-                .map(|seed| {
-                    let data = seed_data(config, map, slip, dataset, split, seed)?;
-                    let (scores, _) =
-                        fit_and_score(config, &data, k, &method_config, &data.test, seed)?;
-                    Ok(TaskScore::mean(scores))
+            let mut per_variant = vec![Vec::new(); job.variants.len()];
+            for seed in 0..config.ablations.seeds as u64 {
+                let data = seed_data(config, map, slip, dataset, split, seed)?;
+                let setting = setting(config, &data, k, seed);
+                let err = |e: Box<dyn Error>| format!("{}: {e}", job.method.name());
+                match &method_config {
+                    // One basis for every encoding of the job.
+                    MethodConfig::Psm(c) => {
+                        let basis = psm::learn(&setting, c).map_err(err)?;
+                        for (scores, (_, encoding)) in per_variant.iter_mut().zip(&job.variants) {
+                            let method = psm::prepare(
+                                basis.clone(),
+                                map,
+                                encoding.unwrap_or(c.quantization),
+                            )
+                            .map_err(err)?;
+                            scores
+                                .push(TaskScore::mean(score(config, &data, &method, &data.test).0));
+                        }
+                    }
+                    other => {
+                        let method = other.train(&setting, map).map_err(err)?;
+                        let mean =
+                            TaskScore::mean(score(config, &data, method.as_ref(), &data.test).0);
+                        per_variant.iter_mut().for_each(|scores| scores.push(mean));
+                    }
+                }
+            }
+            Ok(job
+                .variants
+                .iter()
+                .zip(per_variant)
+                .map(|((value, _), per_seed)| AblationRun {
+                    ablation: job.ablation,
+                    condition: key.clone(),
+                    value: value.clone(),
+                    x: job.x,
+                    method: job.method,
+                    per_seed,
                 })
-                .collect::<Result<Vec<_>, String>>()?;
-            Ok(AblationRun {
-                ablation: job.ablation,
-                value: job.value.clone(),
-                x: job.x,
-                method: job.method,
-                per_seed,
-            })
+                .collect::<Vec<_>>())
         },
         &progress,
-    )?;
+    )?
+    .into_iter()
+    .flatten()
+    .collect();
     Ok(StudyRuns {
         conditions,
         tuning,
@@ -682,32 +740,37 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
     })
 }
 
-/// One ablation variant to run.
+/// One ablation job: a method's training per ablation seed, scored as one or more variants.
 #[derive(Clone, Debug)]
 struct AblationJob {
     ablation: Ablation,
-    value: String,
+    /// Each variant's label and PSM encoding (`None`: the tuned one); PSM's variants share
+    /// the job's trained basis.
+    variants: Vec<(String, Option<Quantization>)>,
     x: Option<f64>,
     method: Method,
+    /// Index of the condition it runs in; `None`: the first world at `slip` (0 unless set).
+    condition: Option<usize>,
     k: Option<usize>,
     codes: Option<usize>,
+    codebook: Option<CodebookKind>,
     dataset: Option<DatasetSpec>,
-    quantization: Option<Quantization>,
     slip: Option<f64>,
     basis: Option<Learner>,
 }
 
-fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
+fn ablation_jobs(config: &StudyConfig, n_conditions: usize) -> Vec<AblationJob> {
     let a = &config.ablations;
     let base = |ablation, value: String, x: Option<f64>| AblationJob {
         ablation,
-        value,
+        variants: vec![(value, None)],
         x,
         method: Method::Psm,
+        condition: None,
         k: None,
         codes: None,
+        codebook: None,
         dataset: None,
-        quantization: None,
         slip: None,
         basis: None,
     };
@@ -742,16 +805,11 @@ fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
                 }
             }
             Ablation::Quantization => {
-                for (q, label) in [
-                    (Quantization::F32, "f32"),
-                    (Quantization::Int16, "int16"),
-                    (Quantization::Int8, "int8"),
-                ] {
-                    jobs.push(AblationJob {
-                        quantization: Some(q),
-                        ..base(kind, label.into(), None)
-                    });
-                }
+                let encodings = [Quantization::F64, Quantization::Int16, Quantization::Int8];
+                jobs.push(AblationJob {
+                    variants: encodings.map(|q| (q.name().to_string(), Some(q))).to_vec(),
+                    ..base(kind, String::new(), None)
+                });
             }
             Ablation::Slip => {
                 for &slip in &a.slips {
@@ -767,6 +825,27 @@ fn ablation_jobs(config: &StudyConfig) -> Vec<AblationJob> {
                         basis: Some(b),
                         ..base(kind, label.into(), None)
                     });
+                }
+            }
+            Ablation::Kind => {
+                // Largest k first, so that the slowest jobs do not finish last.
+                let mut ks = a.kind_k_values.clone();
+                ks.sort_unstable_by(|x, y| y.cmp(x));
+                for &k in &ks {
+                    for condition in 0..n_conditions {
+                        for &codebook in &a.codebooks {
+                            let encodings = [Quantization::F64, Quantization::Int8];
+                            jobs.push(AblationJob {
+                                variants: encodings
+                                    .map(|q| (format!("{} {}", codebook.name(), q.name()), Some(q)))
+                                    .to_vec(),
+                                condition: Some(condition),
+                                k: Some(k),
+                                codebook: Some(codebook),
+                                ..base(kind, String::new(), Some(k as f64))
+                            });
+                        }
+                    }
                 }
             }
         }
@@ -876,6 +955,8 @@ mod tests {
                 },
             ],
             slips: vec![0.0, 0.2],
+            codebooks: vec![CodebookKind::Random, CodebookKind::Goals],
+            kind_k_values: vec![8, 16],
             split: SplitSize {
                 goals: 6,
                 validation_share: 0.0,
@@ -886,8 +967,8 @@ mod tests {
         };
         let runs = run(&config, || {}).unwrap();
         // k: PSM and Laplacian + SF at 2 values; 2 codebooks, 2 datasets, 3 precisions,
-        // 2 slips, 2 bases.
-        assert_eq!(runs.ablations.len(), 4 + 2 + 2 + 3 + 2 + 2);
+        // 2 slips, 2 bases; 2 kinds × 2 k × 2 encodings.
+        assert_eq!(runs.ablations.len(), 4 + 2 + 2 + 3 + 2 + 2 + 8);
         for r in &runs.ablations {
             assert_eq!(r.per_seed.len(), 2, "{} {}", r.ablation.name(), r.value);
         }
@@ -895,7 +976,15 @@ mod tests {
         let names: Vec<&str> = results.ablations.keys().map(|k| k.as_str()).collect();
         assert_eq!(
             names,
-            ["basis", "codebook", "coverage", "k", "quantization", "slip"]
+            [
+                "basis",
+                "codebook",
+                "codebook_kind",
+                "coverage",
+                "k",
+                "quantization",
+                "slip"
+            ]
         );
         let get = |ablation: &str, value: &str, method: Method| {
             results.ablations[ablation]
@@ -917,7 +1006,7 @@ mod tests {
         let psm32 = get("k", "32", Method::Psm);
         assert!(psm32 > 0.8, "PSM k=32: {psm32}");
         let (f32_return, int8) = (
-            get("quantization", "f32", Method::Psm),
+            get("quantization", "f64", Method::Psm),
             get("quantization", "int8", Method::Psm),
         );
         assert!(
@@ -937,12 +1026,40 @@ mod tests {
             "{table}"
         );
         assert_eq!(table.matches("| psm |").count(), 2 + 2 + 2 + 3 + 2 + 2);
+        // The kind ablation: both encodings of each kind scored on one basis per seed; at
+        // k = 16 goal codes serve open8's tasks better than random ones, and int8 loses little.
+        let kind = |value: &str, k: f64| {
+            results.ablations["codebook_kind"]
+                .iter()
+                .find(|r| r.value == value && r.x == Some(k) && r.condition == "open8")
+                .map(|r| r.normalized_return.mean)
+                .unwrap()
+        };
+        assert!(
+            kind("goals f64", 16.0) > kind("random f64", 16.0),
+            "goals {} random {}",
+            kind("goals f64", 16.0),
+            kind("random f64", 16.0)
+        );
+        assert!((kind("goals int8", 16.0) - kind("goals f64", 16.0)).abs() < 0.05);
+        assert!(
+            table.contains("**Ablation: codebook kind × k × encoding, open8** (2 seeds;"),
+            "{table}"
+        );
+        assert!(table.contains("| goals int8 |") && table.contains("| random: int8 − f64 |"));
+        assert!(
+            table.contains("| codebook, encoding | k = 8 | k = 16 |"),
+            "{table}"
+        );
 
         let dir = std::env::temp_dir().join(format!("psm-study-ablations-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let files = figures::write(&dir, &config, &runs, &results).unwrap();
         assert!(
-            files.iter().any(|f| f.ends_with("ablation_k.png")),
+            files.iter().any(|f| f.ends_with("ablation_k.png"))
+                && files
+                    .iter()
+                    .any(|f| f.ends_with("ablation_codebook_kind_open8.png")),
             "{files:?}"
         );
         std::fs::remove_dir_all(&dir).unwrap();

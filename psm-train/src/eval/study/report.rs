@@ -107,6 +107,8 @@ pub struct ConditionInfo {
 /// One ablation variant summarized.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct AblationResult {
+    /// Key of the condition it ran in.
+    pub condition: String,
     /// The variant's value.
     pub value: String,
     /// Its numeric value, if any.
@@ -311,6 +313,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
             .entry(run.ablation.name().to_string())
             .or_default()
             .push(AblationResult {
+                condition: run.condition.clone(),
                 value: run.value.clone(),
                 x: run.x,
                 method: run.method,
@@ -564,6 +567,10 @@ pub fn ablation_markdown(results: &Results) -> String {
         let Some(rows) = results.ablations.get(ablation.name()) else {
             continue;
         };
+        if ablation == Ablation::Kind {
+            out += &kind_markdown(results, rows);
+            continue;
+        }
         let _ = writeln!(
             out,
             "**Ablation: {}** ({} seeds, {})\n",
@@ -582,6 +589,70 @@ pub fn ablation_markdown(results: &Results) -> String {
                 cell(&r.normalized_return),
                 cell(&r.success_rate)
             );
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The kind ablation: one table per condition, a row per codebook kind and encoding and a
+/// column per `k`, with each kind's loss of the int8 encoding against f64 (paired: the same
+/// basis on the same seeds).
+fn kind_markdown(results: &Results, rows: &[AblationResult]) -> String {
+    let mut out = String::new();
+    let mut ks: Vec<f64> = rows.iter().filter_map(|r| r.x).collect();
+    ks.sort_by(f64::total_cmp);
+    ks.dedup();
+    let mut values: Vec<&str> = Vec::new();
+    for r in rows {
+        if !values.contains(&r.value.as_str()) {
+            values.push(&r.value);
+        }
+    }
+    let find = |condition: &str, value: &str, k: f64| {
+        rows.iter()
+            .find(|r| r.condition == condition && r.value == value && r.x == Some(k))
+    };
+    let header: String = ks.iter().map(|k| format!(" k = {k} |")).collect();
+    let rule: String = ks.iter().map(|_| "---|").collect();
+    for condition in &results.order.conditions {
+        if !rows.iter().any(|r| &r.condition == condition) {
+            continue;
+        }
+        let _ = writeln!(
+            out,
+            "**Ablation: codebook kind × k × encoding, {condition}** ({} seeds; normalized \
+             return [95% CI]; f64: the learned basis solved exactly on the host; int8: the \
+             shipped artifact on the device solver)\n",
+            results.config.ablation_seeds
+        );
+        let _ = writeln!(out, "| codebook, encoding |{header}");
+        let _ = writeln!(out, "|---|{rule}");
+        for value in &values {
+            let cells: String = ks
+                .iter()
+                .map(|&k| match find(condition, value, k) {
+                    Some(r) => format!(" {} |", cell(&r.normalized_return)),
+                    None => " |".into(),
+                })
+                .collect();
+            let _ = writeln!(out, "| {value} |{cells}");
+        }
+        for kind in values.iter().filter_map(|v| v.strip_suffix(" int8")) {
+            let cells: String = ks
+                .iter()
+                .map(|&k| {
+                    let exact = find(condition, &format!("{kind} f64"), k);
+                    match (exact, find(condition, &format!("{kind} int8"), k)) {
+                        (Some(a), Some(b)) => format!(
+                            " {:+.3} |",
+                            b.normalized_return.mean - a.normalized_return.mean
+                        ),
+                        _ => " |".into(),
+                    }
+                })
+                .collect();
+            let _ = writeln!(out, "| {kind}: int8 − f64 |{cells}");
         }
         out.push('\n');
     }
