@@ -205,7 +205,8 @@ impl<const K: usize> PassWeights<K> {
 
     /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
     /// cannot. Rows with a negative `σ` or `b` are never decided here (the exported bases have
-    /// none); the artifact's validation keeps both finite.
+    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension the
+    /// whole run is one assembly loop ([`PassWeights::decided_run_portable`] elsewhere).
     #[inline(never)]
     pub fn decided_run(
         &self,
@@ -214,9 +215,23 @@ impl<const K: usize> PassWeights<K> {
         limit: usize,
         filter: &Filter,
     ) -> usize {
-        let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
-        let (scales, _) = tail(parts.phi_scales, start, 4).as_chunks::<4>();
-        let (offsets, _) = tail(parts.b, start, 4).as_chunks::<4>();
+        #[cfg(psm_dsp)]
+        if K == 32 {
+            return self.decided_run_dsp32(parts, start, limit, filter);
+        }
+        self.decided_run_portable(parts, start, limit, filter)
+    }
+
+    /// [`PassWeights::decided_run`] as a Rust loop over the rows (with [`PassWeights::dot`]):
+    /// the reference the assembly loop must match.
+    pub fn decided_run_portable(
+        &self,
+        parts: &ArtifactParts<'_>,
+        start: usize,
+        limit: usize,
+        filter: &Filter,
+    ) -> usize {
+        let (phi, scales, offsets) = rows_from::<K>(parts, start);
         let rows = phi.iter().zip(scales).zip(offsets).take(limit);
         let mut n = 0;
         for ((q, &scale), &b) in rows {
@@ -235,6 +250,111 @@ impl<const K: usize> PassWeights<K> {
             n += 1;
         }
         n
+    }
+
+    /// [`PassWeights::decided_run`] at `K = 32` in one assembly loop: per row two `SXTB16` and
+    /// two `SMLAD` for each row word, `ŵ` reloaded four words at a time, and the same `f32`
+    /// decision as the portable loop (the same operations in the same order).
+    #[cfg(psm_dsp)]
+    fn decided_run_dsp32(
+        &self,
+        parts: &ArtifactParts<'_>,
+        start: usize,
+        limit: usize,
+        filter: &Filter,
+    ) -> usize {
+        // Four words of the row against `ŵ` pairs `$a`..`$d` (loaded by the caller): the first
+        // word is unpacked into the second's register before that is loaded.
+        macro_rules! words2 {
+            ($first:literal, $a:literal, $b:literal, $c:literal, $d:literal) => {
+                concat!(
+                    "ldr {x0}, [{pq}], #4\n",
+                    "sxtb16 {x1}, {x0}\n",
+                    $first,
+                    " {acc}, {x1}, ",
+                    $a,
+                    "\n",
+                    "sxtb16 {x0}, {x0}, ror #8\n",
+                    "smlad {acc}, {x0}, ",
+                    $b,
+                    ", {acc}\n",
+                    "ldr {x1}, [{pq}], #4\n",
+                    "sxtb16 {x0}, {x1}\n",
+                    "smlad {acc}, {x0}, ",
+                    $c,
+                    ", {acc}\n",
+                    "sxtb16 {x1}, {x1}, ror #8\n",
+                    "smlad {acc}, {x1}, ",
+                    $d,
+                    ", {acc}\n",
+                )
+            };
+        }
+        let (phi, scales, offsets) = rows_from::<K>(parts, start);
+        let n = limit.min(phi.len()).min(scales.len()).min(offsets.len());
+        if n == 0 {
+            return 0;
+        }
+        let mut left = n;
+        let mut pq = phi.as_ptr().cast::<u8>();
+        let mut ps = scales.as_ptr().cast::<u8>();
+        let mut pb = offsets.as_ptr().cast::<u8>();
+        let mut pw = self.q.as_ptr();
+        let consts = [self.step, filter.per_scale, filter.per_offset, filter.least];
+        // SAFETY: each pass of the loop reads one row: 32 bytes at `pq`, 4 at `ps` and 4 at
+        // `pb`, which advance by those amounts, and the loop runs at most `n ≥ 1` times, `n` no
+        // more than the rows each slice holds; unaligned LDR is allowed on ARMv7-M. It reads
+        // the 64 bytes of `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first
+        // field) and steps `pw` back to their start. Nothing is written to memory; the flags
+        // and the named scratch registers are declared clobbered.
+        unsafe {
+            core::arch::asm!(
+                "vpush {{s0-s7}}",
+                "vldm {x0}, {{s4-s7}}",
+                "2:",
+                "ldr {x0}, [{ps}], #4",
+                "ldr {x1}, [{pb}], #4",
+                "orrs {acc}, {x0}, {x1}",
+                "bmi 3f",
+                "vmov s0, s1, {x0}, {x1}",
+                "ldm {pw}!, {{r2, r3, r4, r5}}",
+                words2!("smuad", "r2", "r3", "r4", "r5"),
+                "ldm {pw}!, {{r2, r3, r4, r5}}",
+                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                "ldm {pw}!, {{r2, r3, r4, r5}}",
+                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                "ldm {pw}!, {{r2, r3, r4, r5}}",
+                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                "sub {pw}, {pw}, #64",
+                "vmov s2, {acc}",
+                "vcvt.f32.s32 s2, s2",
+                "vmul.f32 s2, s2, s4",
+                "vadd.f32 s2, s2, s5",
+                "vmul.f32 s2, s2, s0",
+                "vmla.f32 s2, s1, s6",
+                "vcmp.f32 s2, s7",
+                "vmrs APSR_nzcv, fpscr",
+                "blt 3f",
+                "subs {left}, {left}, #1",
+                "bne 2b",
+                "3:",
+                "vpop {{s0-s7}}",
+                pq = inout(reg) pq,
+                ps = inout(reg) ps,
+                pb = inout(reg) pb,
+                pw = inout(reg) pw,
+                left = inout(reg) left,
+                acc = out(reg) _,
+                x0 = inout(reg) consts.as_ptr() => _,
+                x1 = out(reg) _,
+                out("r2") _,
+                out("r3") _,
+                out("r4") _,
+                out("r5") _,
+            );
+        }
+        let _ = (pq, ps, pb, pw);
+        n - left
     }
 
     /// The filter that decides a row `(σ, b)` when its fixed-point value less the error bound
@@ -268,6 +388,19 @@ pub struct Filter {
     per_scale: f32,
     per_offset: f32,
     least: f32,
+}
+
+/// The rows from `start` on: their `K` coefficients, scales and offsets (each empty past the
+/// end).
+#[allow(clippy::type_complexity)]
+fn rows_from<'a, const K: usize>(
+    parts: &ArtifactParts<'a>,
+    start: usize,
+) -> (&'a [[u8; K]], &'a [[u8; 4]], &'a [[u8; 4]]) {
+    let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
+    let (scales, _) = tail(parts.phi_scales, start, 4).as_chunks::<4>();
+    let (offsets, _) = tail(parts.b, start, 4).as_chunks::<4>();
+    (phi, scales, offsets)
 }
 
 /// `bytes` from entry `start` of `width` bytes on (empty past the end).

@@ -411,11 +411,51 @@ fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
         let (Some(hi), Some(x)) = (hi.get_mut(..=i), x.get(..=i)) else {
             break;
         };
-        let xi = sign * xi;
-        for (hij, &xj) in hi.iter_mut().zip(x) {
-            *hij += xi * xj;
-        }
+        add_scaled(hi, x, sign * xi);
     }
+}
+
+/// `y += alpha · x` over the common length, four entries per step (each entry is one product
+/// and one sum, as in the plain loop).
+#[inline(always)]
+fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
+    let n = y.len().min(x.len());
+    let (Some(y), Some(x)) = (y.get_mut(..n), x.get(..n)) else {
+        return;
+    };
+    let (y4, y_rest) = y.as_chunks_mut::<4>();
+    let (x4, x_rest) = x.as_chunks::<4>();
+    for ([y0, y1, y2, y3], &[x0, x1, x2, x3]) in y4.iter_mut().zip(x4) {
+        *y0 += alpha * x0;
+        *y1 += alpha * x1;
+        *y2 += alpha * x2;
+        *y3 += alpha * x3;
+    }
+    for (y, &x) in y_rest.iter_mut().zip(x_rest) {
+        *y += alpha * x;
+    }
+}
+
+/// `s − Σ aⱼbⱼ` over the common length, subtracted one product at a time in order `j = 0, 1, …`
+/// (the rounding of the plain loop), four per step.
+#[inline(always)]
+fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (Some(a), Some(b)) = (a.get(..n), b.get(..n)) else {
+        return s;
+    };
+    let (a4, a_rest) = a.as_chunks::<4>();
+    let (b4, b_rest) = b.as_chunks::<4>();
+    for (&[a0, a1, a2, a3], &[b0, b1, b2, b3]) in a4.iter().zip(b4) {
+        s -= a0 * b0;
+        s -= a1 * b1;
+        s -= a2 * b2;
+        s -= a3 * b3;
+    }
+    for (&a, &b) in a_rest.iter().zip(b_rest) {
+        s -= a * b;
+    }
+    s
 }
 
 /// Factors the symmetric positive definite matrix in the lower triangle of `h` in place,
@@ -428,10 +468,8 @@ fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
         };
         for j in 0..=i {
             let lj = done.get(j).unwrap_or(hi);
-            let mut s = hi.get(j).copied().unwrap_or(0.0);
-            for (a, b) in hi.iter().zip(lj).take(j) {
-                s -= a * b;
-            }
+            let s = hi.get(j).copied().unwrap_or(0.0);
+            let s = sub_products(s, hi.get(..j).unwrap_or(&[]), lj);
             let pivot = if j == i {
                 if !(s > 0.0 && s.is_finite()) {
                     return false;
@@ -902,9 +940,7 @@ impl<const K: usize> Solver<K> {
             .zip(self.y.iter().zip(&self.o))
             .enumerate()
         {
-            for (hij, &yj) in hi.iter_mut().zip(&self.y).take(i + 1) {
-                *hij += ball * yi * yj;
-            }
+            add_scaled(hi.get_mut(..=i).unwrap_or(&mut []), &self.y, ball * yi);
             if let Some(hii) = hi.get_mut(i) {
                 *hii += curvature;
                 if (yi - oi).abs() > delta {

@@ -172,8 +172,9 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
     artifact
 }
 
-/// The row pass's dot product (the DSP kernel on Cortex-M4) against its portable reference on
-/// every row of the artifact, at each reference case's `w` and at a `w` that saturates `ŵ`.
+/// The row pass's dot product (the DSP kernel on Cortex-M4) and its decided runs (the assembly
+/// loop) against their portable references on every row of the artifact, at each reference
+/// case's `w` and at a `w` that saturates `ŵ`.
 fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut extreme = [0.0f32; K];
     for (j, x) in extreme.iter_mut().enumerate() {
@@ -181,9 +182,28 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
     }
     let points = CASES.iter().map(|case| case.w).chain([extreme]);
     let (mut rows, mut mismatches, mut sum) = (0u32, 0u32, 0i64);
+    let (mut runs, mut run_mismatches) = (0u32, 0u32);
     let (_, instructions) = runner.measure(|| {
         for w in points {
             let pass = PassWeights::<K>::quantize(&w);
+            // The pass's decided runs (the assembly loop on Cortex-M4) against the portable
+            // loop, from every row where a run stops, with a tolerance as the solver's and a
+            // threshold that stops most runs early.
+            let n = artifact.n_rows();
+            for filter in [
+                pass.filter(1.0e-3, 1.0e-4, 0.0),
+                pass.filter(0.0, 0.0, 1.0e-4),
+            ] {
+                let mut index = 0;
+                while index < n {
+                    let run = pass.decided_run(artifact.parts(), index, n - index, &filter);
+                    let portable =
+                        pass.decided_run_portable(artifact.parts(), index, n - index, &filter);
+                    runs += 1;
+                    run_mismatches += u32::from(run != portable);
+                    index += run + 1;
+                }
+            }
             for row in artifact.rows() {
                 let Ok(q) = <&[u8; K]>::try_from(row.q) else {
                     mismatches += 1;
@@ -196,14 +216,16 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
             }
         }
     });
-    let result = if mismatches == 0 && rows > 0 {
+    let result = if mismatches == 0 && run_mismatches == 0 && rows > 0 && runs > 100 {
         Ok(line!(
-            "{} kernel equals the portable one on {rows} rows (checksum {sum}), {} instructions",
+            "{} kernel equals the portable one on {rows} rows (checksum {sum}) and in {runs} decided runs, {} instructions",
             psm_core::fixed::KERNEL,
             Count(instructions)
         ))
     } else {
-        Err(line!("{mismatches} of {rows} rows differ"))
+        Err(line!(
+            "{mismatches} of {rows} rows and {run_mismatches} of {runs} runs differ"
+        ))
     };
     runner.check("row pass kernel", result);
 }
