@@ -239,6 +239,19 @@ impl Row<'_> {
         let mut acc = glam::Vec4::ZERO;
         let mut qc = self.q.chunks_exact(4);
         let mut wc = w.chunks_exact(4);
+        #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+        {
+            let blocks = qc.len().min(wc.len());
+            if blocks > 0 {
+                let mut lanes = [0.0f32; 4];
+                // SAFETY: `q` holds at least `4·blocks` bytes and `w` `4·blocks` entries; the
+                // kernel does the loop below's operations in its order.
+                unsafe { crate::vfp::dot_lanes(self.q.as_ptr(), w.as_ptr(), blocks, &mut lanes) };
+                acc = glam::Vec4::from_array(lanes);
+                qc.nth(blocks - 1);
+                wc.nth(blocks - 1);
+            }
+        }
         for (q, w) in (&mut qc).zip(&mut wc) {
             if let (&[q0, q1, q2, q3], &[w0, w1, w2, w3]) = (q, w) {
                 let qv = glam::Vec4::new(

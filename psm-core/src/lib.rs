@@ -29,6 +29,8 @@ pub mod fixed;
 pub mod policy;
 pub mod reward;
 pub mod solver;
+#[cfg(all(psm_dsp, target_abi = "eabihf"))]
+mod vfp;
 
 pub use artifact::{
     Artifact, ArtifactParts, Header, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH,

@@ -415,44 +415,52 @@ fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
     }
 }
 
-/// `y += alpha · x` over the common length, four entries per step (each entry is one product
-/// and one sum, as in the plain loop).
+/// `y += alpha · x` over the common length (each entry one product and one sum, as in the
+/// plain loop): four entries per step on the Cortex-M4F's FPU ([`crate::vfp`]).
 #[inline(always)]
 fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
     let n = y.len().min(x.len());
     let (Some(y), Some(x)) = (y.get_mut(..n), x.get(..n)) else {
         return;
     };
-    let (y4, y_rest) = y.as_chunks_mut::<4>();
-    let (x4, x_rest) = x.as_chunks::<4>();
-    for ([y0, y1, y2, y3], &[x0, x1, x2, x3]) in y4.iter_mut().zip(x4) {
-        *y0 += alpha * x0;
-        *y1 += alpha * x1;
-        *y2 += alpha * x2;
-        *y3 += alpha * x3;
-    }
-    for (y, &x) in y_rest.iter_mut().zip(x_rest) {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    let (y, x) = {
+        let blocks = n / 4;
+        if blocks > 0 {
+            // SAFETY: `y` and `x` hold `n ≥ 4·blocks` entries each and are distinct borrows.
+            unsafe { crate::vfp::add_scaled(alpha, y.as_mut_ptr(), x.as_ptr(), blocks) };
+        }
+        (
+            y.get_mut(4 * blocks..).unwrap_or(&mut []),
+            x.get(4 * blocks..).unwrap_or(&[]),
+        )
+    };
+    for (y, &x) in y.iter_mut().zip(x) {
         *y += alpha * x;
     }
 }
 
 /// `s − Σ aⱼbⱼ` over the common length, subtracted one product at a time in order `j = 0, 1, …`
-/// (the rounding of the plain loop), four per step.
+/// (the rounding of the plain loop): four products per step on the Cortex-M4F's FPU.
 #[inline(always)]
 fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (Some(a), Some(b)) = (a.get(..n), b.get(..n)) else {
         return s;
     };
-    let (a4, a_rest) = a.as_chunks::<4>();
-    let (b4, b_rest) = b.as_chunks::<4>();
-    for (&[a0, a1, a2, a3], &[b0, b1, b2, b3]) in a4.iter().zip(b4) {
-        s -= a0 * b0;
-        s -= a1 * b1;
-        s -= a2 * b2;
-        s -= a3 * b3;
-    }
-    for (&a, &b) in a_rest.iter().zip(b_rest) {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    let (a, b) = {
+        let blocks = n / 4;
+        if blocks > 0 {
+            // SAFETY: `a` and `b` hold `n ≥ 4·blocks` entries each.
+            s = unsafe { crate::vfp::sub_products(s, a.as_ptr(), b.as_ptr(), blocks) };
+        }
+        (
+            a.get(4 * blocks..).unwrap_or(&[]),
+            b.get(4 * blocks..).unwrap_or(&[]),
+        )
+    };
+    for (&a, &b) in a.iter().zip(b) {
         s -= a * b;
     }
     s
@@ -1134,11 +1142,14 @@ impl<const K: usize> Solver<K> {
             return;
         };
         let (kept, len) = (self.kept, self.len);
-        let entries = self.set.as_flattened_mut().iter_mut().enumerate();
-        if let Some((j, e)) = entries.take(len).find(|(_, e)| e.row() == index) {
-            if j >= kept && t < e.lambda {
-                e.lambda = t;
-                self.find_worst();
+        let held = self.set.as_flattened().get(..len).unwrap_or(&[]);
+        // The same row: the same key but for the ACTIVE bit.
+        if let Some(j) = held.iter().position(|e| (e.key ^ key) << 1 == 0) {
+            if let Some(e) = self.set.as_flattened_mut().get_mut(j) {
+                if j >= kept && t < e.lambda {
+                    e.lambda = t;
+                    self.find_worst();
+                }
             }
             return;
         }
