@@ -236,37 +236,12 @@ impl Row<'_> {
     /// flash small for a call per row of `k` multiply-adds.
     #[inline(never)]
     pub fn dot(&self, w: &[f32]) -> f32 {
-        let mut acc = glam::Vec4::ZERO;
-        let mut qc = self.q.chunks_exact(4);
-        let mut wc = w.chunks_exact(4);
-        #[cfg(all(psm_dsp, target_abi = "eabihf"))]
-        {
-            let blocks = qc.len().min(wc.len());
-            if blocks > 0 {
-                let mut lanes = [0.0f32; 4];
-                // SAFETY: `q` holds at least `4·blocks` bytes and `w` `4·blocks` entries; the
-                // kernel does the loop below's operations in its order.
-                unsafe { crate::vfp::dot_lanes(self.q.as_ptr(), w.as_ptr(), blocks, &mut lanes) };
-                acc = glam::Vec4::from_array(lanes);
-                qc.nth(blocks - 1);
-                wc.nth(blocks - 1);
-            }
-        }
-        for (q, w) in (&mut qc).zip(&mut wc) {
-            if let (&[q0, q1, q2, q3], &[w0, w1, w2, w3]) = (q, w) {
-                let qv = glam::Vec4::new(
-                    q0 as i8 as f32,
-                    q1 as i8 as f32,
-                    q2 as i8 as f32,
-                    q3 as i8 as f32,
-                );
-                acc += qv * glam::Vec4::new(w0, w1, w2, w3);
-            }
-        }
-        let tail: f32 = qc
-            .remainder()
+        let (q4, q_rest) = self.q.as_chunks::<4>();
+        let (w4, w_rest) = w.as_chunks::<4>();
+        let acc = dot_lanes(q4, w4);
+        let tail: f32 = q_rest
             .iter()
-            .zip(wc.remainder())
+            .zip(w_rest)
             .map(|(&q, &w)| q as i8 as f32 * w)
             .sum();
         self.scale * (acc.element_sum() + tail)
@@ -286,9 +261,58 @@ impl Row<'_> {
     #[inline(never)]
     pub fn add_scaled_to(&self, alpha: f32, acc: &mut [f32]) {
         let a = alpha * self.scale;
-        for (x, &q) in acc.iter_mut().zip(self.q) {
+        let n = acc.len().min(self.q.len());
+        let (Some(acc), Some(q)) = (acc.get_mut(..n), self.q.get(..n)) else {
+            return;
+        };
+        #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+        let (acc, q) = {
+            let blocks = n / 4;
+            if blocks > 0 {
+                // SAFETY: `acc` and `q` hold `n ≥ 4·blocks` entries each; the kernel does the
+                // loop below's operations.
+                unsafe { crate::vfp::add_row(a, acc.as_mut_ptr(), q.as_ptr(), blocks) };
+            }
+            (
+                acc.get_mut(4 * blocks..).unwrap_or(&mut []),
+                q.get(4 * blocks..).unwrap_or(&[]),
+            )
+        };
+        for (x, &q) in acc.iter_mut().zip(q) {
             *x += a * (q as i8 as f32);
         }
+    }
+}
+
+/// The four lane sums `Σᵢ q[4i + l]·w[4i + l]` of [`Row::dot`] over the common blocks, each
+/// lane accumulated in order (on the Cortex-M4F's FPU by [`crate::vfp`]).
+#[inline(always)]
+fn dot_lanes(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> glam::Vec4 {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        let blocks = q4.len().min(w4.len());
+        let mut lanes = [0.0f32; 4];
+        if blocks > 0 {
+            // SAFETY: `q4` and `w4` hold at least `blocks` blocks of four entries each.
+            unsafe {
+                crate::vfp::dot_lanes(q4.as_ptr().cast(), w4.as_ptr().cast(), blocks, &mut lanes)
+            };
+        }
+        glam::Vec4::from_array(lanes)
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        let mut acc = glam::Vec4::ZERO;
+        for (&[q0, q1, q2, q3], &[w0, w1, w2, w3]) in q4.iter().zip(w4) {
+            let qv = glam::Vec4::new(
+                q0 as i8 as f32,
+                q1 as i8 as f32,
+                q2 as i8 as f32,
+                q3 as i8 as f32,
+            );
+            acc += qv * glam::Vec4::new(w0, w1, w2, w3);
+        }
+        acc
     }
 }
 

@@ -101,3 +101,40 @@ pub(crate) unsafe extern "C" fn add_scaled(alpha: f32, y: *mut f32, x: *const f3
         "bx lr",
     )
 }
+
+/// `acc[j] += alpha · q[j]` over `4·blocks` entries, `q` as `i8`.
+///
+/// # Safety
+/// `acc` must be valid for reads and writes of `4·blocks` `f32` (4-byte aligned), `q` for
+/// reads of `4·blocks` bytes, and `blocks ≥ 1`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn add_row(alpha: f32, acc: *mut f32, q: *const u8, blocks: usize) {
+    // SAFETY (of the body): reads and writes only what the caller's contract names; r4, r5
+    // are saved and restored, the rest are caller-saved.
+    core::arch::naked_asm!(
+        ".fpu fpv4-sp-d16",
+        "push {{r4, r5}}",
+        "2:",
+        "ldr r12, [r1], #4",
+        "sxtb r4, r12",
+        "sxtb r5, r12, ror #8",
+        "vmov s2, s3, r4, r5",
+        "sxtb r4, r12, ror #16",
+        "asr r5, r12, #24",
+        "vmov s4, s5, r4, r5",
+        "vcvt.f32.s32 s2, s2",
+        "vcvt.f32.s32 s3, s3",
+        "vcvt.f32.s32 s4, s4",
+        "vcvt.f32.s32 s5, s5",
+        "vldm r0, {{s6-s9}}",
+        "vmla.f32 s6, s0, s2",
+        "vmla.f32 s7, s0, s3",
+        "vmla.f32 s8, s0, s4",
+        "vmla.f32 s9, s0, s5",
+        "vstmia r0!, {{s6-s9}}",
+        "subs r2, r2, #1",
+        "bne 2b",
+        "pop {{r4, r5}}",
+        "bx lr",
+    )
+}
