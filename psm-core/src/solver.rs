@@ -435,8 +435,11 @@ fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
             x.get(4 * blocks..).unwrap_or(&[]),
         )
     };
-    for (y, &x) in y.iter_mut().zip(x) {
-        *y += alpha * x;
+    // By index: a `zip` here is an out-of-line call per remainder on the device.
+    for (j, y) in y.iter_mut().enumerate() {
+        if let Some(&x) = x.get(j) {
+            *y += alpha * x;
+        }
     }
 }
 
@@ -460,8 +463,10 @@ fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
             b.get(4 * blocks..).unwrap_or(&[]),
         )
     };
-    for (&a, &b) in a.iter().zip(b) {
-        s -= a * b;
+    for (j, &a) in a.iter().enumerate() {
+        if let Some(&b) = b.get(j) {
+            s -= a * b;
+        }
     }
     s
 }
