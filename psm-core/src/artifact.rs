@@ -285,7 +285,7 @@ impl Row<'_> {
 }
 
 /// The four lane sums `Σᵢ q[4i + l]·w[4i + l]` of [`Row::dot`] over the common blocks, each
-/// lane accumulated in order (on the Cortex-M4F's FPU by [`crate::vfp`]).
+/// lane accumulated in order (on the Cortex-M4F's FPU by the kernels of `vfp.rs`).
 #[inline(always)]
 fn dot_lanes(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> glam::Vec4 {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]

@@ -416,7 +416,7 @@ fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
 }
 
 /// `y += alpha · x` over the common length (each entry one product and one sum, as in the
-/// plain loop): four entries per step on the Cortex-M4F's FPU ([`crate::vfp`]).
+/// plain loop): four entries per step on the Cortex-M4F's FPU (`vfp.rs`).
 #[inline(always)]
 fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
     let n = y.len().min(x.len());
