@@ -212,8 +212,10 @@ enum Phase {
     Done,
 }
 
-/// One row of the working set: its index, its multiplier and `1/‖φᵢ‖`.
+/// One row of the working set: its index, its multiplier and `1/‖φᵢ‖` (in this order: the
+/// key search of [`find_key`] reads the first word of each entry).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 struct Entry {
     /// The row's index; its top bit ([`ACTIVE`]) marks a positive penalty term at `y`.
     key: u32,
@@ -239,6 +241,44 @@ impl Entry {
     fn active(&self) -> bool {
         self.key & ACTIVE != 0
     }
+}
+
+/// The slot of the entry in `held` for row `key`: the same key but for the [`ACTIVE`] bit. On
+/// Armv7E-M a loop of six instructions per entry (the portable search counts in three
+/// registers).
+fn find_key(held: &[Entry], key: u32) -> Option<usize> {
+    #[cfg(psm_dsp)]
+    {
+        let n = held.len();
+        if n == 0 {
+            return None;
+        }
+        let mut left = n;
+        // SAFETY: reads the first word (`key`, `repr(C)`) of each of the `n ≥ 1` entries of
+        // `held`, stepping by the size of an entry, and stops after the last; it writes no
+        // memory and declares the flags clobbered (no `preserves_flags`).
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {t}, [{p}], #{stride}",
+                "eors {t}, {t}, {key}",
+                "lsls {t}, {t}, #1",
+                "beq 3f",
+                "subs {left}, {left}, #1",
+                "bne 2b",
+                "3:",
+                p = inout(reg) held.as_ptr() => _,
+                left = inout(reg) left,
+                key = in(reg) key,
+                t = out(reg) _,
+                stride = const core::mem::size_of::<Entry>(),
+                options(nostack, readonly, pure),
+            );
+        }
+        (left > 0).then(|| n - left)
+    }
+    #[cfg(not(psm_dsp))]
+    held.iter().position(|e| (e.key ^ key) << 1 == 0)
 }
 
 /// Gradient norm, relative to the sum of the magnitudes of its terms, at which a subproblem
@@ -1130,11 +1170,12 @@ impl<const K: usize> Solver<K> {
 
     /// The replaceable row with the largest key.
     fn find_worst(&mut self) {
-        let mut worst = (self.kept, f32::NEG_INFINITY);
-        let entries = self.set.as_flattened().iter().enumerate();
-        for (j, e) in entries.take(self.len).skip(self.kept) {
+        let from = self.kept;
+        let held = self.set.as_flattened().get(..self.len).unwrap_or(&[]);
+        let mut worst = (from, f32::NEG_INFINITY);
+        for (j, e) in held.get(from..).unwrap_or(&[]).iter().enumerate() {
             if e.lambda > worst.1 {
-                worst = (j, e.lambda);
+                worst = (from + j, e.lambda);
             }
         }
         self.worst = worst.0;
@@ -1148,8 +1189,7 @@ impl<const K: usize> Solver<K> {
         };
         let (kept, len) = (self.kept, self.len);
         let held = self.set.as_flattened().get(..len).unwrap_or(&[]);
-        // The same row: the same key but for the ACTIVE bit.
-        if let Some(j) = held.iter().position(|e| (e.key ^ key) << 1 == 0) {
+        if let Some(j) = find_key(held, key) {
             if let Some(e) = self.set.as_flattened_mut().get_mut(j) {
                 if j >= kept && t < e.lambda {
                     e.lambda = t;
