@@ -205,8 +205,9 @@ impl<const K: usize> PassWeights<K> {
 
     /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
     /// cannot. Rows with a negative `σ` or `b` are never decided here (the exported bases have
-    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension the
-    /// whole run is one assembly loop ([`PassWeights::decided_run_portable`] elsewhere).
+    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension,
+    /// for a filter [`Filter::for_nonnegative_rows`], the whole run is one assembly loop
+    /// without the sign check ([`PassWeights::decided_run_portable`] otherwise).
     #[inline(never)]
     pub fn decided_run(
         &self,
@@ -216,7 +217,7 @@ impl<const K: usize> PassWeights<K> {
         filter: &Filter,
     ) -> usize {
         #[cfg(psm_dsp)]
-        if K == 32 {
+        if K == 32 && filter.nonnegative {
             return self.decided_run_dsp32(parts, start, limit, filter);
         }
         self.decided_run_portable(parts, start, limit, filter)
@@ -252,9 +253,10 @@ impl<const K: usize> PassWeights<K> {
         n
     }
 
-    /// [`PassWeights::decided_run`] at `K = 32` in one assembly loop: per row two `SXTB16` and
-    /// two `SMLAD` for each row word, `ŵ` reloaded four words at a time, and the same `f32`
-    /// decision as the portable loop (the same operations in the same order).
+    /// [`PassWeights::decided_run`] at `K = 32` on rows known to be nonnegative, in one
+    /// assembly loop: per row two `SXTB16` and two `SMLAD` for each row word, `ŵ` reloaded four
+    /// words at a time, and the same `f32` decision as the portable loop (the same operations
+    /// in the same order).
     #[cfg(psm_dsp)]
     fn decided_run_dsp32(
         &self,
@@ -314,8 +316,6 @@ impl<const K: usize> PassWeights<K> {
                 "2:",
                 "ldr {x0}, [{ps}], #4",
                 "ldr {x1}, [{pb}], #4",
-                "orrs {acc}, {x0}, {x1}",
-                "bmi 3f",
                 "vmov s0, s1, {x0}, {x1}",
                 "ldm {pw}!, {{r2, r3, r4, r5}}",
                 words2!("smuad", "r2", "r3", "r4", "r5"),
@@ -364,6 +364,7 @@ impl<const K: usize> PassWeights<K> {
             per_scale: alpha - self.per_scale,
             per_offset: 1.0 + beta - self.per_offset,
             least: least + f32::MIN_POSITIVE,
+            nonnegative: false,
         }
     }
 
@@ -388,6 +389,40 @@ pub struct Filter {
     per_scale: f32,
     per_offset: f32,
     least: f32,
+    /// Whether every row is known to have `σ ≥ 0` and `b ≥ 0`.
+    nonnegative: bool,
+}
+
+impl Filter {
+    /// The same test for rows known ([`rows_nonnegative`]) to have `σ ≥ 0` and `b ≥ 0`, when
+    /// `nonnegative`: the assembly loop of [`PassWeights::decided_run`] then skips its per-row
+    /// sign check.
+    pub fn for_nonnegative_rows(self, nonnegative: bool) -> Filter {
+        Filter {
+            nonnegative,
+            ..self
+        }
+    }
+}
+
+/// Whether no row of `parts` has a negative `σ` or `b` (sign bits clear, as in the exported
+/// bases): one pass over the scales and offsets, four words per step.
+pub fn rows_nonnegative(parts: &ArtifactParts<'_>) -> bool {
+    let mut bits = 0u32;
+    for bytes in [parts.phi_scales, parts.b] {
+        let (blocks, rest) = bytes.as_chunks::<16>();
+        for block in blocks {
+            let (words, _) = block.as_chunks::<4>();
+            for &word in words {
+                bits |= u32::from_le_bytes(word);
+            }
+        }
+        let (words, _) = rest.as_chunks::<4>();
+        for &word in words {
+            bits |= u32::from_le_bytes(word);
+        }
+    }
+    bits >> 31 == 0
 }
 
 /// The rows from `start` on: their `K` coefficients, scales and offsets (each empty past the
@@ -463,6 +498,24 @@ mod tests {
         let weights = PassWeights::<8>::quantize(&w);
         let q = [1u8; 8];
         assert!(weights.error_bound(&row_of(&q, 1.0, 0.0)).is_infinite());
+    }
+
+    #[test]
+    fn one_sign_bit_among_the_scales_or_offsets_makes_the_rows_not_nonnegative() {
+        let q = [1i8; 32 * 8];
+        let owned = Owned::new(4, 2, 8, &q, &[0.25; 32], &[0.0; 32]);
+        assert!(rows_nonnegative(&owned.parts()));
+        // The last scale, the first offset, an offset in the middle (−0.0 has its sign bit).
+        for (in_scales, row, value) in [(true, 31, -1.0f32), (false, 0, -0.5), (false, 17, -0.0)] {
+            let mut changed = owned.clone();
+            let bytes = if in_scales {
+                &mut changed.scales
+            } else {
+                &mut changed.b
+            };
+            bytes[row * 4..row * 4 + 4].copy_from_slice(&value.to_le_bytes());
+            assert!(!rows_nonnegative(&changed.parts()), "{in_scales} {row}");
+        }
     }
 
     proptest! {

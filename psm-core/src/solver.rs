@@ -42,7 +42,7 @@
 
 use crate::artifact::{Artifact, Row};
 use crate::error::SolveError;
-use crate::fixed::PassWeights;
+use crate::fixed::{rows_nonnegative, PassWeights};
 use crate::reward::Reward;
 
 /// Tuning of the device solver; [`SolverConfig::DEFAULT`] is what the project ships.
@@ -362,6 +362,8 @@ pub struct Solver<const K: usize> {
     cursor: usize,
     /// The pass's point in fixed point.
     pass: PassWeights<K>,
+    /// Whether no row of the basis has a negative scale or offset.
+    nonnegative: bool,
     repair_scale: f32,
     repaired: bool,
     row_ops: u64,
@@ -627,6 +629,7 @@ impl<const K: usize> Solver<K> {
             worst: 0,
             cursor: 0,
             pass: PassWeights::ZERO,
+            nonnegative: false,
             repair_scale: 1.0,
             repaired: false,
             row_ops: 0,
@@ -678,6 +681,7 @@ impl<const K: usize> Solver<K> {
         self.rows = artifact.n_rows().max(1) as u64;
         self.radius = artifact.radius();
         self.floor = config.floor(K, self.radius);
+        self.nonnegative = rows_nonnegative(artifact.parts());
         self.c = [0.0; K];
         let c = &mut self.c;
         reward.for_each_nonzero(|cell, r| {
@@ -1287,6 +1291,7 @@ impl<const K: usize> Solver<K> {
             } else {
                 pass.filter(0.0, 0.0, f32::INFINITY)
             };
+            let filter = filter.for_nonnegative_rows(self.nonnegative);
             let limit = (left - spent - 2).min((n_rows - index) as u64) as usize;
             let run = pass.decided_run(artifact.parts(), index, limit, &filter);
             spent += run as u64;
