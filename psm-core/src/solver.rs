@@ -1192,6 +1192,21 @@ impl<const K: usize> Solver<K> {
             return;
         };
         let (kept, len) = (self.kept, self.len);
+        // A full set whose worst key `t` does not beat changes in no way: a held copy of the row
+        // past `kept` has a key at most the worst, so it would not be lowered either.
+        let capacity = Self::WORKING_SET;
+        let slot = if len < capacity {
+            len
+        } else if self
+            .set
+            .as_flattened()
+            .get(self.worst)
+            .is_some_and(|w| t < w.lambda)
+        {
+            self.worst
+        } else {
+            return;
+        };
         let held = self.set.as_flattened().get(..len).unwrap_or(&[]);
         if let Some(j) = find_key(held, key) {
             if let Some(e) = self.set.as_flattened_mut().get_mut(j) {
@@ -1210,19 +1225,6 @@ impl<const K: usize> Solver<K> {
             key,
             lambda: t,
             inv_norm: 1.0 / libm::sqrtf(norm2),
-        };
-        let capacity = Self::WORKING_SET;
-        let slot = if len < capacity {
-            len
-        } else if self
-            .set
-            .as_flattened()
-            .get(self.worst)
-            .is_some_and(|w| t < w.lambda)
-        {
-            self.worst
-        } else {
-            return;
         };
         // A copy of a row already held adds no constraint. Only rows of the same norm are
         // compared byte for byte.
