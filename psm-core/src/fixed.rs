@@ -411,11 +411,11 @@ pub fn rows_nonnegative(parts: &ArtifactParts<'_>) -> bool {
     let mut bits = 0u32;
     for bytes in [parts.phi_scales, parts.b] {
         let (blocks, rest) = bytes.as_chunks::<16>();
-        for block in blocks {
-            let (words, _) = block.as_chunks::<4>();
-            for &word in words {
-                bits |= u32::from_le_bytes(word);
-            }
+        for &[a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3, d0, d1, d2, d3] in blocks {
+            bits |= u32::from_le_bytes([a0, a1, a2, a3])
+                | u32::from_le_bytes([b0, b1, b2, b3])
+                | u32::from_le_bytes([c0, c1, c2, c3])
+                | u32::from_le_bytes([d0, d1, d2, d3]);
         }
         let (words, _) = rest.as_chunks::<4>();
         for &word in words {
@@ -428,6 +428,7 @@ pub fn rows_nonnegative(parts: &ArtifactParts<'_>) -> bool {
 /// The rows from `start` on: their `K` coefficients, scales and offsets (each empty past the
 /// end).
 #[allow(clippy::type_complexity)]
+#[inline(always)]
 fn rows_from<'a, const K: usize>(
     parts: &ArtifactParts<'a>,
     start: usize,
@@ -439,6 +440,7 @@ fn rows_from<'a, const K: usize>(
 }
 
 /// `bytes` from entry `start` of `width` bytes on (empty past the end).
+#[inline(always)]
 fn tail(bytes: &[u8], start: usize, width: usize) -> &[u8] {
     start
         .checked_mul(width)

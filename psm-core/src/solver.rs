@@ -399,6 +399,17 @@ fn distance2(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
+/// `b` if it is larger than `a`, else `a` (libm's `fmaxf` for an `a` that is not NaN, inline,
+/// and the same on every target).
+#[inline(always)]
+fn larger(a: f32, b: f32) -> f32 {
+    if b > a {
+        b
+    } else {
+        a
+    }
+}
+
 /// `⌈row_ops / rows⌉` in 32-bit arithmetic, the device's (saturating beyond it).
 fn passes(row_ops: u64, rows: u64) -> u32 {
     match (u32::try_from(row_ops), u32::try_from(rows)) {
@@ -1284,7 +1295,7 @@ impl<const K: usize> Solver<K> {
                     0.0,
                 )
             } else {
-                let least = 0.0f32.max(-self.max_violation).max(-self.max_excess);
+                let least = larger(larger(0.0, -self.max_violation), -self.max_excess);
                 pass.filter(0.0, 0.0, least)
             };
             #[cfg(test)]
@@ -1308,8 +1319,8 @@ impl<const K: usize> Solver<K> {
             let allowed = self.config.allowed(&row, self.floor);
             let tol = 0.5 * allowed;
             let v = row.value(&at);
-            self.max_violation = self.max_violation.max(-v);
-            self.max_excess = self.max_excess.max(-v - allowed);
+            self.max_violation = larger(self.max_violation, -v);
+            self.max_excess = larger(self.max_excess, -v - allowed);
             if v < -reach * tol {
                 let vf = row.value(&from);
                 spent += 1;
