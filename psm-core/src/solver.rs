@@ -115,7 +115,7 @@ impl SolverConfig {
 
     /// `τ·127·√k·R`, the rounding floor of a row per unit of its scale.
     fn floor(&self, k: usize, radius: f32) -> f32 {
-        self.violation_tol * 127.0 * libm::sqrtf(k as f32) * radius
+        self.violation_tol * 127.0 * sqrtf(k as f32) * radius
     }
 
     fn allowed(&self, row: &Row<'_>, floor: f32) -> f32 {
@@ -384,7 +384,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 fn norm(a: &[f32]) -> f32 {
-    libm::sqrtf(dot(a, a))
+    sqrtf(dot(a, a))
 }
 
 /// `y += alpha · x`.
@@ -397,6 +397,21 @@ fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
 /// `‖a − b‖²`.
 fn distance2(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// The correctly rounded square root: the FPU's `VSQRT` on the Cortex-M4F, libm's (also
+/// correctly rounded, so the same value) elsewhere.
+#[inline(always)]
+fn sqrtf(x: f32) -> f32 {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        // SAFETY: the kernel reads its argument register and nothing else.
+        unsafe { crate::vfp::sqrt(x) }
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        libm::sqrtf(x)
+    }
 }
 
 /// `b` if it is larger than `a`, else `a` (libm's `fmaxf` for an `a` that is not NaN, inline,
@@ -540,7 +555,7 @@ fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
                 if !(s > 0.0 && s.is_finite()) {
                     return false;
                 }
-                libm::sqrtf(s)
+                sqrtf(s)
             } else {
                 s / lj.get(j).copied().unwrap_or(f32::NAN)
             };
@@ -918,7 +933,7 @@ impl<const K: usize> Solver<K> {
         // Usually a subproblem is solved at `GRAD_TOL`. A settling one goes on until it is
         // accurate enough for the certificate (a residual `‖ĉ + Φ̂ᵀλ‖` costs `R` times as much in
         // the bound) or until Newton stalls at the floor of f32 rounding.
-        let g = libm::sqrtf(self.rr);
+        let g = sqrtf(self.rr);
         let near = g <= GRAD_TOL * scale;
         let wanted = 0.25 * self.config.gap_tol * self.lower.max(0.0) / self.radius;
         let stalled = self.newton > 0 && g > 0.5 * self.g_prev;
@@ -973,7 +988,7 @@ impl<const K: usize> Solver<K> {
         if mask.is_some() && self.gram.is_some() {
             restore_lower(&mut self.h, &self.gram_diag);
         }
-        let root_rho = libm::sqrtf(rho);
+        let root_rho = sqrtf(rho);
         let mut x = [0.0f32; K];
         let mut added = 0u64;
         let len = self.len;
@@ -1070,7 +1085,7 @@ impl<const K: usize> Solver<K> {
         let gb = self.ball_slack(&self.y);
         self.nu_ball = (self.nu_ball - rho * gb).max(0.0);
         violation = violation.max(-gb);
-        let step = libm::sqrtf(distance2(&self.y, &self.z));
+        let step = sqrtf(distance2(&self.y, &self.z));
         self.z = self.y;
         self.row_ops += len as u64 + 3;
         self.updates += 1;
@@ -1235,7 +1250,7 @@ impl<const K: usize> Solver<K> {
         let entry = Entry {
             key,
             lambda: t,
-            inv_norm: 1.0 / libm::sqrtf(norm2),
+            inv_norm: 1.0 / sqrtf(norm2),
         };
         // A copy of a row already held adds no constraint. Only rows of the same norm are
         // compared byte for byte.
@@ -1361,7 +1376,7 @@ impl<const K: usize> Solver<K> {
         );
         let (a, b, c) = (yy - 2.0 * oy + oo, oy - oo, oo - self.radius * self.radius);
         if a > 0.0 && a + 2.0 * b + c > 0.0 {
-            let root = (-b + libm::sqrtf((b * b - a * c).max(0.0))) / a;
+            let root = (-b + sqrtf((b * b - a * c).max(0.0))) / a;
             self.t_min = self.t_min.min(root.max(0.0));
         }
         let t = self.t_min;

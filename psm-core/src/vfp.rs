@@ -138,3 +138,13 @@ pub(crate) unsafe extern "C" fn add_row(alpha: f32, acc: *mut f32, q: *const u8,
         "bx lr",
     )
 }
+
+/// `√x`, correctly rounded (`VSQRT`), as libm's `sqrtf`.
+///
+/// # Safety
+/// None beyond the call: it reads `s0` and writes `s0`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn sqrt(x: f32) -> f32 {
+    // SAFETY (of the body): one FPU instruction on the argument register.
+    core::arch::naked_asm!(".fpu fpv4-sp-d16", "vsqrt.f32 s0, s0", "bx lr")
+}
