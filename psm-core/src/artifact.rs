@@ -238,13 +238,13 @@ impl Row<'_> {
     pub fn dot(&self, w: &[f32]) -> f32 {
         let (q4, q_rest) = self.q.as_chunks::<4>();
         let (w4, w_rest) = w.as_chunks::<4>();
-        let acc = dot_lanes(q4, w4);
+        let sum = lane_sum(q4, w4);
         let tail: f32 = q_rest
             .iter()
             .zip(w_rest)
             .map(|(&q, &w)| q as i8 as f32 * w)
             .sum();
-        self.scale * (acc.element_sum() + tail)
+        self.scale * (sum + tail)
     }
 
     /// Returns `‖φ‖²`.
@@ -284,21 +284,19 @@ impl Row<'_> {
     }
 }
 
-/// The four lane sums `Σᵢ q[4i + l]·w[4i + l]` of [`Row::dot`] over the common blocks, each
-/// lane accumulated in order (on the Cortex-M4F's FPU by the kernels of `vfp.rs`).
+/// `((a₀ + a₁) + a₂) + a₃` of the four lanes `a_l = Σᵢ q[4i + l]·w[4i + l]` of [`Row::dot`]
+/// over the common blocks, each lane accumulated in order (on the Cortex-M4F's FPU by the
+/// kernels of `vfp.rs`).
 #[inline(always)]
-fn dot_lanes(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> glam::Vec4 {
+fn lane_sum(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> f32 {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     {
         let blocks = q4.len().min(w4.len());
-        let mut lanes = [0.0f32; 4];
-        if blocks > 0 {
-            // SAFETY: `q4` and `w4` hold at least `blocks` blocks of four entries each.
-            unsafe {
-                crate::vfp::dot_lanes(q4.as_ptr().cast(), w4.as_ptr().cast(), blocks, &mut lanes)
-            };
+        if blocks == 0 {
+            return glam::Vec4::ZERO.element_sum();
         }
-        glam::Vec4::from_array(lanes)
+        // SAFETY: `q4` and `w4` hold at least `blocks ≥ 1` blocks of four entries each.
+        unsafe { crate::vfp::dot_lanes(q4.as_ptr().cast(), w4.as_ptr().cast(), blocks) }
     }
     #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
     {
@@ -312,7 +310,7 @@ fn dot_lanes(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> glam::Vec4 {
             );
             acc += qv * glam::Vec4::new(w0, w1, w2, w3);
         }
-        acc
+        acc.element_sum()
     }
 }
 

@@ -6,24 +6,22 @@
 //! assembler, which does not see the target's features in a naked function) (`VMLA`/`VMLS` round the product, then the sum, as
 //! separate operations do), so results are bit for bit those of the host.
 
-/// `acc[l] += q[4i + l] · w[4i + l]` for `i < blocks`, `q` as `i8`.
+/// `((a₀ + a₁) + a₂) + a₃` of the four lanes `a_l = Σᵢ q[4i + l] · w[4i + l]` (`i < blocks`,
+/// each accumulated from `0.0` in order), `q` as `i8`.
 ///
 /// # Safety
-/// `q` must be valid for `4·blocks` bytes, `w` for `4·blocks` `f32` (4-byte aligned), `acc` for
-/// four `f32`, and `blocks ≥ 1`.
+/// `q` must be valid for `4·blocks` bytes, `w` for `4·blocks` `f32` (4-byte aligned), and
+/// `blocks ≥ 1`.
 #[unsafe(naked)]
-pub(crate) unsafe extern "C" fn dot_lanes(
-    q: *const u8,
-    w: *const f32,
-    blocks: usize,
-    acc: *mut [f32; 4],
-) {
-    // SAFETY (of the body): reads and writes only what the caller's contract names; r4, r5
-    // are saved and restored, the rest are caller-saved.
+pub(crate) unsafe extern "C" fn dot_lanes(q: *const u8, w: *const f32, blocks: usize) -> f32 {
+    // SAFETY (of the body): reads only what the caller's contract names; r4, r5 are saved and
+    // restored, the rest are caller-saved.
     core::arch::naked_asm!(
         ".fpu fpv4-sp-d16",
         "push {{r4, r5}}",
-        "vldm r3, {{s0-s3}}",
+        "movs r4, #0",
+        "vmov s0, s1, r4, r4",
+        "vmov s2, s3, r4, r4",
         "2:",
         "ldr r12, [r0], #4",
         "sxtb r4, r12",
@@ -43,7 +41,9 @@ pub(crate) unsafe extern "C" fn dot_lanes(
         "vmla.f32 s3, s7, s11",
         "subs r2, r2, #1",
         "bne 2b",
-        "vstm r3, {{s0-s3}}",
+        "vadd.f32 s0, s0, s1",
+        "vadd.f32 s0, s0, s2",
+        "vadd.f32 s0, s0, s3",
         "pop {{r4, r5}}",
         "bx lr",
     )
