@@ -190,8 +190,9 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
             // loop, from every row where a run stops, with a tolerance as the solver's and a
             // threshold that stops most runs early.
             let n = artifact.n_rows();
+            // The reference basis has no negative scale or offset: the assembly loop runs.
             let nonnegative = psm_core::fixed::rows_nonnegative(artifact.parts());
-            mismatches += u32::from(!nonnegative);
+            run_mismatches += u32::from(!nonnegative);
             for filter in [
                 pass.filter(1.0e-3, 1.0e-4, 0.0),
                 pass.filter(0.0, 0.0, 1.0e-4),
