@@ -307,8 +307,11 @@ impl<const K: usize> PassWeights<K> {
         // `pb`, which advance by those amounts, and the loop runs at most `n ≥ 1` times, `n` no
         // more than the rows each slice holds; unaligned LDR is allowed on ARMv7-M. It reads
         // the 64 bytes of `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first
-        // field) and steps `pw` back to their start. Nothing is written to memory; the flags
-        // and the named scratch registers are declared clobbered.
+        // field) and steps `pw` back to their start, and the four constants at `consts`
+        // through `x0` before the loop. The only memory it writes is the stack below `sp`
+        // (`s0`–`s7`, which it uses, pushed and popped: they cannot be declared clobbered on a
+        // single-precision FPU); the flags and the named scratch registers are declared
+        // clobbered.
         unsafe {
             core::arch::asm!(
                 "vpush {{s0-s7}}",

@@ -1,10 +1,10 @@
 //! The solver's `f32` inner loops on the Cortex-M4F's FPU (`thumbv7em-none-eabihf`), four
 //! entries per step with multi-register loads, as naked functions: the procedure call standard
 //! lets them use `s0`–`s15` and `r0`–`r3`, `r12` freely, which an inline `asm!` block cannot
-//! declare on a single-precision FPU. Each performs the same `f32` operations in the same
-//! order as the portable loop it replaces (the `.fpu` directive names the Cortex-M4F's FPU to the
-//! assembler, which does not see the target's features in a naked function) (`VMLA`/`VMLS` round the product, then the sum, as
-//! separate operations do), so results are bit for bit those of the host.
+//! declare on a single-precision FPU. Each performs the same `f32` operations in the same order
+//! as the portable loop it replaces (`VMLA`/`VMLS` round the product, then the sum, as separate
+//! operations do), so results are bit for bit those of the host. The `.fpu` directive names the
+//! FPU to the assembler, which does not see the target's features in a naked function.
 
 /// `((a₀ + a₁) + a₂) + a₃` of the four lanes `a_l = Σᵢ q[4i + l] · w[4i + l]` (`i < blocks`,
 /// each accumulated from `0.0` in order), `q` as `i8`.
