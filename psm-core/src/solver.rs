@@ -492,20 +492,21 @@ fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
         return;
     };
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
-    let (y, x) = {
-        let blocks = n / 4;
-        if blocks > 0 {
-            // SAFETY: `y` and `x` hold `n ≥ 4·blocks` entries each and are distinct borrows.
-            unsafe { crate::vfp::add_scaled(alpha, y.as_mut_ptr(), x.as_ptr(), blocks) };
+    {
+        // SAFETY: `y` and `x` hold `n` entries each and are distinct borrows.
+        unsafe { crate::vfp::add_scaled(alpha, y.as_mut_ptr(), x.as_ptr(), n) };
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        let (y4, y_rest) = y.as_chunks_mut::<4>();
+        let (x4, x_rest) = x.as_chunks::<4>();
+        for ([y0, y1, y2, y3], &[x0, x1, x2, x3]) in y4.iter_mut().zip(x4) {
+            *y0 += alpha * x0;
+            *y1 += alpha * x1;
+            *y2 += alpha * x2;
+            *y3 += alpha * x3;
         }
-        (
-            y.get_mut(4 * blocks..).unwrap_or(&mut []),
-            x.get(4 * blocks..).unwrap_or(&[]),
-        )
-    };
-    // By index: a `zip` here is an out-of-line call per remainder on the device.
-    for (j, y) in y.iter_mut().enumerate() {
-        if let Some(&x) = x.get(j) {
+        for (y, &x) in y_rest.iter_mut().zip(x_rest) {
             *y += alpha * x;
         }
     }
@@ -520,19 +521,21 @@ fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
         return s;
     };
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
-    let (a, b) = {
-        let blocks = n / 4;
-        if blocks > 0 {
-            // SAFETY: `a` and `b` hold `n ≥ 4·blocks` entries each.
-            s = unsafe { crate::vfp::sub_products(s, a.as_ptr(), b.as_ptr(), blocks) };
+    {
+        // SAFETY: `a` and `b` hold `n` entries each.
+        s = unsafe { crate::vfp::sub_products(s, a.as_ptr(), b.as_ptr(), n) };
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        let (a4, a_rest) = a.as_chunks::<4>();
+        let (b4, b_rest) = b.as_chunks::<4>();
+        for (&[a0, a1, a2, a3], &[b0, b1, b2, b3]) in a4.iter().zip(b4) {
+            s -= a0 * b0;
+            s -= a1 * b1;
+            s -= a2 * b2;
+            s -= a3 * b3;
         }
-        (
-            a.get(4 * blocks..).unwrap_or(&[]),
-            b.get(4 * blocks..).unwrap_or(&[]),
-        )
-    };
-    for (j, &a) in a.iter().enumerate() {
-        if let Some(&b) = b.get(j) {
+        for (&a, &b) in a_rest.iter().zip(b_rest) {
             s -= a * b;
         }
     }

@@ -49,21 +49,24 @@ pub(crate) unsafe extern "C" fn dot_lanes(q: *const u8, w: *const f32, blocks: u
     )
 }
 
-/// `s − a₀b₀ − a₁b₁ − …` over `4·blocks` entries, one product at a time in order.
+/// `s − a₀b₀ − a₁b₁ − … − a_{n−1}b_{n−1}`, one product at a time in order (four per step,
+/// then the remainder one by one).
 ///
 /// # Safety
-/// `a` and `b` must be valid for `4·blocks` `f32` (4-byte aligned), and `blocks ≥ 1`.
+/// `a` and `b` must be valid for `n` `f32` each (4-byte aligned).
 #[unsafe(naked)]
 pub(crate) unsafe extern "C" fn sub_products(
     s: f32,
     a: *const f32,
     b: *const f32,
-    blocks: usize,
+    n: usize,
 ) -> f32 {
     // SAFETY (of the body): reads only what the caller's contract names; uses caller-saved
     // registers only.
     core::arch::naked_asm!(
         ".fpu fpv4-sp-d16",
+        "lsrs r3, r2, #2",
+        "beq 3f",
         "2:",
         "vldmia r0!, {{s2-s5}}",
         "vldmia r1!, {{s6-s9}}",
@@ -71,23 +74,35 @@ pub(crate) unsafe extern "C" fn sub_products(
         "vmls.f32 s0, s3, s7",
         "vmls.f32 s0, s4, s8",
         "vmls.f32 s0, s5, s9",
-        "subs r2, r2, #1",
+        "subs r3, r3, #1",
         "bne 2b",
+        "3:",
+        "ands r2, r2, #3",
+        "beq 5f",
+        "4:",
+        "vldmia r0!, {{s2}}",
+        "vldmia r1!, {{s6}}",
+        "vmls.f32 s0, s2, s6",
+        "subs r2, r2, #1",
+        "bne 4b",
+        "5:",
         "bx lr",
     )
 }
 
-/// `y[j] += alpha · x[j]` over `4·blocks` entries.
+/// `y[j] += alpha · x[j]` for `j < n` (four entries per step, then the remainder one by one).
 ///
 /// # Safety
-/// `y` must be valid for reads and writes of `4·blocks` `f32`, `x` for reads (both 4-byte
-/// aligned, not overlapping), and `blocks ≥ 1`.
+/// `y` must be valid for reads and writes of `n` `f32`, `x` for reads of `n` (both 4-byte
+/// aligned, not overlapping).
 #[unsafe(naked)]
-pub(crate) unsafe extern "C" fn add_scaled(alpha: f32, y: *mut f32, x: *const f32, blocks: usize) {
+pub(crate) unsafe extern "C" fn add_scaled(alpha: f32, y: *mut f32, x: *const f32, n: usize) {
     // SAFETY (of the body): reads and writes only what the caller's contract names; uses
     // caller-saved registers only.
     core::arch::naked_asm!(
         ".fpu fpv4-sp-d16",
+        "lsrs r3, r2, #2",
+        "beq 3f",
         "2:",
         "vldmia r1!, {{s2-s5}}",
         "vldm r0, {{s6-s9}}",
@@ -96,8 +111,19 @@ pub(crate) unsafe extern "C" fn add_scaled(alpha: f32, y: *mut f32, x: *const f3
         "vmla.f32 s8, s0, s4",
         "vmla.f32 s9, s0, s5",
         "vstmia r0!, {{s6-s9}}",
-        "subs r2, r2, #1",
+        "subs r3, r3, #1",
         "bne 2b",
+        "3:",
+        "ands r2, r2, #3",
+        "beq 5f",
+        "4:",
+        "vldmia r1!, {{s2}}",
+        "vldr s6, [r0]",
+        "vmla.f32 s6, s0, s2",
+        "vstmia r0!, {{s6}}",
+        "subs r2, r2, #1",
+        "bne 4b",
+        "5:",
         "bx lr",
     )
 }
