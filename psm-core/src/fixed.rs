@@ -205,9 +205,10 @@ impl<const K: usize> PassWeights<K> {
 
     /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
     /// cannot. Rows with a negative `σ` or `b` are never decided here (the exported bases have
-    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension,
-    /// for a filter [`Filter::for_nonnegative_rows`], the whole run is one assembly loop
-    /// without the sign check ([`PassWeights::decided_run_portable`] otherwise).
+    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension
+    /// with an FPU (`thumbv7em-none-eabihf`), for a filter [`Filter::for_nonnegative_rows`],
+    /// the whole run is one assembly loop without the sign check
+    /// ([`PassWeights::decided_run_portable`] otherwise).
     #[inline(never)]
     pub fn decided_run(
         &self,
@@ -216,7 +217,7 @@ impl<const K: usize> PassWeights<K> {
         limit: usize,
         filter: &Filter,
     ) -> usize {
-        #[cfg(psm_dsp)]
+        #[cfg(all(psm_dsp, target_abi = "eabihf"))]
         if K == 32 && filter.nonnegative {
             return self.decided_run_dsp32(parts, start, limit, filter);
         }
@@ -257,7 +258,7 @@ impl<const K: usize> PassWeights<K> {
     /// assembly loop: per row two `SXTB16` and two `SMLAD` for each row word, `ŵ` reloaded four
     /// words at a time, and the same `f32` decision as the portable loop (the same operations
     /// in the same order).
-    #[cfg(psm_dsp)]
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     fn decided_run_dsp32(
         &self,
         parts: &ArtifactParts<'_>,
