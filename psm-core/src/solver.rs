@@ -42,7 +42,7 @@
 
 use crate::artifact::{Artifact, Row};
 use crate::error::SolveError;
-use crate::fixed::PassWeights;
+use crate::fixed::{rows_nonnegative, PassWeights};
 use crate::reward::Reward;
 
 /// Tuning of the device solver; [`SolverConfig::DEFAULT`] is what the project ships.
@@ -115,7 +115,7 @@ impl SolverConfig {
 
     /// `τ·127·√k·R`, the rounding floor of a row per unit of its scale.
     fn floor(&self, k: usize, radius: f32) -> f32 {
-        self.violation_tol * 127.0 * libm::sqrtf(k as f32) * radius
+        self.violation_tol * 127.0 * sqrtf(k as f32) * radius
     }
 
     fn allowed(&self, row: &Row<'_>, floor: f32) -> f32 {
@@ -212,8 +212,10 @@ enum Phase {
     Done,
 }
 
-/// One row of the working set: its index, its multiplier and `1/‖φᵢ‖`.
+/// One row of the working set: its index, its multiplier and `1/‖φᵢ‖` (in this order: the
+/// key search of [`find_key`] reads the first word of each entry).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 struct Entry {
     /// The row's index; its top bit ([`ACTIVE`]) marks a positive penalty term at `y`.
     key: u32,
@@ -239,6 +241,44 @@ impl Entry {
     fn active(&self) -> bool {
         self.key & ACTIVE != 0
     }
+}
+
+/// The slot of the entry in `held` for row `key`: the same key but for the [`ACTIVE`] bit. On
+/// Armv7E-M a loop of six instructions per entry (the portable search counts in three
+/// registers).
+fn find_key(held: &[Entry], key: u32) -> Option<usize> {
+    #[cfg(psm_dsp)]
+    {
+        let n = held.len();
+        if n == 0 {
+            return None;
+        }
+        let mut left = n;
+        // SAFETY: reads the first word (`key`, `repr(C)`) of each of the `n ≥ 1` entries of
+        // `held`, stepping by the size of an entry, and stops after the last; it writes no
+        // memory and declares the flags clobbered (no `preserves_flags`).
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {t}, [{p}], #{stride}",
+                "eors {t}, {t}, {key}",
+                "lsls {t}, {t}, #1",
+                "beq 3f",
+                "subs {left}, {left}, #1",
+                "bne 2b",
+                "3:",
+                p = inout(reg) held.as_ptr() => _,
+                left = inout(reg) left,
+                key = in(reg) key,
+                t = out(reg) _,
+                stride = const core::mem::size_of::<Entry>(),
+                options(nostack, readonly, pure),
+            );
+        }
+        (left > 0).then(|| n - left)
+    }
+    #[cfg(not(psm_dsp))]
+    held.iter().position(|e| (e.key ^ key) << 1 == 0)
 }
 
 /// Gradient norm, relative to the sum of the magnitudes of its terms, at which a subproblem
@@ -322,6 +362,8 @@ pub struct Solver<const K: usize> {
     cursor: usize,
     /// The pass's point in fixed point.
     pass: PassWeights<K>,
+    /// Whether no row of the basis has a negative scale or offset.
+    nonnegative: bool,
     repair_scale: f32,
     repaired: bool,
     row_ops: u64,
@@ -342,7 +384,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 fn norm(a: &[f32]) -> f32 {
-    libm::sqrtf(dot(a, a))
+    sqrtf(dot(a, a))
 }
 
 /// `y += alpha · x`.
@@ -355,6 +397,32 @@ fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
 /// `‖a − b‖²`.
 fn distance2(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// The correctly rounded square root: the FPU's `VSQRT` on the Cortex-M4F, libm's (also
+/// correctly rounded, so the same value) elsewhere.
+#[inline(always)]
+fn sqrtf(x: f32) -> f32 {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        // SAFETY: the kernel reads its argument register and nothing else.
+        unsafe { crate::vfp::sqrt(x) }
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        libm::sqrtf(x)
+    }
+}
+
+/// `b` if it is larger than `a`, else `a` (libm's `fmaxf` for an `a` that is not NaN, inline,
+/// and the same on every target).
+#[inline(always)]
+fn larger(a: f32, b: f32) -> f32 {
+    if b > a {
+        b
+    } else {
+        a
+    }
 }
 
 /// `⌈row_ops / rows⌉` in 32-bit arithmetic, the device's (saturating beyond it).
@@ -411,11 +479,67 @@ fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
         let (Some(hi), Some(x)) = (hi.get_mut(..=i), x.get(..=i)) else {
             break;
         };
-        let xi = sign * xi;
-        for (hij, &xj) in hi.iter_mut().zip(x) {
-            *hij += xi * xj;
+        add_scaled(hi, x, sign * xi);
+    }
+}
+
+/// `y += alpha · x` over the common length (each entry one product and one sum, as in the
+/// plain loop): four entries per step on the Cortex-M4F's FPU (`vfp.rs`).
+#[inline(always)]
+fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
+    let n = y.len().min(x.len());
+    let (Some(y), Some(x)) = (y.get_mut(..n), x.get(..n)) else {
+        return;
+    };
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        // SAFETY: `y` and `x` hold `n` entries each and are distinct borrows.
+        unsafe { crate::vfp::add_scaled(alpha, y.as_mut_ptr(), x.as_ptr(), n) };
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        let (y4, y_rest) = y.as_chunks_mut::<4>();
+        let (x4, x_rest) = x.as_chunks::<4>();
+        for ([y0, y1, y2, y3], &[x0, x1, x2, x3]) in y4.iter_mut().zip(x4) {
+            *y0 += alpha * x0;
+            *y1 += alpha * x1;
+            *y2 += alpha * x2;
+            *y3 += alpha * x3;
+        }
+        for (y, &x) in y_rest.iter_mut().zip(x_rest) {
+            *y += alpha * x;
         }
     }
+}
+
+/// `s − Σ aⱼbⱼ` over the common length, subtracted one product at a time in order `j = 0, 1, …`
+/// (the rounding of the plain loop): four products per step on the Cortex-M4F's FPU.
+#[inline(always)]
+fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (Some(a), Some(b)) = (a.get(..n), b.get(..n)) else {
+        return s;
+    };
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        // SAFETY: `a` and `b` hold `n` entries each.
+        s = unsafe { crate::vfp::sub_products(s, a.as_ptr(), b.as_ptr(), n) };
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        let (a4, a_rest) = a.as_chunks::<4>();
+        let (b4, b_rest) = b.as_chunks::<4>();
+        for (&[a0, a1, a2, a3], &[b0, b1, b2, b3]) in a4.iter().zip(b4) {
+            s -= a0 * b0;
+            s -= a1 * b1;
+            s -= a2 * b2;
+            s -= a3 * b3;
+        }
+        for (&a, &b) in a_rest.iter().zip(b_rest) {
+            s -= a * b;
+        }
+    }
+    s
 }
 
 /// Factors the symmetric positive definite matrix in the lower triangle of `h` in place,
@@ -428,15 +552,13 @@ fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
         };
         for j in 0..=i {
             let lj = done.get(j).unwrap_or(hi);
-            let mut s = hi.get(j).copied().unwrap_or(0.0);
-            for (a, b) in hi.iter().zip(lj).take(j) {
-                s -= a * b;
-            }
+            let s = hi.get(j).copied().unwrap_or(0.0);
+            let s = sub_products(s, hi.get(..j).unwrap_or(&[]), lj);
             let pivot = if j == i {
                 if !(s > 0.0 && s.is_finite()) {
                     return false;
                 }
-                libm::sqrtf(s)
+                sqrtf(s)
             } else {
                 s / lj.get(j).copied().unwrap_or(f32::NAN)
             };
@@ -536,6 +658,7 @@ impl<const K: usize> Solver<K> {
             worst: 0,
             cursor: 0,
             pass: PassWeights::ZERO,
+            nonnegative: false,
             repair_scale: 1.0,
             repaired: false,
             row_ops: 0,
@@ -587,6 +710,7 @@ impl<const K: usize> Solver<K> {
         self.rows = artifact.n_rows().max(1) as u64;
         self.radius = artifact.radius();
         self.floor = config.floor(K, self.radius);
+        self.nonnegative = rows_nonnegative(artifact.parts());
         self.c = [0.0; K];
         let c = &mut self.c;
         reward.for_each_nonzero(|cell, r| {
@@ -812,7 +936,7 @@ impl<const K: usize> Solver<K> {
         // Usually a subproblem is solved at `GRAD_TOL`. A settling one goes on until it is
         // accurate enough for the certificate (a residual `‖ĉ + Φ̂ᵀλ‖` costs `R` times as much in
         // the bound) or until Newton stalls at the floor of f32 rounding.
-        let g = libm::sqrtf(self.rr);
+        let g = sqrtf(self.rr);
         let near = g <= GRAD_TOL * scale;
         let wanted = 0.25 * self.config.gap_tol * self.lower.max(0.0) / self.radius;
         let stalled = self.newton > 0 && g > 0.5 * self.g_prev;
@@ -867,7 +991,7 @@ impl<const K: usize> Solver<K> {
         if mask.is_some() && self.gram.is_some() {
             restore_lower(&mut self.h, &self.gram_diag);
         }
-        let root_rho = libm::sqrtf(rho);
+        let root_rho = sqrtf(rho);
         let mut x = [0.0f32; K];
         let mut added = 0u64;
         let len = self.len;
@@ -902,9 +1026,7 @@ impl<const K: usize> Solver<K> {
             .zip(self.y.iter().zip(&self.o))
             .enumerate()
         {
-            for (hij, &yj) in hi.iter_mut().zip(&self.y).take(i + 1) {
-                *hij += ball * yi * yj;
-            }
+            add_scaled(hi.get_mut(..=i).unwrap_or(&mut []), &self.y, ball * yi);
             if let Some(hii) = hi.get_mut(i) {
                 *hii += curvature;
                 if (yi - oi).abs() > delta {
@@ -966,7 +1088,7 @@ impl<const K: usize> Solver<K> {
         let gb = self.ball_slack(&self.y);
         self.nu_ball = (self.nu_ball - rho * gb).max(0.0);
         violation = violation.max(-gb);
-        let step = libm::sqrtf(distance2(&self.y, &self.z));
+        let step = sqrtf(distance2(&self.y, &self.z));
         self.z = self.y;
         self.row_ops += len as u64 + 3;
         self.updates += 1;
@@ -1081,11 +1203,12 @@ impl<const K: usize> Solver<K> {
 
     /// The replaceable row with the largest key.
     fn find_worst(&mut self) {
-        let mut worst = (self.kept, f32::NEG_INFINITY);
-        let entries = self.set.as_flattened().iter().enumerate();
-        for (j, e) in entries.take(self.len).skip(self.kept) {
+        let from = self.kept;
+        let held = self.set.as_flattened().get(..self.len).unwrap_or(&[]);
+        let mut worst = (from, f32::NEG_INFINITY);
+        for (j, e) in held.get(from..).unwrap_or(&[]).iter().enumerate() {
             if e.lambda > worst.1 {
-                worst = (j, e.lambda);
+                worst = (from + j, e.lambda);
             }
         }
         self.worst = worst.0;
@@ -1098,23 +1221,8 @@ impl<const K: usize> Solver<K> {
             return;
         };
         let (kept, len) = (self.kept, self.len);
-        let entries = self.set.as_flattened_mut().iter_mut().enumerate();
-        if let Some((j, e)) = entries.take(len).find(|(_, e)| e.row() == index) {
-            if j >= kept && t < e.lambda {
-                e.lambda = t;
-                self.find_worst();
-            }
-            return;
-        }
-        let norm2 = row.norm_squared();
-        if !(norm2 > 0.0 && norm2.is_finite()) {
-            return;
-        }
-        let entry = Entry {
-            key,
-            lambda: t,
-            inv_norm: 1.0 / libm::sqrtf(norm2),
-        };
+        // A full set whose worst key `t` does not beat changes in no way: a held copy of the row
+        // past `kept` has a key at most the worst, so it would not be lowered either.
         let capacity = Self::WORKING_SET;
         let slot = if len < capacity {
             len
@@ -1127,6 +1235,25 @@ impl<const K: usize> Solver<K> {
             self.worst
         } else {
             return;
+        };
+        let held = self.set.as_flattened().get(..len).unwrap_or(&[]);
+        if let Some(j) = find_key(held, key) {
+            if let Some(e) = self.set.as_flattened_mut().get_mut(j) {
+                if j >= kept && t < e.lambda {
+                    e.lambda = t;
+                    self.find_worst();
+                }
+            }
+            return;
+        }
+        let norm2 = row.norm_squared();
+        if !(norm2 > 0.0 && norm2.is_finite()) {
+            return;
+        }
+        let entry = Entry {
+            key,
+            lambda: t,
+            inv_norm: 1.0 / sqrtf(norm2),
         };
         // A copy of a row already held adds no constraint. Only rows of the same norm are
         // compared byte for byte.
@@ -1186,7 +1313,7 @@ impl<const K: usize> Solver<K> {
                     0.0,
                 )
             } else {
-                let least = 0.0f32.max(-self.max_violation).max(-self.max_excess);
+                let least = larger(larger(0.0, -self.max_violation), -self.max_excess);
                 pass.filter(0.0, 0.0, least)
             };
             #[cfg(test)]
@@ -1195,6 +1322,7 @@ impl<const K: usize> Solver<K> {
             } else {
                 pass.filter(0.0, 0.0, f32::INFINITY)
             };
+            let filter = filter.for_nonnegative_rows(self.nonnegative);
             let limit = (left - spent - 2).min((n_rows - index) as u64) as usize;
             let run = pass.decided_run(artifact.parts(), index, limit, &filter);
             spent += run as u64;
@@ -1209,8 +1337,8 @@ impl<const K: usize> Solver<K> {
             let allowed = self.config.allowed(&row, self.floor);
             let tol = 0.5 * allowed;
             let v = row.value(&at);
-            self.max_violation = self.max_violation.max(-v);
-            self.max_excess = self.max_excess.max(-v - allowed);
+            self.max_violation = larger(self.max_violation, -v);
+            self.max_excess = larger(self.max_excess, -v - allowed);
             if v < -reach * tol {
                 let vf = row.value(&from);
                 spent += 1;
@@ -1251,7 +1379,7 @@ impl<const K: usize> Solver<K> {
         );
         let (a, b, c) = (yy - 2.0 * oy + oo, oy - oo, oo - self.radius * self.radius);
         if a > 0.0 && a + 2.0 * b + c > 0.0 {
-            let root = (-b + libm::sqrtf((b * b - a * c).max(0.0))) / a;
+            let root = (-b + sqrtf((b * b - a * c).max(0.0))) / a;
             self.t_min = self.t_min.min(root.max(0.0));
         }
         let t = self.t_min;
