@@ -9,12 +9,7 @@ MEMORY
   SLOTS : ORIGIN = 0x00200000, LENGTH = 2M
   RAM   : ORIGIN = 0x20000000, LENGTH = 64K
 }
+REGION_ALIAS("FIXTURE", FLASH);
+_part_flash_bytes = 4M;
 
-/* Before .bss, not after: cortex-m-rt zeroes up to the location that follows .bss. */
-SECTIONS
-{
-  .slots (NOLOAD) : ALIGN(4096)
-  {
-    KEEP(*(.slots .slots.*));
-  } > SLOTS
-} INSERT BEFORE .bss;
+INCLUDE slots.x

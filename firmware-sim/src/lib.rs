@@ -14,7 +14,7 @@
 //! the serial line (with seeded corruption), [`flash::SimFlash`] the flash (with power cuts),
 //! and [`rig::Rig`] the host's end of the protocol. On bare metal (`target_os = "none"`) the
 //! crate is `no_std` and the `device-tests` binary runs the same application, and the
-//! [`reference`](mod@reference) cases, on a Cortex-M4.
+//! [`reference`](mod@reference) cases, on a Cortex-M4 or, with the `microbit` feature, a Cortex-M0.
 //!
 //! A request as it travels the link: encoded into one COBS frame, received byte by byte.
 //!

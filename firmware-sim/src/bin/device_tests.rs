@@ -1,22 +1,30 @@
-//! The device tests: decode, solve and act on the reference artifact, checked against the
-//! host's results in [`firmware_sim::reference`].
+//! The device tests: decode, solve and act on the reference artifact of a memory profile,
+//! checked against the host's results in [`firmware_sim::reference`].
 //!
 //! On `thumbv7em-none-eabihf` this is a Cortex-M4 firmware image for QEMU's `mps2-an386`
 //! board (`cargo run --release -p firmware-sim --bin device-tests --target
-//! thumbv7em-none-eabihf`, runner in `.cargo/config.toml`): it prints through semihosting,
+//! thumbv7em-none-eabihf`, runner in `.cargo/config.toml`), with `--features flash-1mib` in the
+//! 1 MiB-flash layout on its `k = 8` basis: it prints through semihosting,
 //! counts instructions with SysTick under `-icount`, measures the stack high-water mark by
 //! painting, and exits with status 0 only if every test passed. On the host it runs the same
 //! table (without instruction counts), which is how `cargo run -p firmware-sim --bin
-//! device-tests` checks the table itself.
+//! device-tests [--features flash-1mib]` checks the table itself.
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
 use core::fmt::{self, Write};
 use firmware_sim::app::{App, Budget};
-use firmware_sim::flash::MemFlash;
+use firmware_sim::flash::{Flash, FlashError};
 use firmware_sim::link::Wire;
 use firmware_sim::plant::GridPlant;
-use firmware_sim::reference::{Case, ARTIFACT, CASES, K};
+#[cfg(not(any(feature = "flash-1mib", feature = "microbit")))]
+use firmware_sim::reference as profile;
+#[cfg(feature = "flash-1mib")]
+use firmware_sim::reference::flash_1mib as profile;
+#[cfg(feature = "microbit")]
+use firmware_sim::reference::microbit as profile;
+use firmware_sim::reference::Case;
 use firmware_sim::rig::Rig;
+use profile::{ARTIFACT, CASES, ENV, K};
 use psm_core::{
     fixed::PassWeights, greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError,
     SolveStatus, Solver, SolverConfig,
@@ -26,11 +34,38 @@ use psm_core::{
 /// certified gap tolerance.
 const MAX_GAP: f64 = 1.0e-3;
 
-/// Bytes per page of the device's basis flash (two slots of 1 MiB).
+/// Bytes per page of the device's basis flash.
+#[cfg(not(feature = "microbit"))]
 const SLOT_PAGE_BYTES: usize = 4096;
 
-/// Bytes of the device's basis flash: two 1 MiB slots.
+/// Bytes per page of the device's basis flash: the nRF51's 1 KiB NVMC pages.
+#[cfg(feature = "microbit")]
+const SLOT_PAGE_BYTES: usize = 1024;
+
+/// Bytes of the device's basis flash: two 1 MiB slots (the `SLOTS` region of `memory.x`).
+#[cfg(not(any(feature = "flash-1mib", feature = "microbit")))]
 const SLOTS_BYTES: usize = 2 << 20;
+
+/// Bytes of the device's basis flash: two 384 KiB slots (the `SLOTS` region of
+/// `memory-1mib.x`).
+#[cfg(feature = "flash-1mib")]
+const SLOTS_BYTES: usize = 768 << 10;
+
+/// Bytes of the device's basis flash: two 40 KiB slots (the `SLOTS` region of
+/// `memory-microbit.x`).
+#[cfg(feature = "microbit")]
+const SLOTS_BYTES: usize = 80 << 10;
+
+/// The machine and memory layout the tests run in.
+const PROFILE: &str = if cfg!(not(target_os = "none")) {
+    "the host"
+} else if cfg!(feature = "flash-1mib") {
+    "Cortex-M4F, 1 MiB flash"
+} else if cfg!(feature = "microbit") {
+    "Cortex-M0 (nRF51822, 256 KiB flash, 16 KiB RAM)"
+} else {
+    "Cortex-M4F"
+};
 
 /// What the tests need from the machine they run on.
 trait Platform {
@@ -117,10 +152,11 @@ macro_rules! line {
     }};
 }
 
+#[inline(never)]
 fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'static>> {
     let (decoded, instructions) = runner.measure(|| Artifact::decode(ARTIFACT));
     let artifact = match decoded {
-        Ok(a) if a.k() == K && a.env() == "fourrooms" => {
+        Ok(a) if a.k() == K && a.env() == ENV => {
             runner.check(
                 "decode",
                 Ok(line!(
@@ -174,6 +210,7 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
 
 /// The row pass's dot product (the DSP kernel on Cortex-M4) against its portable reference on
 /// every row of the artifact, at each reference case's `w` and at a `w` that saturates `ŵ`.
+#[inline(never)]
 fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut extreme = [0.0f32; K];
     for (j, x) in extreme.iter_mut().enumerate() {
@@ -208,6 +245,7 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
     runner.check("row pass kernel", result);
 }
 
+#[inline(never)]
 fn reward_tests<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut solver = Solver::<K>::new();
     let cases: [(&str, &[(u16, f32)]); 3] = [
@@ -232,7 +270,8 @@ fn reward_tests<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>
     }
 }
 
-fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, case: &Case) {
+#[inline(never)]
+fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, case: &Case<K>) {
     let mut solver = Solver::<K>::new();
     let reward = Reward::Sparse(case.rewards);
     let (solved, instructions) =
@@ -288,22 +327,27 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
 }
 
 /// Largest map (`width · height`) the device-side plant is built for.
-const MAX_GRID: usize = 1024;
+const MAX_GRID: usize = if cfg!(feature = "microbit") { 64 } else { 1024 };
 
 /// Bytes the scripted line buffers each way.
-const WIRE_BYTES: usize = 1024;
+const WIRE_BYTES: usize = if cfg!(feature = "microbit") {
+    512
+} else {
+    1024
+};
 
 /// The whole application on the device: the reference basis is uploaded over the scripted
 /// link into the flash slots, the first case is sent as a task message and solved in bounded
 /// ticks, and the robot (a slip-free plant over the basis's own map) is driven from every cell.
-fn app_loop_test<P: Platform>(
+#[inline(never)]
+fn app_loop_test<P: Platform, F: Flash>(
     runner: &mut Runner<'_, P>,
     artifact: &Artifact<'static>,
-    case: &Case,
-    slots: &mut [u8],
+    case: &Case<K>,
+    flash: Result<F, FlashError>,
 ) {
     let name = line!("app loop {}", case.name);
-    let flash = match MemFlash::new(slots, SLOT_PAGE_BYTES) {
+    let flash = match flash {
         Ok(flash) => flash,
         Err(e) => return runner.check(name.as_str(), Err(line!("flash: {e}"))),
     };
@@ -314,8 +358,7 @@ fn app_loop_test<P: Platform>(
             Err(line!("map larger than {MAX_GRID} cells")),
         );
     };
-    let app = App::<_, K>::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT);
-    let mut rig = Rig::<_, _, K, WIRE_BYTES>::new(app, Wire::new(), plant);
+    let mut rig = boot_rig(flash, plant);
     let (uploaded, upload_instructions) = runner.measure(|| rig.upload(1, ARTIFACT));
     let upload_ticks = rig.stats().ticks;
     let stored = rig.app.storage().active_bytes() == Some(ARTIFACT);
@@ -386,6 +429,18 @@ fn app_loop_test<P: Platform>(
     runner.check(name.as_str(), if ok { Ok(detail) } else { Err(detail) });
 }
 
+/// The application booted on `flash`, with the scripted line and `plant` around it. A function
+/// of its own, never inlined, so that the values it assembles the bench from are off the stack
+/// before the test runs (each is another copy of the application in the Cortex-M0's 16 KiB).
+#[inline(never)]
+fn boot_rig<F: Flash>(flash: F, plant: GridPlant<'_>) -> Rig<F, GridPlant<'_>, K, WIRE_BYTES> {
+    Rig::new(
+        App::boot(flash, SolverConfig::DEFAULT, Budget::DEFAULT),
+        Wire::new(),
+        plant,
+    )
+}
+
 /// An optional count, printed as `n/a` where the machine cannot count.
 struct Count(Option<u64>);
 
@@ -398,19 +453,16 @@ impl fmt::Display for Count {
     }
 }
 
-/// Runs every test; returns whether all passed.
-fn run<P: Platform>(
+/// Runs every test, the application's on `flash` (the basis slots); returns whether all passed.
+/// Each test is a function of its own that is never inlined, so that only one test's state is on
+/// the stack at a time (the Cortex-M0's 16 KiB of RAM hold one, not all of them).
+fn run<P: Platform, F: Flash>(
     platform: &mut P,
-    slots: &mut [u8],
+    flash: Result<F, FlashError>,
     stack_high_water: impl FnOnce() -> Option<usize>,
 ) -> bool {
     platform.print(format_args!(
-        "device-tests: psm-core on {} (solver workspace {} bytes for k = {K})\n",
-        if cfg!(target_os = "none") {
-            "Cortex-M4F"
-        } else {
-            "the host"
-        },
+        "device-tests: psm-core on {PROFILE} (solver workspace {} bytes for k = {K})\n",
         Solver::<K>::WORKSPACE_BYTES
     ));
     let mut runner = Runner {
@@ -426,7 +478,7 @@ fn run<P: Platform>(
         // Every solve takes seconds of device time: the first case is solved by the whole
         // application (uploaded basis, task message, bounded ticks), the others by the solver.
         if let Some((first, rest)) = CASES.split_first() {
-            app_loop_test(&mut runner, &artifact, first, slots);
+            app_loop_test(&mut runner, &artifact, first, flash);
             for case in rest {
                 solve_test(&mut runner, &artifact, case);
             }
@@ -471,7 +523,8 @@ fn main() -> std::process::ExitCode {
         }
     }
     let mut slots = vec![0u8; SLOTS_BYTES];
-    if run(&mut Host, &mut slots, || None) {
+    let flash = firmware_sim::flash::MemFlash::new(&mut slots, SLOT_PAGE_BYTES);
+    if run(&mut Host, flash, || None) {
         std::process::ExitCode::SUCCESS
     } else {
         std::process::ExitCode::FAILURE
@@ -480,36 +533,23 @@ fn main() -> std::process::ExitCode {
 
 #[cfg(target_os = "none")]
 mod device {
-    //! The Cortex-M4 side: reset entry, SysTick instruction counter, stack painting,
-    //! semihosting output and exit.
+    //! The bare-metal side: reset entry, the instruction counter, stack painting, semihosting
+    //! output and exit, and the basis flash as each machine has it.
 
-    use super::{run, Platform, SLOTS_BYTES};
+    use super::{run, Platform, SLOTS_BYTES, SLOT_PAGE_BYTES};
     use core::fmt::{self, Write};
-    use core::sync::atomic::{AtomicU32, Ordering};
-    use cortex_m::peripheral::syst::SystClkSource;
-    use cortex_m_rt::{entry, exception};
+    use cortex_m_rt::{entry, exception, ExceptionFrame};
     use cortex_m_semihosting::{debug, hio};
 
-    /// SysTick reload value (the counter is 24 bits wide).
-    const RELOAD: u32 = 0x00FF_FFFF;
-    /// Instructions per SysTick tick: 1 ns per instruction (`-icount shift=0`), 25 MHz clock.
-    const INSTRUCTIONS_PER_TICK: u64 = 40;
     /// The word painted over the free stack.
     const PAINT: u32 = 0xDEAD_BEEF;
     /// Bytes below the current stack pointer left unpainted at entry.
     const PAINT_GUARD: usize = 256;
 
-    static WRAPS: AtomicU32 = AtomicU32::new(0);
-
-    /// The basis flash: the upper 2 MiB of SSRAM1 (`.slots` in memory.x), never initialized,
-    /// so the device boots with whatever it holds and must find no valid slot in it.
+    /// The basis flash (`.slots` in memory.x), never initialized, so the device boots with
+    /// whatever it holds and must find no valid slot in it.
     #[link_section = ".slots"]
     static mut SLOTS: [u8; SLOTS_BYTES] = [0; SLOTS_BYTES];
-
-    #[exception]
-    fn SysTick() {
-        WRAPS.fetch_add(1, Ordering::Relaxed);
-    }
 
     extern "C" {
         static _stack_start: u32;
@@ -518,6 +558,7 @@ mod device {
 
     struct Qemu {
         out: Option<hio::HostStream>,
+        clock: clock::Clock,
     }
 
     impl Platform for Qemu {
@@ -528,14 +569,242 @@ mod device {
         }
 
         fn instructions(&self) -> Option<u64> {
-            loop {
-                let before = WRAPS.load(Ordering::Relaxed);
-                let current = cortex_m::peripheral::SYST::get_current();
-                if WRAPS.load(Ordering::Relaxed) == before {
-                    let ticks =
-                        u64::from(before) * (u64::from(RELOAD) + 1) + u64::from(RELOAD - current);
-                    return Some(ticks * INSTRUCTIONS_PER_TICK);
+            Some(self.clock.instructions())
+        }
+    }
+
+    #[cfg(not(feature = "microbit"))]
+    mod clock {
+        //! Instructions from SysTick: under `-icount shift=0` every instruction takes 1 ns, and
+        //! mps2-an386's SysTick counts the 25 MHz core clock, one tick per 40 instructions; an
+        //! interrupt at each wrap extends the 24-bit counter.
+
+        use core::sync::atomic::{AtomicU32, Ordering};
+        use cortex_m::peripheral::syst::SystClkSource;
+        use cortex_m_rt::exception;
+
+        /// SysTick reload value (the counter is 24 bits wide).
+        const RELOAD: u32 = 0x00FF_FFFF;
+        /// Instructions per SysTick tick.
+        const INSTRUCTIONS_PER_TICK: u64 = 40;
+
+        static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+        #[exception]
+        fn SysTick() {
+            WRAPS.fetch_add(1, Ordering::Relaxed);
+        }
+
+        /// The running SysTick.
+        pub struct Clock;
+
+        impl Clock {
+            /// Starts SysTick from zero.
+            pub fn start() -> Clock {
+                if let Some(mut p) = cortex_m::Peripherals::take() {
+                    p.SYST.set_clock_source(SystClkSource::Core);
+                    p.SYST.set_reload(RELOAD);
+                    p.SYST.clear_current();
+                    p.SYST.enable_interrupt();
+                    p.SYST.enable_counter();
                 }
+                Clock
+            }
+
+            /// Instructions retired since [`Clock::start`].
+            pub fn instructions(&self) -> u64 {
+                loop {
+                    let before = WRAPS.load(Ordering::Relaxed);
+                    let current = cortex_m::peripheral::SYST::get_current();
+                    if WRAPS.load(Ordering::Relaxed) == before {
+                        let ticks = u64::from(before) * (u64::from(RELOAD) + 1)
+                            + u64::from(RELOAD - current);
+                        return ticks * INSTRUCTIONS_PER_TICK;
+                    }
+                }
+            }
+        }
+    }
+
+    #[cfg(feature = "microbit")]
+    mod mmio {
+        //! The nRF51's peripheral registers, each used by one driver of this image only.
+
+        /// Writes `value` to the register at `address`.
+        pub fn write(address: usize, value: u32) {
+            // SAFETY: an nRF51 peripheral register (the callers' constants), owned by its caller.
+            unsafe { core::ptr::write_volatile(address as *mut u32, value) }
+        }
+
+        /// Reads the register at `address`.
+        pub fn read(address: usize) -> u32 {
+            // SAFETY: as in `write`.
+            unsafe { core::ptr::read_volatile(address as *const u32) }
+        }
+    }
+
+    #[cfg(feature = "microbit")]
+    mod clock {
+        //! Instructions from the nRF51's TIMER0: the nRF51822's Cortex-M0 has no DWT cycle
+        //! counter and no SysTick (QEMU's microbit emulates a SysTick all the same, which the
+        //! chip does not have), so the tests run TIMER0 as a 32-bit timer at 16 MHz (prescaler 0)
+        //! and read it by its capture task. Under `-icount shift=0` every instruction takes 1 ns,
+        //! so a timer tick is 62.5 instructions; a read that sees the counter below the previous
+        //! one counts a wrap, which is exact as long as reads are less than 268 s of device time
+        //! apart (the tests read it around every tick).
+
+        use super::mmio;
+        use core::cell::Cell;
+
+        /// TIMER0's registers.
+        const TIMER0: usize = 0x4000_8000;
+        const TASKS_START: usize = 0x000;
+        const TASKS_CAPTURE0: usize = 0x040;
+        const MODE: usize = 0x504;
+        const BITMODE: usize = 0x508;
+        const PRESCALER: usize = 0x510;
+        const CC0: usize = 0x540;
+        /// BITMODE's value for a 32-bit counter.
+        const BITMODE_32: u32 = 3;
+
+        fn write(offset: usize, value: u32) {
+            mmio::write(TIMER0 + offset, value);
+        }
+
+        /// The running TIMER0 and the wraps seen so far.
+        pub struct Clock {
+            last: Cell<u32>,
+            wraps: Cell<u64>,
+        }
+
+        impl Clock {
+            /// Starts TIMER0 from zero in timer mode, 32 bits, 16 MHz.
+            pub fn start() -> Clock {
+                write(MODE, 0);
+                write(BITMODE, BITMODE_32);
+                write(PRESCALER, 0);
+                write(TASKS_START, 1);
+                Clock {
+                    last: Cell::new(0),
+                    wraps: Cell::new(0),
+                }
+            }
+
+            /// Instructions retired since [`Clock::start`].
+            pub fn instructions(&self) -> u64 {
+                write(TASKS_CAPTURE0, 1);
+                let now = mmio::read(TIMER0 + CC0);
+                if now < self.last.get() {
+                    self.wraps.set(self.wraps.get() + 1);
+                }
+                self.last.set(now);
+                let ticks = (self.wraps.get() << 32) | u64::from(now);
+                ticks * 125 / 2
+            }
+        }
+    }
+
+    #[cfg(feature = "microbit")]
+    mod nvmc {
+        //! The nRF51's flash controller (NVMC) as the basis flash. Like the chip, QEMU's microbit
+        //! ignores stores to flash unless CONFIG enables writing, applies them as NOR
+        //! programming (`old & new`), and erases a 1 KiB page when its address is written to
+        //! ERASEPAGE with erasing enabled.
+
+        use super::{mmio, SLOT_PAGE_BYTES};
+        use firmware_sim::flash::{Flash, FlashError, WORD};
+
+        /// The NVMC's registers.
+        const NVMC: usize = 0x4001_E000;
+        const READY: usize = 0x400;
+        const CONFIG: usize = 0x504;
+        const ERASEPAGE: usize = 0x508;
+        /// CONFIG's values: read only, write enabled, erase enabled.
+        const REN: u32 = 0;
+        const WEN: u32 = 1;
+        const EEN: u32 = 2;
+
+        fn write(offset: usize, value: u32) {
+            mmio::write(NVMC + offset, value);
+        }
+
+        fn wait_ready() {
+            while mmio::read(NVMC + READY) & 1 == 0 {}
+        }
+
+        /// Whole flash pages driven by the NVMC and read in place.
+        pub struct Nvmc {
+            base: *mut u8,
+            len: usize,
+        }
+
+        impl Nvmc {
+            /// The flash at `pages`, or [`FlashError::BadGeometry`] unless it is whole,
+            /// page-aligned pages.
+            ///
+            /// # Safety
+            ///
+            /// `pages` must be the chip's flash, valid for as long as the driver lives and
+            /// changed by nothing else.
+            pub unsafe fn new(pages: *mut [u8]) -> Result<Nvmc, FlashError> {
+                let (base, len) = (pages.cast::<u8>(), pages.len());
+                if !len.is_multiple_of(SLOT_PAGE_BYTES)
+                    || !(base as usize).is_multiple_of(SLOT_PAGE_BYTES)
+                {
+                    return Err(FlashError::BadGeometry);
+                }
+                Ok(Nvmc { base, len })
+            }
+        }
+
+        impl Flash for Nvmc {
+            fn page_size(&self) -> usize {
+                SLOT_PAGE_BYTES
+            }
+
+            fn capacity(&self) -> usize {
+                self.len
+            }
+
+            fn erase_page(&mut self, page: usize) -> Result<(), FlashError> {
+                if page >= self.len / SLOT_PAGE_BYTES {
+                    return Err(FlashError::OutOfRange);
+                }
+                write(CONFIG, EEN);
+                wait_ready();
+                write(
+                    ERASEPAGE,
+                    self.base as u32 + (page * SLOT_PAGE_BYTES) as u32,
+                );
+                wait_ready();
+                write(CONFIG, REN);
+                Ok(())
+            }
+
+            fn program_word(&mut self, offset: usize, word: [u8; 4]) -> Result<(), FlashError> {
+                if !offset.is_multiple_of(WORD) {
+                    return Err(FlashError::Misaligned);
+                }
+                if offset.checked_add(WORD).is_none_or(|end| end > self.len) {
+                    return Err(FlashError::OutOfRange);
+                }
+                write(CONFIG, WEN);
+                wait_ready();
+                // SAFETY: a word-aligned word of the pages this driver owns (checked above).
+                unsafe {
+                    core::ptr::write_volatile(
+                        self.base.add(offset).cast::<u32>(),
+                        u32::from_le_bytes(word),
+                    );
+                }
+                wait_ready();
+                write(CONFIG, REN);
+                Ok(())
+            }
+
+            fn read(&self) -> &[u8] {
+                // SAFETY: the driver's pages, changed only through `&mut self`.
+                unsafe { core::slice::from_raw_parts(self.base, self.len) }
             }
         }
     }
@@ -567,19 +836,23 @@ mod device {
     #[entry]
     fn main() -> ! {
         let painted = paint_stack();
-        if let Some(mut p) = cortex_m::Peripherals::take() {
-            p.SYST.set_clock_source(SystClkSource::Core);
-            p.SYST.set_reload(RELOAD);
-            p.SYST.clear_current();
-            p.SYST.enable_interrupt();
-            p.SYST.enable_counter();
-        }
         let mut qemu = Qemu {
             out: hio::hstdout().ok(),
+            clock: clock::Clock::start(),
         };
+        let slots = core::ptr::addr_of_mut!(SLOTS);
+        // SAFETY: SLOTS is the basis flash, used by nothing but this driver.
+        #[cfg(feature = "microbit")]
+        let flash = unsafe { nvmc::Nvmc::new(slots) };
         // SAFETY: the only reference ever made to SLOTS, taken once here at reset.
-        let slots = unsafe { &mut *core::ptr::addr_of_mut!(SLOTS) };
-        let ok = run(&mut qemu, slots, || Some(high_water(painted)));
+        #[cfg(not(feature = "microbit"))]
+        let flash = firmware_sim::flash::MemFlash::new(unsafe { &mut *slots }, SLOT_PAGE_BYTES);
+        let ok = run(&mut qemu, flash, || Some(high_water(painted)));
+        exit(ok)
+    }
+
+    /// Ends the QEMU session with the tests' status.
+    fn exit(ok: bool) -> ! {
         debug::exit(if ok {
             debug::EXIT_SUCCESS
         } else {
@@ -590,14 +863,20 @@ mod device {
         }
     }
 
+    /// A fault (a stack overflowing the RAM, say) fails the run instead of hanging it.
+    #[exception]
+    unsafe fn HardFault(frame: &ExceptionFrame) -> ! {
+        if let Ok(mut out) = hio::hstdout() {
+            let _ = writeln!(out, "hard fault at pc {:#010x}", frame.pc());
+        }
+        exit(false)
+    }
+
     #[panic_handler]
     fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
         if let Ok(mut out) = hio::hstdout() {
             let _ = writeln!(out, "panic: {info}");
         }
-        debug::exit(debug::EXIT_FAILURE);
-        loop {
-            cortex_m::asm::wfi();
-        }
+        exit(false)
     }
 }
