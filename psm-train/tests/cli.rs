@@ -1112,7 +1112,10 @@ fn eval_with_only_map_files_studies_those_maps_and_the_codebook_kind_ablation() 
     assert_eq!(results["config"]["worlds"], serde_json::json!(["ell"]));
     let rows = results["ablations"]["codebook_kind"].as_array().unwrap();
     let values: Vec<&str> = rows.iter().map(|r| r["value"].as_str().unwrap()).collect();
-    assert_eq!(values, ["random f64", "random int8", "goals f64", "goals int8"]);
+    assert_eq!(
+        values,
+        ["random f64", "random int8", "goals f64", "goals int8"]
+    );
     for r in rows {
         assert_eq!(r["condition"], "ell");
         assert_eq!(r["x"], 8.0);
