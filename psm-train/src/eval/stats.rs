@@ -19,7 +19,8 @@ pub struct Interval {
 }
 
 /// The mean of `values` and its percentile bootstrap interval of coverage `confidence`, from
-/// `resamples` resamples with replacement drawn from `rng` (NaN for no values).
+/// `resamples` resamples with replacement drawn from `rng` (NaN for no values). The interval is
+/// the resampled means' quantiles as they are: for a skewed sample it need not contain the mean.
 pub fn bootstrap(
     values: &[f64],
     resamples: usize,
@@ -47,8 +48,8 @@ pub fn bootstrap(
     let tail = (1.0 - confidence) / 2.0;
     Interval {
         mean,
-        low: quantile(tail).min(mean),
-        high: quantile(1.0 - tail).max(mean),
+        low: quantile(tail),
+        high: quantile(1.0 - tail),
     }
 }
 
@@ -134,6 +135,22 @@ mod tests {
         // The standard error of the 1000-sample mean is 0.026: the 95% interval is ≈ ±0.05.
         assert!((b.high - b.low - 0.101).abs() < 0.02, "{b:?}");
         assert!(a.high - a.low > 3.0 * (b.high - b.low));
+    }
+
+    #[test]
+    fn a_narrow_interval_of_a_skewed_sample_can_exclude_its_mean() {
+        // Nine small values and one of 1000: a resample's mean is the number of times it drew
+        // the large value (0 with probability 0.35) plus small noise, so the middle 5% of the
+        // resampled means lies below the sample mean, and the interval is reported as it is.
+        let values: Vec<f64> = (0..9)
+            .map(|i| 0.1 * i as f64 + 0.013 * (i * i) as f64)
+            .chain([1000.0])
+            .collect();
+        for seed in 0..4 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let e = bootstrap(&values, 2000, 0.05, &mut rng);
+            assert!(e.low < e.high && e.high < e.mean, "{e:?}");
+        }
     }
 
     #[test]
