@@ -268,19 +268,36 @@ impl Dataset {
         Ok(dataset)
     }
 
+    /// The transitions the learners use, as `(s, a, s', weight)`: within the declared dimensions
+    /// and of finite positive weight (every other one is skipped).
+    pub fn valid_transitions(&self) -> impl Iterator<Item = (usize, usize, usize, f64)> + '_ {
+        let (ns, na) = (self.n_states, self.n_actions);
+        self.transitions
+            .iter()
+            .map(|t| (t.s as usize, t.a as usize, t.s_next as usize, t.weight))
+            .filter(move |&(s, a, s2, w)| s < ns && a < na && s2 < ns && w.is_finite() && w > 0.0)
+    }
+
+    /// Each pair `s * n_actions + a`'s share of the valid transitions' total weight.
+    pub fn pair_shares(&self) -> Vec<f64> {
+        let mut share = vec![0.0; self.n_states * self.n_actions];
+        for (s, a, _, w) in self.valid_transitions() {
+            share[s * self.n_actions + a] += w;
+        }
+        let total: f64 = share.iter().sum();
+        share
+            .iter_mut()
+            .for_each(|x| *x /= total.max(f64::MIN_POSITIVE));
+        share
+    }
+
     /// For each row `s * n_actions + a`, the `(s', weight)` pairs merged, sorted by `s'` and normalized
-    /// to sum 1 (empty if the row has no data of positive weight). Invalid transitions (out of range,
-    /// non-finite or nonpositive weight) are skipped.
+    /// to sum 1 (empty if the row has no data of positive weight), from the valid transitions.
     pub fn grouped(&self) -> Vec<Vec<(usize, f64)>> {
-        let ns = self.n_states;
         let na = self.n_actions;
-        let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); ns * na];
-        for t in &self.transitions {
-            let (s, a, s2) = (t.s as usize, t.a as usize, t.s_next as usize);
-            if s >= ns || a >= na || s2 >= ns || !t.weight.is_finite() || t.weight <= 0.0 {
-                continue;
-            }
-            rows[s * na + a].push((s2, t.weight));
+        let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); self.n_states * na];
+        for (s, a, s2, w) in self.valid_transitions() {
+            rows[s * na + a].push((s2, w));
         }
         for row in &mut rows {
             row.sort_by_key(|&(s2, _)| s2);

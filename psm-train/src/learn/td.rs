@@ -103,20 +103,10 @@ struct Rows {
 }
 
 fn rows_of(dataset: &Dataset) -> Rows {
-    let next = dataset.grouped();
-    let mut share = vec![0.0; next.len()];
-    for t in &dataset.transitions {
-        let (s, a, s2) = (t.s as usize, t.a as usize, t.s_next as usize);
-        let valid = s < dataset.n_states && a < dataset.n_actions && s2 < dataset.n_states;
-        if valid && t.weight.is_finite() && t.weight > 0.0 {
-            share[s * dataset.n_actions + a] += t.weight;
-        }
+    Rows {
+        next: dataset.grouped(),
+        share: dataset.pair_shares(),
     }
-    let total: f64 = share.iter().sum();
-    share
-        .iter_mut()
-        .for_each(|x| *x /= total.max(f64::MIN_POSITIVE));
-    Rows { next, share }
 }
 
 /// Learns `b`, the uniform policy's successor measure, by expected TD on the transitions.

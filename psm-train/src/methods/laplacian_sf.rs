@@ -86,11 +86,10 @@ pub struct LaplacianSf {
 fn adjacency(dataset: &Dataset) -> Mat<f64> {
     let ns = dataset.n_states;
     let mut w = Mat::<f64>::zeros(ns, ns);
-    for t in &dataset.transitions {
-        let (s, s2) = (t.s as usize, t.s_next as usize);
-        if s < ns && s2 < ns && s != s2 && t.weight.is_finite() && t.weight > 0.0 {
-            w[(s, s2)] += t.weight;
-            w[(s2, s)] += t.weight;
+    for (s, _, s2, weight) in dataset.valid_transitions() {
+        if s != s2 {
+            w[(s, s2)] += weight;
+            w[(s2, s)] += weight;
         }
     }
     w
@@ -155,11 +154,8 @@ pub fn train(setting: &Setting<'_>, config: &Config) -> LaplacianSf {
 fn state_distribution(data: &Dataset) -> Vec<f64> {
     let ns = data.n_states;
     let mut rho = vec![0.0; ns];
-    for t in &data.transitions {
-        let s = t.s as usize;
-        if s < ns && t.weight.is_finite() && t.weight > 0.0 {
-            rho[s] += t.weight;
-        }
+    for (s, _, _, weight) in data.valid_transitions() {
+        rho[s] += weight;
     }
     let total: f64 = rho.iter().sum();
     let floor = 1e-3 / ns as f64;

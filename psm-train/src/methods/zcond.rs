@@ -34,17 +34,7 @@ impl DataStats {
     pub fn new(dataset: &Dataset) -> DataStats {
         let (ns, na) = (dataset.n_states, dataset.n_actions);
         let next = dataset.grouped();
-        let mut share = vec![0.0; ns * na];
-        for t in &dataset.transitions {
-            let (s, a, s2) = (t.s as usize, t.a as usize, t.s_next as usize);
-            if s < ns && a < na && s2 < ns && t.weight.is_finite() && t.weight > 0.0 {
-                share[s * na + a] += t.weight;
-            }
-        }
-        let total: f64 = share.iter().sum();
-        share
-            .iter_mut()
-            .for_each(|x| *x /= total.max(f64::MIN_POSITIVE));
+        let share = dataset.pair_shares();
         let mut rho = vec![0.0; ns];
         for (row, entries) in next.iter().enumerate() {
             for &(s2, p) in entries {

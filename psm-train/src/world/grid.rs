@@ -15,8 +15,8 @@ pub const ACTION_NAMES: [&str; N_ACTIONS] = ["stay", "up", "down", "left", "righ
 /// One-character arrows for drawing policies, indexed by action id.
 pub const ACTION_ARROWS: [char; N_ACTIONS] = ['·', '↑', '↓', '←', '→'];
 
-/// Row and column offsets of each action (up is row − 1).
-const OFFSETS: [(isize, isize); N_ACTIONS] = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)];
+/// Row and column offsets of each action (up is row − 1): the device plant's, one definition.
+const OFFSETS: [(i32, i32); N_ACTIONS] = firmware_sim::MOVES;
 
 /// An invalid grid-world parameter.
 #[derive(Debug, Clone, PartialEq)]
@@ -71,7 +71,10 @@ impl GridWorld {
     pub fn next_state(&self, s: usize, a: usize) -> usize {
         let (r, c) = self.map.cells[s];
         let (dr, dc) = OFFSETS[a];
-        let target = match (r.checked_add_signed(dr), c.checked_add_signed(dc)) {
+        let target = match (
+            r.checked_add_signed(dr as isize),
+            c.checked_add_signed(dc as isize),
+        ) {
             (Some(nr), Some(nc)) => self.map.state_at(nr, nc),
             _ => None,
         };
