@@ -58,6 +58,13 @@ impl Reward<'_> {
 
     /// Calls `f(cell, reward)` for every cell with a nonzero reward.
     pub fn for_each_nonzero(&self, mut f: impl FnMut(usize, f32)) {
+        self.visit_nonzero(&mut f);
+    }
+
+    /// [`Reward::for_each_nonzero`] through one non-generic body, so the device's flash holds a
+    /// single copy of the loop whatever the callers (a call per entry; rewards are short).
+    #[inline(never)]
+    fn visit_nonzero(&self, f: &mut dyn FnMut(usize, f32)) {
         match self {
             Reward::Sparse(entries) => entries
                 .iter()
