@@ -37,7 +37,8 @@ use crate::data::codebook::Codebook;
 use crate::data::dataset::Dataset;
 use crate::learn::basis::Basis;
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::linalg::solvers::DenseSolveCore;
+use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -204,67 +205,35 @@ fn visitation_weights(rows: &Rows, actions: &[usize], gamma: f64) -> Vec<f32> {
 }
 
 /// Overwrites `h`, a symmetric positive semidefinite `k × k` matrix (column-major), with
-/// `(H + λI)⁻¹`, `λ` = [`RIDGE`] times its mean eigenvalue; `l` and `m` are `k²` of scratch.
-fn invert_hessian(h: &mut [f32], k: usize, l: &mut [f64], m: &mut [f64]) {
+/// `(H + λI)⁻¹`, `λ` = [`RIDGE`] times its mean eigenvalue, by faer's Cholesky factorization in
+/// `f64`; `λ⁻¹I` should the factorization break down (only from rounding).
+fn invert_hessian(h: &mut [f32], k: usize) {
     let trace: f64 = (0..k).map(|i| f64::from(h[i * k + i])).sum();
     let lambda = RIDGE * trace / k as f64 + 1e-30;
-    // Cholesky factor H + λI = L Lᵀ, L stored by rows (l[i·k + p] = L[i][p], p ≤ i); the f32
-    // products are symmetric only up to rounding, so the mean of both triangles is factored.
-    for i in 0..k {
-        for p in 0..=i {
-            let mut x = 0.5 * f64::from(h[p * k + i] + h[i * k + p]);
-            if p == i {
-                x += lambda;
+    // The f32 products are symmetric only up to rounding, so the mean of both triangles is
+    // factored.
+    let regularized = Mat::<f64>::from_fn(k, k, |i, j| {
+        let x = 0.5 * f64::from(h[j * k + i] + h[i * k + j]);
+        if i == j {
+            x + lambda
+        } else {
+            x
+        }
+    });
+    match regularized.llt(Side::Lower) {
+        Ok(llt) => {
+            let inverse = llt.inverse();
+            for j in 0..k {
+                for i in 0..k {
+                    h[j * k + i] = inverse[(i.max(j), i.min(j))] as f32;
+                }
             }
-            x -= dot(&l[i * k..i * k + p], &l[p * k..p * k + p]);
-            if p < i {
-                l[i * k + p] = x / l[p * k + p];
-            } else if x > 0.0 {
-                l[i * k + i] = x.sqrt();
-            } else {
-                // Breakdown (only from rounding): fall back to λ⁻¹ I.
-                h.iter_mut().for_each(|v| *v = 0.0);
-                (0..k).for_each(|d| h[d * k + d] = (1.0 / lambda) as f32);
-                return;
-            }
+        }
+        Err(_) => {
+            h.iter_mut().for_each(|v| *v = 0.0);
+            (0..k).for_each(|d| h[d * k + d] = (1.0 / lambda) as f32);
         }
     }
-    // M = L⁻¹ by columns (m[j·k + i] = M[i][j]), forward substitution of the unit vectors,
-    // then H⁻¹ = Mᵀ M, whose (a, b) entry is the dot of columns a and b below max(a, b).
-    for j in 0..k {
-        let col = &mut m[j * k..(j + 1) * k];
-        col[..j].iter_mut().for_each(|v| *v = 0.0);
-        for i in j..k {
-            let rhs = if i == j { 1.0 } else { 0.0 };
-            col[i] = (rhs - dot(&l[i * k + j..i * k + i], &col[j..i])) / l[i * k + i];
-        }
-    }
-    for a in 0..k {
-        for b in a..k {
-            let v = dot(&m[a * k + b..(a + 1) * k], &m[b * k + b..(b + 1) * k]) as f32;
-            h[a * k + b] = v;
-            h[b * k + a] = v;
-        }
-    }
-}
-
-/// `xᵀy`, with eight partial sums so that the loop vectorizes.
-fn dot(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len().min(y.len());
-    let (xc, yc) = (x[..n].chunks_exact(8), y[..n].chunks_exact(8));
-    let tail: f64 = xc
-        .remainder()
-        .iter()
-        .zip(yc.remainder())
-        .map(|(a, b)| a * b)
-        .sum();
-    let mut acc = [0.0f64; 8];
-    for (a, b) in xc.zip(yc) {
-        for i in 0..8 {
-            acc[i] += a[i] * b[i];
-        }
-    }
-    acc.iter().sum::<f64>() + tail
 }
 
 /// Trains a PSM basis on `dataset` for the policies of `codebook`; `progress(step, loss)` is
@@ -336,7 +305,6 @@ pub fn train(
     let mut hessians_w = Mat::<f32>::zeros(kk, batch);
     let mut hessians_phi = Mat::<f32>::zeros(kk, n_sa);
     let mut step_w = Mat::<f32>::zeros(1, k);
-    let (mut scratch_l, mut scratch_m) = (vec![0.0f64; kk], vec![0.0f64; kk]);
     // Without codes there is nothing to fit: φ stays at its initialization.
     let steps = if n_codes == 0 { 0 } else { config.steps };
     for step in 0..steps {
@@ -446,7 +414,7 @@ pub fn train(
         // w_z ← w_z − η (ΦᵀD_zΦ)⁻¹ ΦᵀD_z δ_z and Φ_sa ← Φ_sa − η (D δ W)_sa (Σ_z d_z(sa) w_z w_zᵀ)⁻¹.
         for (bi, &z) in codes.iter().enumerate() {
             let inv = hessians_w.col_as_slice_mut(bi);
-            invert_hessian(inv, k, &mut scratch_l, &mut scratch_m);
+            invert_hessian(inv, k);
             matmul(
                 step_w.as_mut(),
                 Accum::Replace,
@@ -464,7 +432,7 @@ pub fn train(
                 continue;
             }
             let inv = hessians_phi.col_as_slice_mut(sa);
-            invert_hessian(inv, k, &mut scratch_l, &mut scratch_m);
+            invert_hessian(inv, k);
             matmul(
                 phi.as_mut().subrows_mut(sa * ns, ns),
                 Accum::Add,
@@ -576,13 +544,21 @@ mod tests {
     }
 
     #[test]
+    fn an_indefinite_hessian_falls_back_to_the_scaled_identity() {
+        // Eigenvalues 3 and −1: no ridge of RIDGE · (mean eigenvalue 1) makes it definite.
+        let mut h = vec![1.0f32, 2.0, 2.0, 1.0];
+        invert_hessian(&mut h, 2);
+        let inv_lambda = (1.0 / (RIDGE + 1e-30)) as f32;
+        assert_eq!(h, vec![inv_lambda, 0.0, 0.0, inv_lambda]);
+    }
+
+    #[test]
     fn inverts_a_regularized_hessian() {
         let k = 5;
         let a = Mat::<f32>::from_fn(k, 7, |i, j| ((i * 7 + j * 3) % 11) as f32 - 5.0);
         let h = &a * a.transpose();
         let mut inv: Vec<f32> = (0..k * k).map(|i| h[(i % k, i / k)]).collect();
-        let (mut l, mut m) = (vec![0.0; k * k], vec![0.0; k * k]);
-        invert_hessian(&mut inv, k, &mut l, &mut m);
+        invert_hessian(&mut inv, k);
         let product = &h * MatRef::from_column_major_slice(&inv, k, k);
         for i in 0..k {
             for j in 0..k {
