@@ -177,9 +177,11 @@ impl<'a> WeightProblem<'a> {
         }
         let cv = Mat::from_fn(self.c.len(), 1, |j, _| self.c[j] / norm);
         let along = self.phi * &cv;
+        // Copies of a row are the same constraint: only the first of each is a candidate.
+        let first = self.first_copies();
         // Step to the boundary of row i along ĉ from w = 0 (b ≥ 0): b_i / −(φ_i·ĉ).
         let mut hit: Vec<(f64, usize)> = (0..rows)
-            .filter(|&i| along[(i, 0)] < 0.0)
+            .filter(|&i| first[i] && along[(i, 0)] < 0.0)
             .map(|i| (self.b[i] / -along[(i, 0)], i))
             .collect();
         hit.sort_by(|x, y| x.0.total_cmp(&y.0));
@@ -196,7 +198,7 @@ impl<'a> WeightProblem<'a> {
             iterations += solution.iterations;
             let slack = self.slacks(&solution.w);
             let mut violated: Vec<(f64, usize)> = (0..rows)
-                .filter(|&i| !in_set[i] && slack[i] < -ROW_TOLERANCE)
+                .filter(|&i| first[i] && !in_set[i] && slack[i] < -ROW_TOLERANCE)
                 .map(|i| (slack[i], i))
                 .collect();
             if violated.is_empty() {
@@ -212,6 +214,37 @@ impl<'a> WeightProblem<'a> {
             }
         }
         self.solve_exact_all_rows()
+    }
+
+    /// For every row, whether no earlier row is identical to it (the same `φᵢ` and `bᵢ`, bit
+    /// for bit). Successor measures repeat rows: in a deterministic world every `(s, a)` that
+    /// leads to the same cell has the same row, and a copy of a constraint adds nothing. Rows
+    /// are told apart by a hash and compared exactly; a row whose hash collides with a
+    /// different row counts as a first copy.
+    fn first_copies(&self) -> Vec<bool> {
+        use std::collections::hash_map::{DefaultHasher, Entry};
+        use std::collections::HashMap;
+        use std::hash::Hasher;
+        let (rows, k) = (self.phi.nrows(), self.phi.ncols());
+        let same = |a: usize, b: usize| {
+            self.b[a].to_bits() == self.b[b].to_bits()
+                && (0..k).all(|j| self.phi[(a, j)].to_bits() == self.phi[(b, j)].to_bits())
+        };
+        let mut seen: HashMap<u64, usize> = HashMap::with_capacity(rows);
+        (0..rows)
+            .map(|i| {
+                let mut hasher = DefaultHasher::new();
+                hasher.write_u64(self.b[i].to_bits());
+                (0..k).for_each(|j| hasher.write_u64(self.phi[(i, j)].to_bits()));
+                match seen.entry(hasher.finish()) {
+                    Entry::Vacant(slot) => {
+                        slot.insert(i);
+                        true
+                    }
+                    Entry::Occupied(slot) => !same(*slot.get(), i),
+                }
+            })
+            .collect()
     }
 
     /// Solves the problem exactly with clarabel on every row at once.
@@ -313,6 +346,31 @@ mod tests {
         let b = (0..rows).map(|_| rng.random_range(0.05..1.0)).collect();
         let c = (0..k).map(|_| rng.random_range(-1.0..1.0)).collect();
         (phi, b, c)
+    }
+
+    /// Every row four times (as successor measures repeat rows): constraint generation holds one
+    /// copy of each and reaches the optimum of all rows.
+    #[test]
+    fn copies_of_a_row_enter_the_constraint_set_once() {
+        let (phi, b, c) = instance(1000, 8, 7);
+        let copies = Mat::from_fn(4000, 8, |i, j| phi[(i / 4, j)]);
+        let b4: Vec<f64> = (0..4000).map(|i| b[i / 4]).collect();
+        let problem = WeightProblem {
+            phi: &copies,
+            b: &b4,
+            c,
+            c0: 0.0,
+            radius: 10.0,
+        };
+        let first = problem.first_copies();
+        assert_eq!(first.iter().filter(|&&f| f).count(), 1000);
+        assert!((0..4000).all(|i| first[i] == (i % 4 == 0)));
+        let full = problem.solve_exact_all_rows().unwrap();
+        let generated = problem.solve_exact().unwrap();
+        assert!(generated.rows_used < 1000, "{}", generated.rows_used);
+        assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
+        let gap = problem.relative_gap(&full, &generated.w);
+        assert!(gap < 1e-7, "gap {gap}");
     }
 
     #[test]
