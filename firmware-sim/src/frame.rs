@@ -7,9 +7,10 @@
 //! byte or a reset. [`encode`] writes a frame in one pass through `postcard`'s serializer,
 //! with no intermediate buffer; a [`Deframer`] receives a byte stream one byte at a time,
 //! undoes COBS as the bytes arrive, checks the CRC at the delimiter and hands out the payload,
-//! which [`decode`] turns into a message. Nothing here allocates or panics on any input: a
-//! `panic-never` link of receive → decode → reply → encode for `thumbv7em-none-eabihf`
-//! (release) leaves no panicking branch.
+//! which [`decode`] turns into a message. Nothing here allocates or panics on any input: the
+//! `panic-never-link` image (`src/bin/panic_never_link.rs`) links the application's receive →
+//! request decode → handling → reply encode, and storage boot, for `thumbv7em-none-eabihf`
+//! (release) with no panicking branch.
 //!
 //! A sender that may have left a partial frame on the line (after a reset, say) can send a
 //! lone `0x00` first: the receiver ignores empty frames.

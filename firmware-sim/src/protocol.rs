@@ -10,9 +10,21 @@
 //! The worst-case encoded sizes are fixed at compile time: [`MAX_REQUEST_BYTES`],
 //! [`MAX_REPLY_BYTES`] and [`MAX_FRAME_BYTES`], the receive buffer a [`crate::frame::Deframer`]
 //! needs on either side.
+//!
+//! Decoding a request and encoding a reply are on the device's untrusted-input path, which the
+//! `panic-never-link` image proves free of panicking branches. Two pieces of the derived serde
+//! code would leave one there, so they are written out here with the same bytes on the wire:
+//! [`RequestBody`]'s `Deserialize` (the derived one formats an unknown variant index through
+//! `serde`'s `Unexpected`, whose float formatting panics, and reads each reward's `f32` through
+//! postcard's fixed-width copy), and the replies' integers, which are written as postcard's
+//! varints by [`Varint`] (postcard's own encoder keeps a bounds check at `opt-level = "s"`).
+use core::fmt;
+
 use heapless::Vec as HVec;
 use psm_core::MAX_SPARSE_REWARDS;
-use serde::{Deserialize, Serialize};
+use serde::de::{EnumAccess, Error as _, SeqAccess, VariantAccess, Visitor};
+use serde::ser::SerializeTuple;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::frame::{max_frame_len, FrameError};
 
@@ -31,7 +43,7 @@ pub struct Request {
 /// What a [`Request`] asks the device to do.
 // No heap to box into: a request is decoded into one fixed slot (about 530 bytes) at a time.
 #[allow(clippy::large_enum_variant)]
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[derive(Serialize, Clone, Debug, PartialEq)]
 pub enum RequestBody {
     /// Replace the current task with a sparse reward over cells and start solving it.
     SetTask {
@@ -66,6 +78,7 @@ pub enum RequestBody {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct Reply {
     /// The `seq` of the request answered, or `None` when the request could not be read at all.
+    #[serde(serialize_with = "varint_option")]
     pub seq: Option<u16>,
     /// The outcome.
     pub body: ReplyBody,
@@ -96,6 +109,7 @@ pub enum NackReason {
     /// A `Chunk` did not start where the previous one ended.
     OutOfOrder {
         /// The offset the device expects next.
+        #[serde(serialize_with = "varint")]
         expected: u32,
     },
     /// The artifact does not fit the flash slot, or a chunk runs past the announced length.
@@ -130,17 +144,22 @@ impl From<FrameError> for NackReason {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct DeviceStatus {
     /// The id of the basis in use, or `None` when the device has no valid basis.
+    #[serde(serialize_with = "varint_option")]
     pub basis_id: Option<u32>,
     /// The id of the current task, or `None` when no task has been set.
+    #[serde(serialize_with = "varint_option")]
     pub task_id: Option<u32>,
     /// Where the solve of the current task stands.
     pub solve: SolveState,
     /// The next offset an upload in progress expects, or `None` when no upload is in progress.
+    #[serde(serialize_with = "varint_option")]
     pub upload_offset: Option<u32>,
     /// Control ticks run since boot (wrapping).
+    #[serde(serialize_with = "varint")]
     pub ticks: u32,
     /// The cell the sensor reported at the last tick, or `None` before the first tick or when
     /// the reading was unusable.
+    #[serde(serialize_with = "cell_option")]
     pub cell: Option<(u16, u16)>,
     /// The action applied at the last tick (stay, up, down, left, right as 0 to 4), or `None`
     /// before the first tick.
@@ -155,15 +174,172 @@ pub enum SolveState {
     /// The current task is being solved.
     Solving {
         /// Solver passes run so far.
+        #[serde(serialize_with = "varint")]
         passes: u32,
     },
     /// The current task's solution is in use.
     Solved {
         /// Solver passes the solve took.
+        #[serde(serialize_with = "varint")]
         passes: u32,
         /// Whether the solver met its tolerance (rather than stopping at its pass limit).
         converged: bool,
     },
+}
+
+impl<'de> Deserialize<'de> for RequestBody {
+    /// Reads postcard's encoding of the derived `Serialize`: a varint variant index, then the
+    /// variant's fields in order (each reward's `f32` as its four little-endian bytes).
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        const VARIANTS: &[&str] = &["SetTask", "BeginUpload", "Chunk", "Commit", "Status"];
+        deserializer.deserialize_enum("RequestBody", VARIANTS, BodyVisitor)
+    }
+}
+
+/// Reads a [`RequestBody`]'s variant index and dispatches on it.
+struct BodyVisitor;
+
+impl<'de> Visitor<'de> for BodyVisitor {
+    type Value = RequestBody;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("a request body")
+    }
+
+    fn visit_enum<A: EnumAccess<'de>>(self, data: A) -> Result<RequestBody, A::Error> {
+        let (index, variant) = data.variant::<u32>()?;
+        match index {
+            0 => variant.struct_variant(&["task_id", "rewards"], FieldsVisitor(index)),
+            1 => variant.struct_variant(&["basis_id", "len", "crc"], FieldsVisitor(index)),
+            2 => variant.struct_variant(&["offset", "data"], FieldsVisitor(index)),
+            3 => variant.unit_variant().map(|()| RequestBody::Commit),
+            4 => variant.unit_variant().map(|()| RequestBody::Status),
+            _ => Err(A::Error::custom("unknown request variant")),
+        }
+    }
+}
+
+/// Reads the fields of the struct variant with index 0 (`SetTask`), 1 (`BeginUpload`) or
+/// 2 (`Chunk`).
+struct FieldsVisitor(u32);
+
+/// The next field of a struct variant; a missing one is an error.
+fn field<'de, A: SeqAccess<'de>, T: Deserialize<'de>>(seq: &mut A) -> Result<T, A::Error> {
+    seq.next_element()?
+        .ok_or_else(|| A::Error::custom("missing field"))
+}
+
+impl<'de> Visitor<'de> for FieldsVisitor {
+    type Value = RequestBody;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("the fields of a request body")
+    }
+
+    // Struct literals evaluate their fields in the order written: the order on the wire.
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<RequestBody, A::Error> {
+        match self.0 {
+            0 => Ok(RequestBody::SetTask {
+                task_id: field(&mut seq)?,
+                rewards: field::<_, Rewards>(&mut seq)?.0,
+            }),
+            1 => Ok(RequestBody::BeginUpload {
+                basis_id: field(&mut seq)?,
+                len: field(&mut seq)?,
+                crc: field(&mut seq)?,
+            }),
+            _ => Ok(RequestBody::Chunk {
+                offset: field(&mut seq)?,
+                data: field(&mut seq)?,
+            }),
+        }
+    }
+}
+
+/// A `SetTask` reward list as postcard encodes `HVec<(u16, f32), _>`: a length, then per
+/// entry the cell's varint and the reward's four little-endian bytes.
+struct Rewards(HVec<(u16, f32), MAX_SPARSE_REWARDS>);
+
+impl<'de> Deserialize<'de> for Rewards {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        deserializer.deserialize_seq(RewardsVisitor)
+    }
+}
+
+/// Reads a [`Rewards`] list, refusing one entry more than it holds.
+struct RewardsVisitor;
+
+impl<'de> Visitor<'de> for RewardsVisitor {
+    type Value = Rewards;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("a reward list")
+    }
+
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Rewards, A::Error> {
+        let mut list = HVec::new();
+        while let Some((cell, bytes)) = seq.next_element::<(u16, [u8; 4])>()? {
+            list.push((cell, f32::from_le_bytes(bytes)))
+                .map_err(|_| A::Error::custom("too many rewards"))?;
+        }
+        Ok(Rewards(list))
+    }
+}
+
+/// An unsigned integer written as postcard writes it, a LEB128 varint (7 bits a byte, low
+/// bits first), but as a tuple of its bytes, which postcard copies as they are.
+struct Varint(u32);
+
+impl Serialize for Varint {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut bytes = [0u8; U32];
+        let mut len = 0;
+        let mut rest = self.0;
+        for byte in bytes.iter_mut() {
+            len += 1;
+            // Truncation intended: the low 7 bits.
+            *byte = (rest & 0x7F) as u8;
+            rest >>= 7;
+            if rest == 0 {
+                break;
+            }
+            *byte |= 0x80;
+        }
+        let mut tuple = serializer.serialize_tuple(len)?;
+        for byte in bytes.iter().take(len) {
+            tuple.serialize_element(byte)?;
+        }
+        tuple.end()
+    }
+}
+
+/// Writes an integer field through [`Varint`].
+fn varint<T: Copy + Into<u32>, S: Serializer>(value: &T, serializer: S) -> Result<S::Ok, S::Error> {
+    Varint((*value).into()).serialize(serializer)
+}
+
+/// Writes an optional integer field through [`Varint`].
+fn varint_option<T: Copy + Into<u32>, S: Serializer>(
+    value: &Option<T>,
+    serializer: S,
+) -> Result<S::Ok, S::Error> {
+    match value {
+        Some(v) => serializer.serialize_some(&Varint((*v).into())),
+        None => serializer.serialize_none(),
+    }
+}
+
+/// Writes an optional `(row, col)` cell through [`Varint`].
+fn cell_option<S: Serializer>(
+    value: &Option<(u16, u16)>,
+    serializer: S,
+) -> Result<S::Ok, S::Error> {
+    match value {
+        Some((row, col)) => {
+            serializer.serialize_some(&(Varint((*row).into()), Varint((*col).into())))
+        }
+        None => serializer.serialize_none(),
+    }
 }
 
 // Worst-case postcard sizes: unsigned integers are LEB128 varints (7 bits a byte), an enum
@@ -488,6 +664,44 @@ pub(crate) mod tests {
             let (back, n) = through_the_link(&req);
             proptest::prop_assert_eq!(back, req);
             proptest::prop_assert!(n <= MAX_FRAME_BYTES);
+        }
+    }
+
+    /// The postcard bytes of `msg`.
+    pub(crate) fn to_bytes<T: Serialize>(msg: &T) -> std::vec::Vec<u8> {
+        postcard::to_slice(msg, &mut [0u8; 1024]).unwrap().to_vec()
+    }
+
+    #[test]
+    fn replies_write_postcards_varints() {
+        let mut values: std::vec::Vec<u32> = (0..=20).map(|b| 1u32 << b).collect();
+        values.extend(values.clone().iter().map(|v| v - 1));
+        values.extend([
+            u32::MAX,
+            u32::MAX - 1,
+            0x0FFF_FFFF,
+            0x1000_0000,
+            300,
+            16_383,
+        ]);
+        for v in values {
+            assert_eq!(to_bytes(&Varint(v)), to_bytes(&v), "{v}");
+            if let Ok(small) = u16::try_from(v) {
+                let reply = Reply {
+                    seq: Some(small),
+                    body: ReplyBody::Status(DeviceStatus {
+                        basis_id: Some(v),
+                        task_id: None,
+                        solve: SolveState::Solving { passes: v },
+                        upload_offset: Some(v),
+                        ticks: v,
+                        cell: Some((small, small)),
+                        action: None,
+                    }),
+                };
+                let bytes = to_bytes(&reply);
+                assert_eq!(decode::<Reply>(&bytes), Ok(reply), "{v}");
+            }
         }
     }
 }

@@ -207,24 +207,16 @@ struct SlotHeader {
 impl SlotHeader {
     /// The six header words, magic first and the header's CRC last.
     fn words(&self) -> [[u8; 4]; 6] {
-        let mut fields = [0u8; 20];
-        for (dst, word) in fields.chunks_exact_mut(4).zip([
+        let fields = [
             SLOT_MAGIC,
             self.sequence.to_le_bytes(),
             self.basis_id.to_le_bytes(),
             self.len.to_le_bytes(),
             self.crc.to_le_bytes(),
-        ]) {
-            dst.copy_from_slice(&word);
-        }
-        [
-            SLOT_MAGIC,
-            self.sequence.to_le_bytes(),
-            self.basis_id.to_le_bytes(),
-            self.len.to_le_bytes(),
-            self.crc.to_le_bytes(),
-            crc32(&fields).to_le_bytes(),
-        ]
+        ];
+        let [magic, sequence, basis_id, len, crc] = fields;
+        let check = crc32(fields.as_flattened()).to_le_bytes();
+        [magic, sequence, basis_id, len, crc, check]
     }
 
     /// Parses and checks (magic and CRC) the header at the start of `bytes`.
