@@ -734,4 +734,217 @@ mod tests {
             prop_assert_eq!(receive::<1100>(&frame), std::vec![Ok(payload)]);
         }
     }
+
+    /// What a receiver of `N` bytes must report for `stream`, by the COBS specification read
+    /// directly: per delimited frame, nothing when empty, `Overflow` beyond `N` bytes, else
+    /// [`reference_frame`]'s verdict. Bytes after the last delimiter are an unfinished frame.
+    fn reference_receive<const N: usize>(stream: &[u8]) -> Vec<Result<Vec<u8>, FrameError>> {
+        let mut out = Vec::new();
+        let mut frame = Vec::new();
+        for &byte in stream {
+            if byte != 0 {
+                frame.push(byte);
+                continue;
+            }
+            let frame = std::mem::take(&mut frame);
+            if frame.is_empty() {
+                continue;
+            }
+            if frame.len() > N {
+                out.push(Err(FrameError::Overflow));
+                continue;
+            }
+            out.push(reference_frame(&frame));
+        }
+        out
+    }
+
+    /// One delimited frame of at most the receiver's size, decoded by the COBS specification:
+    /// `Cobs` when a run announces more bytes than the frame has, `Crc` when the decoded bytes
+    /// are shorter than a CRC or fail it, else the payload.
+    fn reference_frame(frame: &[u8]) -> Result<Vec<u8>, FrameError> {
+        let (mut decoded, mut at) = (Vec::new(), 0);
+        while at < frame.len() {
+            let code = usize::from(frame[at]);
+            let run = frame.get(at + 1..at + code).ok_or(FrameError::Cobs)?;
+            decoded.extend_from_slice(run);
+            at += code;
+            if code < 0xFF && at < frame.len() {
+                decoded.push(0);
+            }
+        }
+        let (payload, crc) = decoded
+            .split_last_chunk::<CRC_BYTES>()
+            .ok_or(FrameError::Crc)?;
+        if crc32(payload) == u32::from_le_bytes(*crc) {
+            Ok(payload.to_vec())
+        } else {
+            Err(FrameError::Crc)
+        }
+    }
+
+    /// Positions of the COBS code bytes of one frame (delimiter excluded).
+    fn code_positions(frame: &[u8]) -> Vec<usize> {
+        let mut at = 0;
+        let mut positions = Vec::new();
+        while at < frame.len() && frame[at] != 0 {
+            positions.push(at);
+            at += usize::from(frame[at]);
+        }
+        positions
+    }
+
+    /// One change to a frame's COBS structure.
+    #[derive(Clone, Copy, Debug)]
+    enum CobsMutation {
+        /// A code byte replaced by another nonzero value.
+        Code { which: usize, value: u8 },
+        /// The frame cut short before its delimiter (which then follows at once).
+        Cut { at: usize },
+        /// A delimiter inserted into the frame.
+        Split { at: usize },
+        /// A byte removed.
+        Drop { at: usize },
+        /// The frame's bytes repeated before its delimiter (an overlong frame, or a run past
+        /// its announced end).
+        Repeat { times: usize },
+    }
+
+    fn arb_cobs_mutation() -> impl Strategy<Value = CobsMutation> {
+        prop_oneof![
+            3 => (any::<usize>(), 1u8..=255).prop_map(|(which, value)| CobsMutation::Code { which, value }),
+            2 => any::<usize>().prop_map(|at| CobsMutation::Cut { at }),
+            1 => any::<usize>().prop_map(|at| CobsMutation::Split { at }),
+            1 => any::<usize>().prop_map(|at| CobsMutation::Drop { at }),
+            1 => (1usize..4).prop_map(|times| CobsMutation::Repeat { times }),
+        ]
+    }
+
+    impl CobsMutation {
+        fn apply(self, frame: &mut Vec<u8>) {
+            let body = frame.len() - 1;
+            if body == 0 {
+                return;
+            }
+            match self {
+                CobsMutation::Code { which, value } => {
+                    let codes = code_positions(frame);
+                    if !codes.is_empty() {
+                        frame[codes[which % codes.len()]] = value;
+                    }
+                }
+                CobsMutation::Cut { at } => {
+                    frame.truncate(at % body);
+                    frame.push(0);
+                }
+                CobsMutation::Split { at } => frame.insert(at % body, 0),
+                CobsMutation::Drop { at } => drop(frame.remove(at % body)),
+                CobsMutation::Repeat { times } => {
+                    let copy = frame[..body].to_vec();
+                    for _ in 0..times {
+                        frame.splice(body..body, copy.iter().copied());
+                    }
+                }
+            }
+        }
+    }
+
+    /// What a frame's receipt amounted to, for counts.
+    fn outcome(result: &Result<Vec<u8>, FrameError>) -> &'static str {
+        match result {
+            Ok(_) => "ok",
+            Err(FrameError::Overflow) => "overflow",
+            Err(FrameError::Cobs) => "cobs",
+            Err(FrameError::Crc) => "crc",
+            Err(_) => "other",
+        }
+    }
+
+    /// Frames of every message with their COBS structure changed, sent back to back: the
+    /// deframer reports exactly what the COBS specification says, frame by frame, and the
+    /// structural errors (`Cobs`, `Overflow`) occur, not only CRC failures.
+    #[test]
+    fn cobs_mutations_are_received_as_the_specification_says() {
+        use proptest::strategy::ValueTree;
+        use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+        let mut runner = TestRunner::new_with_rng(
+            Config::default(),
+            TestRng::from_seed(RngAlgorithm::ChaCha, &[6; 32]),
+        );
+        let frames = all_frames();
+        let mutations = proptest::collection::vec(arb_cobs_mutation(), 1..3);
+        let mut counts = std::collections::BTreeMap::new();
+        for round in 0..300 {
+            let mut stream = Vec::new();
+            for frame in &frames {
+                let mut frame = frame.clone();
+                if round % 4 != 0 {
+                    for m in mutations.new_tree(&mut runner).unwrap().current() {
+                        m.apply(&mut frame);
+                    }
+                }
+                stream.extend_from_slice(&frame);
+            }
+            let got = receive::<MAX_FRAME_BYTES>(&stream);
+            assert_eq!(
+                got,
+                reference_receive::<MAX_FRAME_BYTES>(&stream),
+                "round {round}"
+            );
+            for result in &got {
+                *counts.entry(outcome(result)).or_insert(0) += 1;
+            }
+        }
+        std::eprintln!("COBS-mutated frames by outcome: {counts:?}");
+        for kind in ["ok", "crc", "cobs", "overflow"] {
+            assert!(
+                counts.get(kind).copied().unwrap_or(0) >= 50,
+                "{kind}: {counts:?}"
+            );
+        }
+    }
+
+    proptest! {
+        /// A message's payload mutated by structure (a varint, a tag, a length, cut short or
+        /// extended) and framed again, CRC and COBS recomputed: the link delivers exactly the
+        /// mutated payload, and decoding it gives exactly what the protocol grammar says.
+        #[test]
+        fn mutated_payloads_with_a_fresh_crc_reach_the_decoder(
+            index in 0usize..24,
+            mutations in proptest::collection::vec(crate::protocol::tests::arb_mutation(), 1..4),
+        ) {
+            use crate::protocol::tests::{check_payload, mutate};
+            let (requests, replies) = (all_requests(), all_replies());
+            let payload = match requests.get(index) {
+                Some(req) => mutate(req, true, &mutations),
+                None => mutate(&replies[(index - requests.len()) % replies.len()], false, &mutations),
+            };
+            let frame = frame_of(&Raw(&payload));
+            let expected = if frame.len() - 1 > MAX_FRAME_BYTES {
+                Err(FrameError::Overflow)
+            } else {
+                Ok(payload.clone())
+            };
+            prop_assert_eq!(receive::<MAX_FRAME_BYTES>(&frame), std::vec![expected]);
+            check_payload(&payload);
+        }
+
+        /// Random COBS structure changes on random frames, as the seeded test above.
+        #[test]
+        fn cobs_mutations_of_any_frame_match_the_specification(
+            index in 0usize..24,
+            mutations in proptest::collection::vec(arb_cobs_mutation(), 1..4),
+        ) {
+            let frames = all_frames();
+            let mut frame = frames[index % frames.len()].clone();
+            for m in mutations {
+                m.apply(&mut frame);
+            }
+            prop_assert_eq!(receive::<64>(&frame), reference_receive::<64>(&frame));
+            prop_assert_eq!(
+                receive::<MAX_FRAME_BYTES>(&frame),
+                reference_receive::<MAX_FRAME_BYTES>(&frame)
+            );
+        }
+    }
 }

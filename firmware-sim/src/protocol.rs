@@ -667,6 +667,58 @@ pub(crate) mod tests {
         }
     }
 
+    fn arb_reply() -> impl proptest::strategy::Strategy<Value = Reply> {
+        use proptest::prelude::*;
+        let opt_u32 = || proptest::option::of(any::<u32>());
+        let solve = prop_oneof![
+            Just(SolveState::Idle),
+            any::<u32>().prop_map(|passes| SolveState::Solving { passes }),
+            (any::<u32>(), any::<bool>())
+                .prop_map(|(passes, converged)| SolveState::Solved { passes, converged }),
+        ];
+        let status = (
+            (opt_u32(), opt_u32(), solve, opt_u32()),
+            (
+                any::<u32>(),
+                proptest::option::of((any::<u16>(), any::<u16>())),
+                proptest::option::of(any::<u8>()),
+            ),
+        )
+            .prop_map(
+                |((basis_id, task_id, solve, upload_offset), (ticks, cell, action))| {
+                    ReplyBody::Status(DeviceStatus {
+                        basis_id,
+                        task_id,
+                        solve,
+                        upload_offset,
+                        ticks,
+                        cell,
+                        action,
+                    })
+                },
+            );
+        let body = prop_oneof![
+            Just(ReplyBody::Ack),
+            (0usize..11, any::<u32>()).prop_map(|(i, expected)| {
+                let reasons: std::vec::Vec<NackReason> = all_replies()
+                    .into_iter()
+                    .filter_map(|r| match r.body {
+                        ReplyBody::Nack(reason) => Some(reason),
+                        _ => None,
+                    })
+                    .collect();
+                match reasons[i % reasons.len()] {
+                    NackReason::OutOfOrder { .. } => {
+                        ReplyBody::Nack(NackReason::OutOfOrder { expected })
+                    }
+                    reason => ReplyBody::Nack(reason),
+                }
+            }),
+            status,
+        ];
+        (proptest::option::of(any::<u16>()), body).prop_map(|(seq, body)| Reply { seq, body })
+    }
+
     /// The postcard bytes of `msg`.
     pub(crate) fn to_bytes<T: Serialize>(msg: &T) -> std::vec::Vec<u8> {
         postcard::to_slice(msg, &mut [0u8; 1024]).unwrap().to_vec()
@@ -702,6 +754,464 @@ pub(crate) mod tests {
                 let bytes = to_bytes(&reply);
                 assert_eq!(decode::<Reply>(&bytes), Ok(reply), "{v}");
             }
+        }
+    }
+
+    /// The kinds of field the reference reader finds on the wire, for targeted mutations.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub(crate) enum Kind {
+        /// An unsigned varint of this many bits (an enum variant index is a `u32`).
+        Varint(u32),
+        /// An `Option` or `bool` tag byte.
+        Tag,
+        /// A byte stored as it is (a `u8`, a byte of an `f32`).
+        Raw,
+    }
+
+    /// Where a field is in a payload and what it is.
+    #[derive(Clone, Copy, Debug)]
+    pub(crate) struct Field {
+        pub(crate) at: usize,
+        pub(crate) len: usize,
+        pub(crate) kind: Kind,
+    }
+
+    /// A reader of the protocol's postcard grammar written from postcard's specification
+    /// (varints of at most `ceil(bits / 7)` bytes whose last byte fits, tag bytes 0 or 1,
+    /// lengths as `usize` varints), independent of serde. It records the fields it reads and
+    /// writes the canonical encoding of what it read (an overlong varint is shortened).
+    pub(crate) struct Reader<'a> {
+        bytes: &'a [u8],
+        at: usize,
+        pub(crate) fields: std::vec::Vec<Field>,
+        canonical: std::vec::Vec<u8>,
+    }
+
+    impl<'a> Reader<'a> {
+        pub(crate) fn new(bytes: &'a [u8]) -> Self {
+            Reader {
+                bytes,
+                at: 0,
+                fields: std::vec::Vec::new(),
+                canonical: std::vec::Vec::new(),
+            }
+        }
+
+        fn varint(&mut self, bits: u32) -> Option<u64> {
+            let max = bits.div_ceil(7) as usize;
+            let (start, mut value) = (self.at, 0u64);
+            for i in 0..max {
+                let byte = *self.bytes.get(self.at)?;
+                self.at += 1;
+                value |= u64::from(byte & 0x7F) << (7 * i);
+                if byte & 0x80 == 0 {
+                    if i == max - 1 && u32::from(byte) > (1 << (bits % 7)) - 1 {
+                        return None;
+                    }
+                    self.fields.push(Field {
+                        at: start,
+                        len: i + 1,
+                        kind: Kind::Varint(bits),
+                    });
+                    let mut rest = value;
+                    loop {
+                        let low = (rest & 0x7F) as u8;
+                        rest >>= 7;
+                        self.canonical.push(low | if rest == 0 { 0 } else { 0x80 });
+                        if rest == 0 {
+                            return Some(value);
+                        }
+                    }
+                }
+            }
+            None
+        }
+
+        fn byte(&mut self, kind: Kind) -> Option<u8> {
+            let byte = *self.bytes.get(self.at)?;
+            self.fields.push(Field {
+                at: self.at,
+                len: 1,
+                kind,
+            });
+            self.at += 1;
+            self.canonical.push(byte);
+            Some(byte)
+        }
+
+        /// An `Option` tag: whether a value follows.
+        fn some(&mut self) -> Option<bool> {
+            match self.byte(Kind::Tag)? {
+                0 => Some(false),
+                1 => Some(true),
+                _ => None,
+            }
+        }
+
+        /// A list length, refused above `cap`.
+        fn len(&mut self, cap: usize) -> Option<usize> {
+            usize::try_from(self.varint(64)?).ok().filter(|&n| n <= cap)
+        }
+
+        fn request(&mut self) -> Option<()> {
+            self.varint(16)?;
+            match self.varint(32)? {
+                0 => {
+                    self.varint(32)?;
+                    for _ in 0..self.len(MAX_SPARSE_REWARDS)? {
+                        self.varint(16)?;
+                        (0..4).try_for_each(|_| self.byte(Kind::Raw).map(drop))?;
+                    }
+                }
+                1 => (0..3).try_for_each(|_| self.varint(32).map(drop))?,
+                2 => {
+                    self.varint(32)?;
+                    for _ in 0..self.len(CHUNK_BYTES)? {
+                        self.byte(Kind::Raw)?;
+                    }
+                }
+                3 | 4 => {}
+                _ => return None,
+            }
+            Some(())
+        }
+
+        fn option_u32(&mut self) -> Option<()> {
+            if self.some()? {
+                self.varint(32)?;
+            }
+            Some(())
+        }
+
+        fn reply(&mut self) -> Option<()> {
+            if self.some()? {
+                self.varint(16)?;
+            }
+            match self.varint(32)? {
+                0 => {}
+                1 => match self.varint(32)? {
+                    4 => drop(self.varint(32)?),
+                    0..=10 => {}
+                    _ => return None,
+                },
+                2 => {
+                    self.option_u32()?;
+                    self.option_u32()?;
+                    match self.varint(32)? {
+                        0 => {}
+                        1 => drop(self.varint(32)?),
+                        2 => {
+                            self.varint(32)?;
+                            if self.byte(Kind::Tag)? > 1 {
+                                return None;
+                            }
+                        }
+                        _ => return None,
+                    }
+                    self.option_u32()?;
+                    self.varint(32)?;
+                    if self.some()? {
+                        self.varint(16)?;
+                        self.varint(16)?;
+                    }
+                    if self.some()? {
+                        self.byte(Kind::Raw)?;
+                    }
+                }
+                _ => return None,
+            }
+            Some(())
+        }
+
+        /// What `frame::decode` must return for these bytes: the canonical encoding of the
+        /// message, or the error (`request`: as a [`Request`], else as a [`Reply`]).
+        pub(crate) fn expect(mut self, request: bool) -> Expected {
+            let read = if request {
+                self.request()
+            } else {
+                self.reply()
+            };
+            match read {
+                None => Err(FrameError::Malformed),
+                Some(()) if self.at < self.bytes.len() => Err(FrameError::TrailingBytes),
+                Some(()) => Ok(self.canonical),
+            }
+        }
+    }
+
+    /// The canonical bytes of a payload that decodes, or the error it decodes to.
+    pub(crate) type Expected = Result<std::vec::Vec<u8>, FrameError>;
+
+    /// How one payload fared against the reference reader, for counts.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+    pub(crate) enum Outcome {
+        Canonical,
+        Overlong,
+        Malformed,
+        TrailingBytes,
+    }
+
+    /// Decodes `payload` as a request and as a reply with [`decode`] and asserts that each
+    /// gives exactly what the reference reader says: the error, or a message whose encoding
+    /// is the payload's canonical form (the payload itself, unless it has an overlong varint).
+    pub(crate) fn check_payload(payload: &[u8]) -> [Outcome; 2] {
+        fn one<T: Serialize + for<'de> Deserialize<'de>>(payload: &[u8], request: bool) -> Outcome {
+            let expected = Reader::new(payload).expect(request);
+            match (decode::<T>(payload), expected) {
+                (Ok(msg), Ok(canonical)) => {
+                    assert_eq!(to_bytes(&msg), canonical, "{payload:02x?}");
+                    if canonical == payload {
+                        Outcome::Canonical
+                    } else {
+                        Outcome::Overlong
+                    }
+                }
+                (Err(e), Err(want)) => {
+                    assert_eq!(e, want, "{payload:02x?}");
+                    if e == FrameError::Malformed {
+                        Outcome::Malformed
+                    } else {
+                        Outcome::TrailingBytes
+                    }
+                }
+                (got, want) => panic!(
+                    "{payload:02x?}: decoded {:?}, the reference says {want:?}",
+                    got.map(|m| to_bytes(&m))
+                ),
+            }
+        }
+        [one::<Request>(payload, true), one::<Reply>(payload, false)]
+    }
+
+    /// One structure-aware change to a payload: rewrite a field the reference reader found
+    /// (a varint as another value, canonical or overlong; a tag as another byte; a raw byte),
+    /// cut the payload short, extend it, or drop or insert a byte at a field boundary.
+    #[derive(Clone, Copy, Debug)]
+    pub(crate) enum Mutation {
+        Varint {
+            field: usize,
+            value: u64,
+            overlong: bool,
+        },
+        Tag {
+            field: usize,
+            value: u8,
+        },
+        Raw {
+            field: usize,
+            value: u8,
+        },
+        Truncate {
+            at: usize,
+        },
+        Extend {
+            byte: u8,
+            count: usize,
+        },
+        Delete {
+            field: usize,
+        },
+        Insert {
+            field: usize,
+            byte: u8,
+        },
+    }
+
+    /// Values worth writing into a varint: the edges of every width and of the lists.
+    pub(crate) const EDGES: [u64; 16] = [
+        0,
+        1,
+        2,
+        4,
+        5,
+        10,
+        11,
+        64,
+        65,
+        127,
+        128,
+        129,
+        0xFFFF,
+        0x1_0000,
+        0xFFFF_FFFF,
+        0x1_0000_0000,
+    ];
+
+    fn encode_varint(mut value: u64, overlong: bool, out: &mut std::vec::Vec<u8>) {
+        loop {
+            let low = (value & 0x7F) as u8;
+            value >>= 7;
+            if value == 0 {
+                if overlong {
+                    out.extend_from_slice(&[low | 0x80, 0]);
+                } else {
+                    out.push(low);
+                }
+                return;
+            }
+            out.push(low | 0x80);
+        }
+    }
+
+    impl Mutation {
+        /// Applies the change to `payload`, whose fields (as the reference reader found them,
+        /// possibly only up to an error) are `fields`. Field indices count modulo their number.
+        pub(crate) fn apply(self, payload: &mut std::vec::Vec<u8>, fields: &[Field]) {
+            let pick = |i: usize, kind: fn(Kind) -> bool| {
+                let matching: std::vec::Vec<&Field> =
+                    fields.iter().filter(|f| kind(f.kind)).collect();
+                (!matching.is_empty()).then(|| *matching[i % matching.len()])
+            };
+            match self {
+                Mutation::Varint {
+                    field,
+                    value,
+                    overlong,
+                } => {
+                    if let Some(f) = pick(field, |k| matches!(k, Kind::Varint(_))) {
+                        let mut bytes = std::vec::Vec::new();
+                        encode_varint(value, overlong, &mut bytes);
+                        payload.splice(f.at..f.at + f.len, bytes);
+                    }
+                }
+                Mutation::Tag { field, value } => {
+                    if let Some(f) = pick(field, |k| k == Kind::Tag) {
+                        payload[f.at] = value;
+                    }
+                }
+                Mutation::Raw { field, value } => {
+                    if let Some(f) = pick(field, |k| k == Kind::Raw) {
+                        payload[f.at] = value;
+                    }
+                }
+                Mutation::Truncate { at } => payload.truncate(at % (payload.len() + 1)),
+                Mutation::Extend { byte, count } => {
+                    payload.extend(std::iter::repeat_n(byte, count));
+                }
+                Mutation::Delete { field } => {
+                    if let Some(f) = pick(field, |_| true) {
+                        payload.remove(f.at);
+                    }
+                }
+                Mutation::Insert { field, byte } => {
+                    if let Some(f) = pick(field, |_| true) {
+                        payload.insert(f.at, byte);
+                    }
+                }
+            }
+        }
+    }
+
+    pub(crate) fn arb_mutation() -> impl proptest::strategy::Strategy<Value = Mutation> {
+        use proptest::prelude::*;
+        let value = prop_oneof![
+            3 => proptest::sample::select(&EDGES[..]),
+            1 => any::<u64>(),
+            1 => any::<u32>().prop_map(u64::from),
+        ];
+        prop_oneof![
+            4 => (any::<usize>(), value, any::<bool>()).prop_map(|(field, value, overlong)| {
+                Mutation::Varint { field, value, overlong }
+            }),
+            2 => (any::<usize>(), 0u8..4).prop_map(|(field, value)| Mutation::Tag { field, value }),
+            1 => (any::<usize>(), any::<u8>()).prop_map(|(field, value)| Mutation::Raw { field, value }),
+            1 => any::<usize>().prop_map(|at| Mutation::Truncate { at }),
+            1 => (any::<u8>(), 1usize..6).prop_map(|(byte, count)| Mutation::Extend { byte, count }),
+            1 => any::<usize>().prop_map(|field| Mutation::Delete { field }),
+            1 => (any::<usize>(), any::<u8>()).prop_map(|(field, byte)| Mutation::Insert { field, byte }),
+        ]
+    }
+
+    /// The payload of `msg` after `mutations`, each applied to the fields the reference
+    /// reader finds in the payload as it stands (as a request when `request`, else a reply).
+    pub(crate) fn mutate<T: Serialize>(
+        msg: &T,
+        request: bool,
+        mutations: &[Mutation],
+    ) -> std::vec::Vec<u8> {
+        let mut payload = to_bytes(msg);
+        for m in mutations {
+            let mut reader = Reader::new(&payload);
+            if request {
+                reader.request();
+            } else {
+                reader.reply();
+            }
+            let fields = reader.fields;
+            m.apply(&mut payload, &fields);
+        }
+        payload
+    }
+
+    #[test]
+    fn the_reference_reader_reads_every_variant_canonically() {
+        for req in all_requests() {
+            let bytes = to_bytes(&req);
+            assert_eq!(Reader::new(&bytes).expect(true), Ok(bytes.clone()));
+        }
+        for reply in all_replies() {
+            let bytes = to_bytes(&reply);
+            assert_eq!(Reader::new(&bytes).expect(false), Ok(bytes.clone()));
+        }
+    }
+
+    /// Seeded mutations of every request and reply variant, counted by outcome: the decoder
+    /// agrees with the reference reader on each, and every outcome occurs many times (so the
+    /// mutations reach the decoder's validation, past any CRC).
+    #[test]
+    fn mutated_messages_decode_exactly_as_the_grammar_says() {
+        use proptest::strategy::{Strategy, ValueTree};
+        use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+        let mut runner = TestRunner::new_with_rng(
+            Config::default(),
+            TestRng::from_seed(RngAlgorithm::ChaCha, &[18; 32]),
+        );
+        let mutations = proptest::collection::vec(arb_mutation(), 1..4);
+        let mut counts = std::collections::HashMap::new();
+        let (requests, replies) = (all_requests(), all_replies());
+        for round in 0..2_000 {
+            for (i, req) in requests.iter().enumerate() {
+                let m = mutations.new_tree(&mut runner).unwrap().current();
+                for (j, outcome) in check_payload(&mutate(req, true, &m)).iter().enumerate() {
+                    *counts.entry((j, *outcome)).or_insert(0) += 1;
+                }
+                let reply = &replies[(round * requests.len() + i) % replies.len()];
+                let m = mutations.new_tree(&mut runner).unwrap().current();
+                for (j, outcome) in check_payload(&mutate(reply, false, &m)).iter().enumerate() {
+                    *counts.entry((j, *outcome)).or_insert(0) += 1;
+                }
+            }
+        }
+        std::eprintln!("mutated payloads by (0 request / 1 reply decoder, outcome): {counts:?}");
+        for j in 0..2 {
+            for outcome in [
+                Outcome::Canonical,
+                Outcome::Overlong,
+                Outcome::Malformed,
+                Outcome::TrailingBytes,
+            ] {
+                let n = counts.get(&(j, outcome)).copied().unwrap_or(0);
+                assert!(n >= 100, "{j} {outcome:?}: {n}");
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn mutated_requests_decode_exactly_as_the_grammar_says(
+            req in arb_request(),
+            mutations in proptest::collection::vec(arb_mutation(), 1..5),
+        ) {
+            check_payload(&mutate(&req, true, &mutations));
+        }
+
+        #[test]
+        fn mutated_replies_decode_exactly_as_the_grammar_says(
+            reply in arb_reply(),
+            mutations in proptest::collection::vec(arb_mutation(), 1..5),
+        ) {
+            check_payload(&to_bytes(&reply));
+            check_payload(&mutate(&reply, false, &mutations));
         }
     }
 }

@@ -1046,6 +1046,216 @@ mod tests {
         }
     }
 
+    /// A change to one slot of the two-slot image, each field optional. Header fields are
+    /// written with the header's CRC recomputed, so only the field's own check can reject it.
+    #[derive(Clone, Copy, Debug, Default)]
+    struct SlotEdit {
+        sequence: Option<u32>,
+        basis_id: Option<u32>,
+        /// A length other than the artifact's, announced with the CRC of that many bytes.
+        len: Option<u32>,
+        /// A data CRC other than the residue.
+        crc: Option<u32>,
+        /// A magic byte (index, xor mask) changed.
+        magic: Option<(usize, u8)>,
+        /// A byte of the header's own CRC changed (not recomputed).
+        check: Option<(usize, u8)>,
+        /// An artifact byte (index, xor mask) changed, and then (mode 1) the artifact's closing
+        /// CRC-32 recomputed, or (mode 2) the header's data CRC set to that of the changed
+        /// bytes, whose own closing CRC is stale; mode 0 changes the byte alone.
+        data: Option<(usize, u8, u8)>,
+    }
+
+    fn arb_slot_edit(max_len: u32) -> impl Strategy<Value = SlotEdit> {
+        let len = prop_oneof![
+            Just(0u32),
+            Just(1),
+            Just(max_len),
+            Just(max_len + 1),
+            Just(u32::MAX),
+            0..max_len + 8,
+        ];
+        let mask = 1u8..=255;
+        (
+            (
+                proptest::option::weighted(0.5, any::<u32>()),
+                proptest::option::weighted(0.3, any::<u32>()),
+                proptest::option::weighted(0.15, len),
+                proptest::option::weighted(0.1, any::<u32>()),
+            ),
+            (
+                proptest::option::weighted(0.05, (0usize..4, mask.clone())),
+                proptest::option::weighted(0.05, (0usize..4, mask.clone())),
+                proptest::option::weighted(0.4, (any::<usize>(), mask, 0u8..3)),
+            ),
+        )
+            .prop_map(
+                |((sequence, basis_id, len, crc), (magic, check, data))| SlotEdit {
+                    sequence,
+                    basis_id,
+                    len,
+                    crc,
+                    magic,
+                    check,
+                    data,
+                },
+            )
+    }
+
+    /// `artifact` with byte `at` (modulo its length) changed by `mask`, and its closing CRC-32
+    /// recomputed in mode 1.
+    fn edited(artifact: &[u8], (at, mask, mode): (usize, u8, u8)) -> Vec<u8> {
+        let mut bytes = artifact.to_vec();
+        let at = at % bytes.len();
+        bytes[at] ^= mask;
+        let body = bytes.len() - 4;
+        if mode == 1 {
+            let crc = crc32(&bytes[..body]).to_le_bytes();
+            bytes[body..].copy_from_slice(&crc);
+        }
+        bytes
+    }
+
+    /// What one slot should hold after its edit: `Some((sequence, basis_id, artifact))` when
+    /// the slot is valid by the module's rules, `None` when one of its checks must fail.
+    type Expected = Option<(u32, u32, Vec<u8>)>;
+
+    /// Applies `edit` to `slot` of `image` (holding `artifact` at `sequence` under `basis_id`)
+    /// and says what boot must make of the slot.
+    fn edit_slot(
+        image: &mut [u8],
+        layout: Layout,
+        slot: u8,
+        (sequence, basis_id, artifact): (u32, u32, &[u8]),
+        edit: SlotEdit,
+    ) -> Expected {
+        let mut artifact = artifact.to_vec();
+        let mut valid = true;
+        if let Some(data_edit) = edit.data {
+            artifact = edited(&artifact, data_edit);
+            // Without the recomputed CRC, the residue check fails (a change of a CRC byte
+            // itself included); with it, the slot is valid exactly when the bytes decode.
+            valid &= Artifact::decode(&artifact).is_ok();
+            let data = layout.data_offset(slot);
+            image[data..data + artifact.len()].copy_from_slice(&artifact);
+        }
+        let mut header = SlotHeader {
+            sequence: edit.sequence.unwrap_or(sequence),
+            basis_id: edit.basis_id.unwrap_or(basis_id),
+            len: artifact.len() as u32,
+            crc: ARTIFACT_CRC_RESIDUE,
+        };
+        if edit.data.is_some_and(|(_, _, mode)| mode == 2) {
+            // The header vouches for the bytes, but they are not a complete artifact: only
+            // the residue check refuses them.
+            header.crc = crc32(&artifact);
+            valid = false;
+        }
+        if let Some(len) = edit.len.filter(|&len| len != header.len) {
+            header.len = len;
+            let data = layout.data_offset(slot);
+            if let Some(bytes) = span(data, len).and_then(|range| image.get(range)) {
+                header.crc = crc32(bytes);
+            }
+            valid = false;
+        }
+        if let Some(crc) = edit.crc.filter(|&crc| crc != ARTIFACT_CRC_RESIDUE) {
+            header.crc = crc;
+            valid = false;
+        }
+        let offset = layout.header_offset(slot);
+        reseal(image, offset, header);
+        if let Some((at, mask)) = edit.magic {
+            image[offset + at] ^= mask;
+            let fields = offset..offset + HEADER_LEN - 4;
+            let check = crc32(&image[fields]).to_le_bytes();
+            image[offset + HEADER_LEN - 4..offset + HEADER_LEN].copy_from_slice(&check);
+            valid = false;
+        }
+        if let Some((at, mask)) = edit.check {
+            image[offset + HEADER_LEN - 4 + at] ^= mask;
+            valid = false;
+        }
+        valid.then_some((header.sequence, header.basis_id, artifact))
+    }
+
+    /// Boots the two-slot image with `edits` applied to slots 0 and 1 and asserts the slot
+    /// boot activates, with its sequence number, basis id and bytes. Returns the active slot.
+    fn boot_edited(edits: [SlotEdit; 2]) -> Result<Option<u8>, TestCaseError> {
+        let (mut image, a, b) = two_slots();
+        let layout = Layout::new(image.len(), PAGE).unwrap();
+        let expected = [
+            edit_slot(&mut image, layout, 0, (1, 1, &a), edits[0]),
+            edit_slot(&mut image, layout, 1, (2, 2, &b), edits[1]),
+        ];
+        let want = match (&expected[0], &expected[1]) {
+            (Some(x), Some(y)) if y.0 > x.0 => Some(1),
+            (Some(_), _) => Some(0),
+            (None, Some(_)) => Some(1),
+            (None, None) => None,
+        };
+        let flash = MemFlash::new(&mut image, PAGE).unwrap();
+        let storage = Storage::boot(flash);
+        let active = storage.active();
+        prop_assert_eq!(active.map(|a| a.slot), want, "{:?}", edits);
+        if let Some(slot) = want {
+            let (sequence, basis_id, bytes) = expected[usize::from(slot)].clone().unwrap();
+            let info = active.unwrap();
+            prop_assert_eq!((info.sequence, info.basis_id), (sequence, basis_id));
+            prop_assert_eq!(info.len as usize, bytes.len());
+            let active_bytes = storage.active_bytes().unwrap();
+            prop_assert_eq!(active_bytes, &bytes[..]);
+            prop_assert!(Artifact::reopen(active_bytes).is_ok());
+        } else {
+            prop_assert_eq!(storage.active_bytes(), None);
+        }
+        for slot in 0..2u8 {
+            let verified = storage
+                .verify_slot(slot)
+                .map(|info| (info.sequence, info.basis_id));
+            let wanted = expected[usize::from(slot)].as_ref().map(|e| (e.0, e.1));
+            prop_assert_eq!(verified, wanted, "slot {}", slot);
+        }
+        Ok(want)
+    }
+
+    /// Seeded edits of both slots, counted: every boot choice occurs, and data edits with the
+    /// artifact's CRC recomputed are both accepted (an edit of the basis values) and refused
+    /// (an edit of the structure), so validation past the CRC is what decides.
+    #[test]
+    fn edited_slot_headers_and_data_boot_the_slot_the_rules_say() {
+        use proptest::strategy::ValueTree;
+        use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+        let mut runner = TestRunner::new_with_rng(
+            Config::default(),
+            TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]),
+        );
+        let max_len = Layout::new(20 * PAGE, PAGE).unwrap().max_len();
+        let strategy = (arb_slot_edit(max_len), arb_slot_edit(max_len));
+        let (_, a, b) = two_slots();
+        let mut boots = [0usize; 3];
+        let (mut decoded, mut refused) = (0, 0);
+        for _ in 0..3_000 {
+            let (e0, e1) = strategy.new_tree(&mut runner).unwrap().current();
+            let slot = boot_edited([e0, e1]).unwrap();
+            boots[slot.map_or(2, usize::from)] += 1;
+            for (edit, artifact) in [(e0, &a), (e1, &b)] {
+                if let Some(data_edit @ (_, _, 1)) = edit.data {
+                    match Artifact::decode(&edited(artifact, data_edit)) {
+                        Ok(_) => decoded += 1,
+                        Err(_) => refused += 1,
+                    }
+                }
+            }
+        }
+        std::eprintln!(
+            "edited images: slot 0 / slot 1 / none booted {boots:?}; data edits with a fresh \
+             CRC: {decoded} still an artifact, {refused} refused by validation"
+        );
+        assert!(boots.iter().all(|&n| n >= 100), "{boots:?}");
+        assert!(decoded >= 100 && refused >= 20, "{decoded} {refused}");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(256))]
 
@@ -1087,6 +1297,14 @@ mod tests {
                 }
                 prop_assert!(bytes == &a[..] || bytes == &b[..] || fields.is_some());
             }
+        }
+
+        #[test]
+        fn edited_slots_boot_the_slot_the_rules_say(
+            e0 in arb_slot_edit(9 * PAGE as u32),
+            e1 in arb_slot_edit(9 * PAGE as u32),
+        ) {
+            boot_edited([e0, e1])?;
         }
 
         #[test]
