@@ -15,9 +15,10 @@
 //! `panic-never-link` image proves free of panicking branches. Two pieces of the derived serde
 //! code would leave one there, so they are written out here with the same bytes on the wire:
 //! [`RequestBody`]'s `Deserialize` (the derived one formats an unknown variant index through
-//! `serde`'s `Unexpected`, whose float formatting panics, and reads each reward's `f32` through
-//! postcard's fixed-width copy), and the replies' integers, which are written as postcard's
-//! varints by [`Varint`] (postcard's own encoder keeps a bounds check at `opt-level = "s"`).
+//! `serde`'s `Unexpected`, whose float formatting has panicking branches, and reads each
+//! reward's `f32` through postcard's fixed-width copy), and the replies' integers, which this
+//! module writes as postcard's varints itself (postcard's encoder keeps a bounds check at
+//! `opt-level = "s"`).
 use core::fmt;
 
 use heapless::Vec as HVec;
