@@ -91,6 +91,9 @@ pub struct App<F: Flash, const K: usize> {
 impl<F: Flash, const K: usize> App<F, K> {
     /// Boots on `flash`: picks the newest slot that verifies (a basis of another dimension
     /// than `K` counts as none) and starts with no task.
+    // Inlined, its large locals share the caller's frame: when it was called out of line the
+    // device tests' stack high-water grew by 428 B (`budget.toml`).
+    #[inline]
     pub fn boot(flash: F, config: SolverConfig, budget: Budget) -> Self {
         App {
             storage: Storage::boot(flash),
