@@ -111,7 +111,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         stream.extend_from_slice(&buf[..n]);
     }
     write(dir, "frame", "all-messages", &stream)?;
-    // Two-slot images (the storage target's first byte picks the page size: 1 = 32, 2 = 64).
+    // Two-slot images (the storage target's first byte picks the page size, 1 = 32 and 2 = 64,
+    // and with its top bit set has the slots' CRCs recomputed before boot).
     for (selector, page, pages) in [(1u8, 32usize, 40usize), (2, 64, 20)] {
         let mut storage = Storage::boot(SimFlash::new(page, pages).map_err(|e| e.to_string())?);
         for (id, seed) in [(1u32, 1u32), (2, 2)] {
@@ -135,6 +136,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut image = vec![selector];
         image.extend(storage.into_flash().into_bytes());
         write(dir, "storage", &format!("two-slots-page-{page}"), &image)?;
+        image[0] |= 0x80;
+        write(
+            dir,
+            "storage",
+            &format!("two-slots-page-{page}-resealed"),
+            &image,
+        )?;
     }
     Ok(())
 }
