@@ -3,17 +3,16 @@
 use crate::artifact::export::dequantize;
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::Dataset;
-use crate::eval::oracle::successor_measure;
 use crate::eval::scoring::{horizons, optimal_policy, score, ScoreSum, Scores};
 use crate::eval::tasks::{generate, SuiteSize};
 use crate::eval::tasks::{Task, TaskKind};
 use crate::infer::device::{self, LoopStats};
 use crate::infer::exact::WeightProblem;
-use crate::learn::basis::Basis;
+use crate::methods::{uniform_sr, Setting, ZeroShot};
 use crate::learn::td::TdConfig;
 use crate::learn::training::{self, Learner, TrainConfig, Trained};
 use crate::world::grid::GridWorld;
-use crate::world::model::{Policy, TabularModel};
+use crate::world::model::Policy;
 use psm_core::{Artifact, SolverConfig};
 use serde::Serialize;
 use std::error::Error;
@@ -229,15 +228,13 @@ pub fn evaluate(
     let radius = artifact.radius() as f64;
 
     let true_model = world.model();
-    let data_model = TabularModel::from_dataset(dataset);
-    let uniform_m = successor_measure(&data_model, &Policy::uniform(ns, na), gamma);
-    let uniform_basis = Basis {
-        phi: faer::Mat::zeros(basis.n_rows(), 1),
-        b: uniform_m,
-        k: 1,
-        w_codes: faer::Mat::zeros(0, 1),
-        ..basis.clone()
+    let setting = Setting {
+        dataset,
+        k: basis.k,
+        gamma,
+        seed: config.seed,
     };
+    let uniform = uniform_sr::train(&setting, &uniform_sr::Config::default());
     let tasks = generate(world, config.suite, config.seed);
     let (mut dev, mut host, mut usr, mut orc) = (
         MethodSum::default(),
@@ -267,7 +264,7 @@ pub fn evaluate(
         let s = |p: &Policy| score(world, &true_model, p, task, gamma, &h);
         dev.add(task, s(&solved.policy(na)));
         host.add(task, s(&basis.greedy_policy(&host_w, &reward)));
-        usr.add(task, s(&uniform_basis.greedy_policy(&[0.0], &reward)));
+        usr.add(task, s(&uniform.policy(&reward)));
         orc.add(task, s(&optimal));
         let stats = device::closed_loop(
             &artifact,
