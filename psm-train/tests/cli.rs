@@ -1034,8 +1034,8 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
         for metric in ["normalized_return", "success_rate"] {
             let (mean, low, high) = (
                 f(&r[metric]["mean"]),
-                f(&r[metric]["ci_low"]),
-                f(&r[metric]["ci_high"]),
+                f(&r[metric]["low"]),
+                f(&r[metric]["high"]),
             );
             assert!(low <= mean && mean <= high, "{name} {metric}: {r}");
             assert!(
@@ -1055,9 +1055,7 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
     let nr = |m: &str| f(&methods[m]["fourrooms"]["normalized_return"]["mean"]);
     assert!(nr("model_based") > 0.99, "{}", nr("model_based"));
     assert!(nr("psm") > 0.8, "{}", nr("psm"));
-    assert!(
-        nr("psm") >= f(&methods["uniform_sr_greedy"]["fourrooms"]["normalized_return"]["ci_low"])
-    );
+    assert!(nr("psm") >= f(&methods["uniform_sr_greedy"]["fourrooms"]["normalized_return"]["low"]));
     let cmp = &results["comparisons"]["uniform_sr_greedy"]["fourrooms"]["normalized_return"];
     assert_eq!(cmp["n"], 5);
     // Five pairs: the exact sign-flip test's p-values are multiples of 1/32, at least 2/32.
@@ -1065,7 +1063,7 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
     assert!(p >= 2.0 && p.fract() == 0.0, "{cmp}");
     let csv = std::fs::read_to_string(dir.0.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 7 * 3, "{csv}");
-    assert!(csv.starts_with("method,condition,world,slip,metric,mean,ci_low,ci_high,seeds\npsm,fourrooms,fourrooms,0,normalized_return,"));
+    assert!(csv.starts_with("method,condition,world,slip,metric,mean,low,high,seeds\npsm,fourrooms,fourrooms,0,normalized_return,"));
     let md = std::fs::read_to_string(dir.0.join("results.md")).unwrap();
     assert!(
         md.contains("| psm | ") && md.contains("psm eval --quick"),

@@ -9,7 +9,7 @@
 
 use crate::artifact::export::dequantize;
 use crate::eval::scoring::{horizons, optimal_policy, score, Scores};
-pub use crate::eval::stats::{bootstrap, Interval};
+use crate::eval::stats::{bootstrap, Interval, BOOTSTRAP_SEED, CONFIDENCE, RESAMPLES};
 use crate::eval::task_spec;
 use crate::eval::tasks::{generate, SuiteSize, TaskKind};
 use crate::infer::device;
@@ -21,12 +21,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::error::Error;
-
-/// Coverage of the confidence intervals.
-pub const CONFIDENCE: f64 = 0.95;
-
-/// Mixed into the seed of the bootstrap, so that it is drawn apart from the task suite.
-const BOOTSTRAP_SEED: u64 = 0xB007_5EED;
 
 /// Names and descriptions of the methods evaluated, in report order.
 pub const METHODS: [(&str, &str); 3] = [
@@ -58,7 +52,7 @@ impl Default for EvalConfig {
                 hazards: 5,
             },
             seed: 0,
-            resamples: 2000,
+            resamples: RESAMPLES,
         }
     }
 }
@@ -359,7 +353,6 @@ pub fn table(report: &EvalReport) -> String {
         report.tasks.len(),
         report.seed
     );
-    let interval = |i: &Interval| format!("{:.3} [{:.3}, {:.3}]", i.mean, i.low, i.high);
     out += &format!(
         "{:<12} {:<24} {:<24}\n",
         "method", "normalized return", "success"
@@ -367,9 +360,7 @@ pub fn table(report: &EvalReport) -> String {
     for m in &report.methods {
         out += &format!(
             "{:<12} {:<24} {:<24}\n",
-            m.name,
-            interval(&m.all.normalized_return),
-            interval(&m.all.success_rate)
+            m.name, m.all.normalized_return, m.all.success_rate
         );
     }
     let s = &report.solver;

@@ -2,13 +2,23 @@
 //! paired sign-flip permutation test between two methods scored on the same seeds.
 
 use rand::Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+
+/// Coverage of every interval the evaluation reports.
+pub const CONFIDENCE: f64 = 0.95;
+
+/// Bootstrap resamples per interval, unless a run's configuration says otherwise.
+pub const RESAMPLES: usize = 2000;
+
+/// Seed of the bootstrap resampling, mixed with the run's seed where a run has one.
+pub const BOOTSTRAP_SEED: u64 = 0xB007_5EED;
 
 /// Largest sample for which [`paired_test`] enumerates every sign pattern (2ⁿ of them).
 pub const EXACT_PERMUTATION_MAX: usize = 20;
 
-/// A mean with its percentile bootstrap confidence interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+/// A mean with its percentile bootstrap confidence interval: the one interval type of every
+/// report, table and chart.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
     /// The mean.
     pub mean: f64,
@@ -16,6 +26,24 @@ pub struct Interval {
     pub low: f64,
     /// Upper end of the interval.
     pub high: f64,
+}
+
+/// `mean [low, high]` to three decimals, as every table prints an interval.
+impl std::fmt::Display for Interval {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Through `pad`, so that a width in the format string (`{:<24}`) applies.
+        f.pad(&format!(
+            "{:.3} [{:.3}, {:.3}]",
+            self.mean, self.low, self.high
+        ))
+    }
+}
+
+impl Interval {
+    /// Whether the mean and both ends are finite.
+    pub fn is_finite(&self) -> bool {
+        self.mean.is_finite() && self.low.is_finite() && self.high.is_finite()
+    }
 }
 
 /// The mean of `values` and its percentile bootstrap interval of coverage `confidence`, from
@@ -122,6 +150,17 @@ mod tests {
     use proptest::prelude::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn an_interval_prints_to_three_decimals_and_pads_to_a_width() {
+        let i = Interval {
+            mean: 0.96321,
+            low: 0.9592,
+            high: 0.96705,
+        };
+        assert_eq!(i.to_string(), "0.963 [0.959, 0.967]");
+        assert_eq!(format!("{i:<24}|"), "0.963 [0.959, 0.967]    |");
+    }
 
     #[test]
     fn the_bootstrap_interval_brackets_the_mean_and_narrows_with_more_data() {

@@ -10,7 +10,8 @@
 //! loss curves), [`bars`] (evaluation bars with confidence intervals), [`k_ablation`] (the `k`
 //! ablation curve) and [`histogram`] (quantization errors); [`common`] holds the drawing code
 //! they share, and [`readme::readme_figures`] produces the README's figure set from real runs
-//! of the pipeline. The error type and the [`Interval`] the charts take are defined here.
+//! of the pipeline. The error type is defined here; intervals are the evaluation's
+//! [`Interval`].
 
 pub mod bars;
 pub mod common;
@@ -20,8 +21,8 @@ pub mod k_ablation;
 pub mod loss;
 pub mod readme;
 
+pub use crate::eval::stats::Interval;
 use plotters::drawing::DrawingAreaErrorKind;
-use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::io;
 use std::path::PathBuf;
@@ -77,65 +78,6 @@ impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for PlotE
 
 fn input(what: impl Into<String>) -> PlotError {
     PlotError::Input(what.into())
-}
-
-/// A mean with the bounds of its 95% confidence interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Interval {
-    /// The point estimate.
-    pub mean: f64,
-    /// Lower bound of the interval.
-    pub low: f64,
-    /// Upper bound of the interval.
-    pub high: f64,
-}
-
-impl Interval {
-    /// The sample mean with a Student-t 95% interval; a single sample gives a zero-width interval.
-    pub fn from_samples(samples: &[f64]) -> Interval {
-        let n = samples.len();
-        if n == 0 {
-            return Interval {
-                mean: f64::NAN,
-                low: f64::NAN,
-                high: f64::NAN,
-            };
-        }
-        let mean = samples.iter().sum::<f64>() / n as f64;
-        if n == 1 {
-            return Interval {
-                mean,
-                low: mean,
-                high: mean,
-            };
-        }
-        let var = samples.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-        let half = t975(n - 1) * (var / n as f64).sqrt();
-        Interval {
-            mean,
-            low: mean - half,
-            high: mean + half,
-        }
-    }
-
-    fn is_finite(&self) -> bool {
-        self.mean.is_finite() && self.low.is_finite() && self.high.is_finite()
-    }
-}
-
-/// The 97.5% quantile of Student's t distribution with `df` degrees of freedom.
-fn t975(df: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::INFINITY,
-        1..=30 => TABLE[df - 1],
-        31..=60 => 2.0,
-        _ => 1.96,
-    }
 }
 
 #[cfg(test)]
@@ -380,15 +322,6 @@ mod tests {
             Err(PlotError::Write { path: p, .. }) => assert_eq!(p, path),
             other => panic!("{other:?}"),
         }
-    }
-
-    #[test]
-    fn intervals_use_student_t() {
-        let i = Interval::from_samples(&[1.0, 2.0, 3.0]);
-        assert_eq!(i.mean, 2.0);
-        assert!((i.high - i.mean - 4.303 / 3f64.sqrt()).abs() < 1e-12);
-        assert_eq!(Interval::from_samples(&[0.5]), iv(0.5, 0.0));
-        assert!(Interval::from_samples(&[]).mean.is_nan());
     }
 
     #[test]

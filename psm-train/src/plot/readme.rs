@@ -6,15 +6,18 @@ use super::heatmap::{value_heatmap, ValueMap};
 use super::histogram::{error_histogram, relative_row_errors, ErrorHistogram};
 use super::k_ablation::{k_ablation, KAblation, KCurve};
 use super::loss::{loss_curves, LossCurves, LossSeries};
-use super::{input, Interval, PlotError};
+use super::{input, PlotError};
 use crate::eval::demo::{self, DemoConfig, DemoReport, MethodScores};
 use crate::eval::oracle::policy_evaluation;
+use crate::eval::stats::{bootstrap, BOOTSTRAP_SEED, CONFIDENCE, RESAMPLES};
 use crate::eval::tasks::{generate, SuiteSize, TaskKind};
 use crate::infer::device;
 use crate::learn::training::Learner;
 use crate::world::grid::{GridWorld, N_ACTIONS};
 use crate::world::model::Policy;
 use psm_core::{Artifact, SolverConfig};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -215,7 +218,8 @@ pub fn readme_figures(
         let samples: Vec<f64> = at_k(k)
             .map(|r| metric_values(&method_scores(r)[method])[metric])
             .collect();
-        Interval::from_samples(&samples)
+        let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
+        bootstrap(&samples, RESAMPLES, CONFIDENCE, &mut rng)
     };
     let seeds = match config.seeds.len() {
         1 => "1 seed".to_string(),

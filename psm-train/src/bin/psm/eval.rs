@@ -440,17 +440,17 @@ fn quick_check(results: &report::Results) -> ExitCode {
             .map(|r| r.normalized_return)
     };
     match (get("psm"), get("uniform_sr_greedy")) {
-        (Some(psm), Some(usr)) if psm.mean > usr.ci_high => {
+        (Some(psm), Some(usr)) if psm.mean > usr.high => {
             eprintln!(
                 "quick check passed: PSM {:.3} > uniform-SR greedy's upper bound {:.3} on fourrooms",
-                psm.mean, usr.ci_high
+                psm.mean, usr.high
             );
             ExitCode::SUCCESS
         }
         (Some(psm), Some(usr)) => {
             eprintln!(
                 "quick check FAILED: PSM {:.3} <= uniform-SR greedy's upper bound {:.3} on fourrooms",
-                psm.mean, usr.ci_high
+                psm.mean, usr.high
             );
             ExitCode::from(3)
         }

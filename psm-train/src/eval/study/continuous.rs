@@ -15,8 +15,9 @@ use crate::eval::continuous_demo::{actions_of, ScoreList, TaskSource};
 use crate::eval::continuous_reference::{Reference, ReferenceConfig};
 use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
 use crate::eval::continuous_tasks::ContinuousKind;
-use crate::eval::stats::{bootstrap, paired_test, PairedComparison};
-use crate::eval::study::report::{Estimate, CONFIDENCE};
+use crate::eval::stats::{
+    bootstrap, paired_test, Interval, PairedComparison, CONFIDENCE, RESAMPLES,
+};
 use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
 use crate::learn::training::Learner;
@@ -86,7 +87,7 @@ impl Default for ContinuousStudyConfig {
             starts: 50,
             methods: Method::ALL.to_vec(),
             reference: ReferenceConfig::default(),
-            resamples: 2000,
+            resamples: RESAMPLES,
             threads: 2,
         }
     }
@@ -111,9 +112,9 @@ pub struct KindEstimate {
     /// The task kind.
     pub kind: ContinuousKind,
     /// Normalized return.
-    pub normalized_return: Estimate,
+    pub normalized_return: Interval,
     /// Success rate.
-    pub success_rate: Estimate,
+    pub success_rate: Interval,
 }
 
 /// One method on one plant.
@@ -126,9 +127,9 @@ pub struct MethodSummary {
     /// Mean normalized return of every candidate on the tuning seeds, in grid order.
     pub tuning: Vec<f64>,
     /// Normalized return over all tasks.
-    pub normalized_return: Estimate,
+    pub normalized_return: Interval,
     /// Success rate over all tasks.
-    pub success_rate: Estimate,
+    pub success_rate: Interval,
     /// The same per task kind.
     pub per_kind: Vec<KindEstimate>,
     /// PSM minus this method on normalized return, paired by seed (absent for PSM).
@@ -343,8 +344,7 @@ fn run_world<E: TaskSource>(
         progress,
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(0xC047_B007);
-    let mut estimate =
-        |xs: &[f64]| Estimate::from(bootstrap(xs, config.resamples, CONFIDENCE, &mut rng));
+    let mut estimate = |xs: &[f64]| bootstrap(xs, config.resamples, CONFIDENCE, &mut rng);
     let per_method: Vec<Vec<SeedScores>> = (0..config.methods.len())
         .map(|m| runs.iter().map(|r| r.methods[m].clone()).collect())
         .collect();
@@ -456,10 +456,6 @@ pub fn run(
     })
 }
 
-fn cell(e: &Estimate) -> String {
-    format!("{:.3} [{:.3}, {:.3}]", e.mean, e.ci_low, e.ci_high)
-}
-
 /// The results as Markdown tables: one per plant, methods by row, with 95% intervals.
 pub fn markdown(results: &ContinuousResults) -> String {
     let mut out = String::new();
@@ -495,16 +491,11 @@ pub fn markdown(results: &ContinuousResults) -> String {
             let mut row = format!(
                 "| {} | {} | {} |",
                 m.method.name(),
-                cell(&m.normalized_return),
-                cell(&m.success_rate)
+                m.normalized_return,
+                m.success_rate
             );
             for k in &m.per_kind {
-                let _ = write!(
-                    row,
-                    " {} | {} |",
-                    cell(&k.normalized_return),
-                    cell(&k.success_rate)
-                );
+                let _ = write!(row, " {} | {} |", k.normalized_return, k.success_rate);
             }
             match &m.psm_minus_this {
                 Some(c) => {
@@ -550,7 +541,7 @@ mod tests {
         for m in &w.methods {
             assert_eq!(m.per_seed.len(), 2);
             let e = m.normalized_return;
-            assert!(e.ci_low <= e.mean && e.mean <= e.ci_high, "{m:?}");
+            assert!(e.low <= e.mean && e.mean <= e.high, "{m:?}");
             assert_eq!(m.per_kind.len(), 2);
             assert_eq!(m.psm_minus_this.is_none(), m.method == Method::Psm);
             // PSM and GPI try their whole grid on the tuning seed and run the best of it: two

@@ -1,24 +1,16 @@
 //! The study's PNGs: method comparison with confidence intervals, the `k` ablation curve and a
 //! value heatmap with greedy arrows for one test task per method.
 
-use super::report::{AblationResult, Estimate, Results};
+use super::report::{AblationResult, Results};
 use super::{StudyConfig, StudyRuns};
 use crate::eval::oracle::policy_evaluation;
 use crate::plot::bars::{self, EvalBars, MethodBars};
 use crate::plot::heatmap::{self, ValueMap};
 use crate::plot::k_ablation::{self, KAblation, KCurve};
-use crate::plot::{Interval, PlotError};
+use crate::plot::PlotError;
 use crate::world::grid::GridWorld;
 use crate::world::model::Policy;
 use std::path::{Path, PathBuf};
-
-fn interval(e: &Estimate) -> Interval {
-    Interval {
-        mean: e.mean,
-        low: e.ci_low,
-        high: e.ci_high,
-    }
-}
 
 /// Writes the figures into `dir` and returns their paths.
 pub fn write(
@@ -55,11 +47,11 @@ pub fn write(
                         .iter()
                         .map(|k| {
                             let r = &results.methods[m].conditions[k];
-                            interval(if metric == "normalized_return" {
-                                &r.normalized_return
+                            if metric == "normalized_return" {
+                                r.normalized_return
                             } else {
-                                &r.success_rate
-                            })
+                                r.success_rate
+                            }
                         })
                         .collect(),
                 })
@@ -161,7 +153,7 @@ fn k_curves<'a>(
     let mut curves: Vec<KCurve> = Vec::new();
     for r in rows {
         let Some(x) = r.x else { continue };
-        let point = (x as usize, interval(&r.normalized_return));
+        let point = (x as usize, r.normalized_return);
         let name = name(r);
         match curves.iter_mut().find(|c| c.method == name) {
             Some(c) => c.points.push(point),

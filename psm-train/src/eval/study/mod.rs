@@ -262,7 +262,7 @@ impl StudyConfig {
             methods: Method::ALL.to_vec(),
             codebook: CodebookKind::DEFAULT,
             learner: Learner::DEFAULT,
-            resamples: 2000,
+            resamples: crate::eval::stats::RESAMPLES,
             threads: 2,
             ablations: AblationConfig::default(),
         }
@@ -927,10 +927,7 @@ mod tests {
         assert!((mb.normalized_return.mean - 1.0).abs() < 1e-9);
         let usr = &results.methods["uniform_sr_greedy"].conditions["open8"];
         let e = usr.normalized_return;
-        assert!(
-            e.ci_low <= e.mean && e.mean <= e.ci_high && e.mean < 1.0,
-            "{e:?}"
-        );
+        assert!(e.low <= e.mean && e.mean <= e.high && e.mean < 1.0, "{e:?}");
         assert_eq!(report::csv(&results).lines().count(), 1 + 3 * 2 * 3);
         // No PSM in the study: nothing to compare.
         assert!(results.comparisons.is_empty());

@@ -4,7 +4,9 @@
 
 use super::scoring::TaskScore;
 use super::{Ablation, StudyConfig, StudyRuns, Tuning};
-use crate::eval::stats::{bootstrap, paired_test, Interval, PairedComparison};
+use crate::eval::stats::{
+    bootstrap, paired_test, Interval, PairedComparison, BOOTSTRAP_SEED, CONFIDENCE,
+};
 use crate::eval::tasks::{SplitSize, TaskKind};
 use crate::methods::{Method, MethodConfig};
 use rand::SeedableRng;
@@ -13,53 +15,26 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-/// Coverage of every interval.
-pub const CONFIDENCE: f64 = 0.95;
-
-/// Seed of the bootstrap resampling.
-const BOOTSTRAP_SEED: u64 = 0xB007_5EED;
-
-/// A mean over seeds with its 95% bootstrap interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Estimate {
-    /// Mean over seeds.
-    pub mean: f64,
-    /// Lower end of the interval.
-    pub ci_low: f64,
-    /// Upper end of the interval.
-    pub ci_high: f64,
-}
-
-impl From<Interval> for Estimate {
-    fn from(i: Interval) -> Self {
-        Estimate {
-            mean: i.mean,
-            ci_low: i.low,
-            ci_high: i.high,
-        }
-    }
-}
-
 /// The three metrics of one method in one condition (or one task kind of it).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Metrics {
     /// Normalized return.
-    pub normalized_return: Estimate,
+    pub normalized_return: Interval,
     /// Goal success within the horizon.
-    pub success_rate: Estimate,
+    pub success_rate: Interval,
     /// Mean absolute Q error on the greedy actions.
-    pub q_error: Estimate,
+    pub q_error: Interval,
 }
 
 /// One method in one condition.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MethodResult {
     /// Normalized return over all test tasks.
-    pub normalized_return: Estimate,
+    pub normalized_return: Interval,
     /// Goal success over all test tasks.
-    pub success_rate: Estimate,
+    pub success_rate: Interval,
     /// Q error over all test tasks.
-    pub q_error: Estimate,
+    pub q_error: Interval,
     /// Per-seed means over the test tasks, in seed order.
     pub per_seed: Vec<TaskScore>,
     /// The same metrics per task kind.
@@ -116,9 +91,9 @@ pub struct AblationResult {
     /// The method.
     pub method: Method,
     /// Normalized return over the ablation seeds.
-    pub normalized_return: Estimate,
+    pub normalized_return: Interval,
     /// Goal success over the ablation seeds.
-    pub success_rate: Estimate,
+    pub success_rate: Interval,
     /// Per-seed means.
     pub per_seed: Vec<TaskScore>,
 }
@@ -204,7 +179,7 @@ fn qe(s: &TaskScore) -> f64 {
 pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed: f64) -> Results {
     let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
     let resamples = config.resamples.max(1);
-    let mut ci = |v: &[f64]| Estimate::from(bootstrap(v, resamples, CONFIDENCE, &mut rng));
+    let mut ci = |v: &[f64]| bootstrap(v, resamples, CONFIDENCE, &mut rng);
     let mut methods: BTreeMap<String, MethodEntry> = BTreeMap::new();
     let mut per_seed_of: BTreeMap<(usize, Method), Vec<TaskScore>> = BTreeMap::new();
     let mut conditions = BTreeMap::new();
@@ -308,7 +283,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
     let mut ablations: BTreeMap<String, Vec<AblationResult>> = BTreeMap::new();
     for run in &runs.ablations {
         let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ 0xAB1A);
-        let mut ci = |v: &[f64]| Estimate::from(bootstrap(v, resamples, CONFIDENCE, &mut rng));
+        let mut ci = |v: &[f64]| bootstrap(v, resamples, CONFIDENCE, &mut rng);
         ablations
             .entry(run.ablation.name().to_string())
             .or_default()
@@ -359,7 +334,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
 
 /// `results.csv`: one row per method, condition and metric, in report order.
 pub fn csv(results: &Results) -> String {
-    let mut out = String::from("method,condition,world,slip,metric,mean,ci_low,ci_high,seeds\n");
+    let mut out = String::from("method,condition,world,slip,metric,mean,low,high,seeds\n");
     for method in &results.order.methods {
         for key in &results.order.conditions {
             let (Some(r), Some(info)) = (
@@ -382,18 +357,14 @@ pub fn csv(results: &Results) -> String {
                     info.world,
                     info.slip,
                     e.mean,
-                    e.ci_low,
-                    e.ci_high,
+                    e.low,
+                    e.high,
                     r.per_seed.len()
                 );
             }
         }
     }
     out
-}
-
-fn cell(e: &Estimate) -> String {
-    format!("{:.3} [{:.3}, {:.3}]", e.mean, e.ci_low, e.ci_high)
 }
 
 /// The Markdown tables of the report: normalized return and success per method and condition,
@@ -420,7 +391,7 @@ pub fn markdown(results: &Results) -> String {
         c.tuning_seeds.len(),
     );
     for (title, pick) in [
-        ("Normalized return", nr_of as fn(&MethodResult) -> Estimate),
+        ("Normalized return", nr_of as fn(&MethodResult) -> Interval),
         ("Goal success", sr_of),
         ("Q error against Q* on the greedy actions", qe_of),
     ] {
@@ -435,7 +406,7 @@ pub fn markdown(results: &Results) -> String {
                         .methods
                         .get(method)
                         .and_then(|m| m.conditions.get(k))
-                        .map_or("–".into(), |r| cell(&pick(r)))
+                        .map_or("–".into(), |r| pick(r).to_string())
                 })
                 .collect();
             let _ = writeln!(out, "| {method} | {} |", row.join(" | "));
@@ -511,15 +482,15 @@ pub fn markdown(results: &Results) -> String {
     out
 }
 
-fn nr_of(r: &MethodResult) -> Estimate {
+fn nr_of(r: &MethodResult) -> Interval {
     r.normalized_return
 }
 
-fn sr_of(r: &MethodResult) -> Estimate {
+fn sr_of(r: &MethodResult) -> Interval {
     r.success_rate
 }
 
-fn qe_of(r: &MethodResult) -> Estimate {
+fn qe_of(r: &MethodResult) -> Interval {
     r.q_error
 }
 
@@ -586,8 +557,8 @@ pub fn ablation_markdown(results: &Results) -> String {
                 "| {} | {} | {} | {} |",
                 r.value,
                 r.method.name(),
-                cell(&r.normalized_return),
-                cell(&r.success_rate)
+                r.normalized_return,
+                r.success_rate
             );
         }
         out.push('\n');
@@ -632,7 +603,7 @@ fn kind_markdown(results: &Results, rows: &[AblationResult]) -> String {
             let cells: String = ks
                 .iter()
                 .map(|&k| match find(condition, value, k) {
-                    Some(r) => format!(" {} |", cell(&r.normalized_return)),
+                    Some(r) => format!(" {} |", r.normalized_return),
                     None => " |".into(),
                 })
                 .collect();
