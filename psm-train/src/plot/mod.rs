@@ -125,6 +125,13 @@ mod tests {
         RGBColor(rgb[i], rgb[i + 1], rgb[i + 2])
     }
 
+    /// Pixels of exactly `color`.
+    fn count(rgb: &[u8], color: RGBColor) -> usize {
+        rgb.chunks_exact(3)
+            .filter(|p| (p[0], p[1], p[2]) == (color.0, color.1, color.2))
+            .count()
+    }
+
     fn iv(mean: f64, half: f64) -> Interval {
         Interval {
             mean,
@@ -219,8 +226,19 @@ mod tests {
         };
         let path = out("loss.png");
         loss_curves(&path, &data).unwrap();
-        let (w, h, _) = decode(&path);
+        let (w, h, rgb) = decode(&path);
         assert_eq!((w, h), CHART_SIZE);
+        let (first, second) = (count(&rgb, PALETTE[0]), count(&rgb, PALETTE[1]));
+        assert!(first > 200 && second > 200, "{first} {second}");
+        // Without the second series its colour is gone.
+        let one = LossCurves {
+            series: data.series[..1].to_vec(),
+            ..data.clone()
+        };
+        loss_curves(&path, &one).unwrap();
+        let (_, _, rgb) = decode(&path);
+        assert!(count(&rgb, PALETTE[0]) > 200);
+        assert_eq!(count(&rgb, PALETTE[1]), 0);
         let empty = LossCurves {
             title: String::new(),
             series: vec![],
@@ -250,8 +268,18 @@ mod tests {
         };
         let path = out("eval.png");
         eval_bars(&path, &data).unwrap();
-        let (w, h, _) = decode(&path);
+        let (w, h, rgb) = decode(&path);
         assert_eq!((w, h), CHART_SIZE);
+        let (first, second) = (count(&rgb, PALETTE[0]), count(&rgb, PALETTE[1]));
+        // Bars start at 0, so their areas follow the means (2.48 against 2.33 in all).
+        assert!(second > 5000 && first > second, "{first} {second}");
+        // Halving one mean of the second method takes about a sixth of its area away.
+        let mut lower = data.clone();
+        lower.methods[1].values[0] = iv(0.44, 0.03);
+        eval_bars(&path, &lower).unwrap();
+        let (_, _, rgb) = decode(&path);
+        let shrunk = count(&rgb, PALETTE[1]) as f64 / second as f64;
+        assert!((0.7..0.9).contains(&shrunk), "{shrunk}");
         let mut bad = data.clone();
         bad.methods[1].values.pop();
         assert!(matches!(eval_bars(&path, &bad), Err(PlotError::Input(_))));
@@ -269,12 +297,21 @@ mod tests {
         let data = KAblation {
             title: "k ablation".into(),
             y_label: "normalized return".into(),
-            curves: vec![curve("psm_device", 0.85), curve("psm_host", 0.86)],
+            curves: vec![curve("psm_device", 0.5), curve("psm_host", 0.86)],
         };
         let path = out("k_ablation.png");
         k_ablation(&path, &data).unwrap();
-        let (w, h, _) = decode(&path);
+        let (w, h, rgb) = decode(&path);
         assert_eq!((w, h), CHART_SIZE);
+        let (first, second) = (count(&rgb, PALETTE[0]), count(&rgb, PALETTE[1]));
+        assert!(first > 200 && second > 200, "{first} {second}");
+        let one = KAblation {
+            curves: data.curves[..1].to_vec(),
+            ..data.clone()
+        };
+        k_ablation(&path, &one).unwrap();
+        let (_, _, rgb) = decode(&path);
+        assert_eq!(count(&rgb, PALETTE[1]), 0);
     }
 
     #[test]
@@ -298,13 +335,20 @@ mod tests {
         };
         let path = out("hist.png");
         error_histogram(&path, &data).unwrap();
-        let (w, h, _) = decode(&path);
+        let (w, h, rgb) = decode(&path);
         assert_eq!((w, h), CHART_SIZE);
+        // The bars, and the bound's line in the fourth colour.
+        let (bars, bound) = (count(&rgb, PALETTE[0]), count(&rgb, PALETTE[3]));
+        assert!(bars > 2000 && bound > 100, "{bars} {bound}");
         let linear = ErrorHistogram {
             log10: false,
+            bound: None,
             ..data
         };
         error_histogram(&path, &linear).unwrap();
+        let (_, _, rgb) = decode(&path);
+        assert!(count(&rgb, PALETTE[0]) > 2000);
+        assert_eq!(count(&rgb, PALETTE[3]), 0);
     }
 
     #[test]
