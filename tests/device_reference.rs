@@ -117,7 +117,7 @@ fn check_profile<const K: usize>(bytes: &[u8], expect: Expect, cases: &[Case<K>]
     let artifact = Artifact::decode(bytes).unwrap();
     assert_eq!(
         (artifact.env(), artifact.k(), artifact.n_states()),
-        (expect.env, K, expect.n_states)
+        (expect.env.as_bytes(), K, expect.n_states)
     );
     let world = GridWorld::new(map_of(&artifact).unwrap(), 0.0).unwrap();
     let size = SuiteSize {

@@ -1,8 +1,8 @@
 //! The TD-learned basis against the closed-form rank-k reference, and the int8 export.
 
-use psm_core::Artifact;
+use psm_core::{half, Artifact, QuantScheme};
 use psm_integration::fourrooms;
-use psm_train::artifact::export::{dequantize, quantize_rows};
+use psm_train::artifact::export::{dequantize, quantize_rows, RowEncoding};
 use psm_train::data::codebook::{Codebook, CodebookKind};
 use psm_train::eval::demo::{self, DemoConfig};
 use psm_train::learn::basis::Basis;
@@ -85,15 +85,24 @@ fn int8_rows_keep_their_relative_precision() {
         worst = worst.max(err / max);
     }
     eprintln!("worst per-row int8 error: {worst:.5} of the row's largest entry");
-    assert!(worst <= 0.5 / 127.0 + 1e-6, "{worst}");
-    let q = quantize_rows(phi);
-    assert_eq!(q.q.len(), phi.nrows() * phi.ncols());
-    assert!(q.q.iter().all(|&x| x != i8::MIN));
-    let b_err = deq
-        .b
-        .iter()
-        .zip(&fx.trained.basis.b)
-        .map(|(a, b)| (a - b).abs() / b.abs().max(1e-30))
-        .fold(0.0, f64::max);
-    assert!(b_err < 1e-6, "b stored with relative error {b_err}");
+    // A binary16 scale is rounded up by at most 2⁻¹⁰ of itself, the coefficients against it.
+    let (scale_slack, b_relative, b_floor) = match artifact.quant() {
+        QuantScheme::Int8PerRow => (0.0, 1e-6, 0.0),
+        QuantScheme::Int8PerRowF16 { b_shift, .. } => (
+            1.0 / 1024.0,
+            1.0 / 2048.0,
+            f64::from(half::unit(b_shift)) / 33_554_432.0,
+        ),
+    };
+    assert!(worst <= 0.5 / 127.0 * (1.0 + scale_slack) + 1e-6, "{worst}");
+    for encoding in RowEncoding::ALL {
+        let q = quantize_rows(phi, encoding);
+        assert_eq!(q.q.len(), phi.nrows() * phi.ncols());
+        assert!(q.q.iter().all(|&x| x != i8::MIN));
+    }
+    // The offsets, to f32 precision or to binary16's half step (absolute below its normal range).
+    for (stored, b) in deq.b.iter().zip(&fx.trained.basis.b) {
+        let allowed = b_relative * b.abs() + b_floor + 1e-30;
+        assert!((stored - b).abs() <= allowed, "b {b} stored as {stored}");
+    }
 }

@@ -52,8 +52,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         max_excess = max_excess.max(problem.max_excess(&w, &allowed));
         assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
         // The default goal basis is degenerate (repeated rows): 75 passes on task 0, where the
-        // random TD basis stayed within the earlier bound of 60; the budget is 199.
-        assert!(solved.passes <= 150, "task {i}: {} passes", solved.passes);
+        // random TD basis stayed within the earlier bound of 60; the budget is 199. With its
+        // binary16 offsets task 17 takes 169 (at most 150 with f32 ones).
+        assert!(solved.passes <= 180, "task {i}: {} passes", solved.passes);
         max_passes = max_passes.max(solved.passes);
         // The device's dual bound is a valid upper bound on the exact optimum (up to f32
         // rounding), and the solve stops once it is within the gap tolerance.

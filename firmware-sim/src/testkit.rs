@@ -12,34 +12,30 @@ use crate::norflash::MappedNorFlash;
 use embedded_storage::nor_flash::{
     check_erase, check_read, check_write, ErrorType, NorFlash, NorFlashErrorKind, ReadNorFlash,
 };
-use psm_core::{ArtifactParts, QuantScheme};
+use psm_core::{ArtifactSpec, QuantScheme};
 use std::ptr::NonNull;
 
-fn le(values: impl IntoIterator<Item = f32>) -> Vec<u8> {
-    values.into_iter().flat_map(f32::to_le_bytes).collect()
-}
-
 /// A valid artifact over a `width × height` grid whose every cell is a state, with
-/// `n_actions` actions and dimension `k`; every array depends on `seed`.
+/// `n_actions` actions and dimension `k`; every array depends on `seed`. Scales and offsets
+/// are stored as `f32` ([`QuantScheme::Int8PerRow`]).
 pub fn synthetic_artifact(width: u16, height: u16, n_actions: u8, k: u16, seed: u32) -> Vec<u8> {
     let n_states = width * height;
     let rows = n_states as usize * n_actions as usize * n_states as usize;
-    let cells: Vec<u8> = (0..n_states)
-        .flat_map(|s| {
-            [s / width, s % width]
-                .into_iter()
-                .flat_map(u16::to_le_bytes)
-        })
+    let cells: Vec<(u16, u16)> = (0..n_states).map(|s| (s / width, s % width)).collect();
+    let scales: Vec<f32> = (0..rows)
+        .map(|r| (1 + (r as u32 * 3 + seed) % 7) as f32 / 127.0)
         .collect();
-    let scales = le((0..rows).map(|r| (1 + (r as u32 * 3 + seed) % 7) as f32 / 127.0));
-    let b = le((0..rows).map(|r| 0.001 * ((r as u32 * 13) ^ seed) as f32));
-    let phibar = le((0..n_states as usize * k as usize).map(|i| (i as f32 - seed as f32) / 8.0));
-    let w = le((0..k).map(|i| 0.01 * i as f32));
-    let phi: Vec<u8> = (0..rows * k as usize)
-        .map(|i| ((i as u32 * 37 + seed * 101) % 255) as i32 - 127)
-        .map(|q| q as i8 as u8)
+    let b: Vec<f32> = (0..rows)
+        .map(|r| 0.001 * ((r as u32 * 13) ^ seed) as f32)
         .collect();
-    let parts = ArtifactParts {
+    let phibar: Vec<f32> = (0..n_states as usize * k as usize)
+        .map(|i| (i as f32 - seed as f32) / 8.0)
+        .collect();
+    let w: Vec<f32> = (0..k).map(|i| 0.01 * i as f32).collect();
+    let phi: Vec<i8> = (0..rows * k as usize)
+        .map(|i| (((i as u32 * 37 + seed * 101) % 255) as i32 - 127) as i8)
+        .collect();
+    let spec = ArtifactSpec {
         n_states,
         n_actions,
         k,
@@ -57,10 +53,10 @@ pub fn synthetic_artifact(width: u16, height: u16, n_actions: u8, k: u16, seed: 
         w_feasible: &w,
         phi: &phi,
     };
-    let mut out = vec![0u8; parts.max_encoded_len()];
-    let len = parts
+    let mut out = vec![0u8; spec.max_encoded_len()];
+    let len = spec
         .encode_into(&mut out)
-        .expect("synthetic parts are valid");
+        .expect("synthetic arrays are valid");
     out.truncate(len);
     out
 }

@@ -8,19 +8,21 @@
 
 use crate::crc::crc32;
 use crate::error::{DecodeError, EncodeError};
+use crate::half;
 use core::cmp::Ordering;
 use serde::{Deserialize, Serialize};
 
 /// The four bytes every artifact starts with.
 pub const MAGIC: [u8; 4] = *b"PSMB";
 /// The format version this core reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Largest basis dimension `k` an artifact may declare.
 pub const MAX_K: usize = 1024;
 
 const SCHEMA: &str = "magic:[u8;4] version:u16 schema:u32 n_states:u16 n_actions:u8 k:u16 \
-gamma:f32 radius:f32 norm_bound:f32 quant:u8 env:str width:u16 height:u16 cells:[u16le;2nS] \
-phi_scales:[f32le;R] b:[f32le;R] phibar:[f32le;nS*k] w_feasible:[f32le;k] phi:[i8;R*k] crc32:u32le";
+gamma:f32 radius:f32 norm_bound:f32 quant:u8 scale_shift:u8 b_shift:u8 env:bytes width:u16 \
+height:u16 cells:[u16le;2nS] phi_scales:[v;R] b:[v;R] phibar:[f32le;nS*k] w_feasible:[f32le;k] \
+phi:[i8;R*k] crc32:u32le v=f32le(quant=1)|f16le(quant=2)";
 
 // Evaluated at compile time only, where an out-of-bounds index is a build error.
 #[allow(clippy::indexing_slicing)]
@@ -38,11 +40,20 @@ const fn fnv1a(bytes: &[u8]) -> u32 {
 /// FNV-1a hash of the field layout, stored in every artifact so a layout change is detected.
 pub const SCHEMA_HASH: u32 = fnv1a(SCHEMA.as_bytes());
 
-/// How `φ` is quantized.
+/// How `φ` is quantized, and how each row's scale and offset `b` are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum QuantScheme {
-    /// Symmetric int8 with one `f32` scale per row `(s, a, s⁺)`: `φ = scale · q`, `|q| ≤ 127`.
+    /// Symmetric int8 with one `f32` scale and one `f32` offset per row `(s, a, s⁺)`:
+    /// `φ = scale · q`, `|q| ≤ 127`; `k + 8` bytes per row.
     Int8PerRow,
+    /// Int8 as [`QuantScheme::Int8PerRow`], with the scale and the offset stored as binary16
+    /// values shifted by a power of two each ([`crate::half`]): `k + 4` bytes per row.
+    Int8PerRowF16 {
+        /// A stored scale `h` is `f16(h) · 2^-scale_shift`.
+        scale_shift: u8,
+        /// A stored offset `h` is `f16(h) · 2^-b_shift`.
+        b_shift: u8,
+    },
 }
 
 impl QuantScheme {
@@ -50,13 +61,61 @@ impl QuantScheme {
     pub const fn code(self) -> u8 {
         match self {
             QuantScheme::Int8PerRow => 1,
+            QuantScheme::Int8PerRowF16 { .. } => 2,
         }
     }
 
-    fn from_code(code: u8) -> Result<Self, DecodeError> {
-        match code {
-            1 => Ok(QuantScheme::Int8PerRow),
-            other => Err(DecodeError::UnknownQuantization(other)),
+    /// The scale and offset shifts stored in the header (both 0 for `f32` values).
+    pub const fn shifts(self) -> (u8, u8) {
+        match self {
+            QuantScheme::Int8PerRow => (0, 0),
+            QuantScheme::Int8PerRowF16 {
+                scale_shift,
+                b_shift,
+            } => (scale_shift, b_shift),
+        }
+    }
+
+    /// Bytes of one stored scale or offset: 4 or 2.
+    pub const fn value_bytes(self) -> usize {
+        match self {
+            QuantScheme::Int8PerRow => 4,
+            QuantScheme::Int8PerRowF16 { .. } => 2,
+        }
+    }
+
+    /// Bytes of one basis row in flash: `k` coefficients, a scale and an offset.
+    pub const fn row_bytes(self, k: usize) -> usize {
+        k + 2 * self.value_bytes()
+    }
+
+    fn from_wire(code: u8, scale_shift: u8, b_shift: u8) -> Result<Self, DecodeError> {
+        let scheme = match code {
+            1 => QuantScheme::Int8PerRow,
+            2 => QuantScheme::Int8PerRowF16 {
+                scale_shift,
+                b_shift,
+            },
+            other => return Err(DecodeError::UnknownQuantization(other)),
+        };
+        if scheme.shifts() != (scale_shift, b_shift) || scale_shift > half::MAX_SHIFT {
+            return Err(DecodeError::OutOfRange("scale_shift"));
+        }
+        if b_shift > half::MAX_SHIFT {
+            return Err(DecodeError::OutOfRange("b_shift"));
+        }
+        Ok(scheme)
+    }
+
+    /// How a stored value is read: `Some` shifts of the scale and the offset for binary16,
+    /// `None` for `f32`.
+    pub(crate) fn half_shifts(self) -> Option<(u8, u8)> {
+        match self {
+            QuantScheme::Int8PerRow => None,
+            QuantScheme::Int8PerRowF16 {
+                scale_shift,
+                b_shift,
+            } => Some((scale_shift, b_shift)),
         }
     }
 }
@@ -85,8 +144,9 @@ struct Prefix {
 }
 
 /// The artifact on the wire: the header, then the arrays (postcard lays nested structs out
-/// inline, so the header is also a prefix of the bytes).
-#[derive(Serialize, Deserialize)]
+/// inline, so the header is also a prefix of the bytes). [`write_artifact`] writes the same
+/// layout from typed arrays.
+#[derive(Deserialize)]
 struct Wire<'a> {
     #[serde(borrow)]
     header: Header<'a>,
@@ -133,9 +193,13 @@ pub struct Header<'a> {
     pub norm_bound: f32,
     /// Quantization scheme code (see [`QuantScheme::code`]).
     pub quant: u8,
-    /// Environment name.
+    /// Shift of the binary16 scales (0 for `f32` ones).
+    pub scale_shift: u8,
+    /// Shift of the binary16 offsets (0 for `f32` ones).
+    pub b_shift: u8,
+    /// Environment name (UTF-8 as written by the host; the device does not check it).
     #[serde(borrow)]
-    pub env: &'a str,
+    pub env: &'a [u8],
     /// Map width in cells.
     pub width: u16,
     /// Map height in cells.
@@ -157,11 +221,45 @@ impl<'a> Header<'a> {
             postcard::take_from_bytes(bytes).map_err(|_| DecodeError::TooShort)?;
         Ok(header)
     }
+
+    /// The header of an artifact with these scalar fields, this core's magic, version and
+    /// schema.
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        n_states: u16,
+        n_actions: u8,
+        k: u16,
+        [gamma, radius, norm_bound]: [f32; 3],
+        quant: QuantScheme,
+        env: &'a [u8],
+        width: u16,
+        height: u16,
+    ) -> Self {
+        let (scale_shift, b_shift) = quant.shifts();
+        Header {
+            magic: MAGIC,
+            version: FORMAT_VERSION,
+            schema: SCHEMA_HASH,
+            n_states,
+            n_actions,
+            k,
+            gamma,
+            radius,
+            norm_bound,
+            quant: quant.code(),
+            scale_shift,
+            b_shift,
+            env,
+            width,
+            height,
+        }
+    }
 }
 
-/// Everything an artifact holds, as borrowed slices; the input of [`ArtifactParts::encode_into`].
+/// Everything an artifact holds, generic in how its arrays are held: as wire bytes
+/// ([`ArtifactParts`]) or as typed values ([`ArtifactSpec`]).
 #[derive(Clone, Copy, Debug)]
-pub struct ArtifactParts<'a> {
+pub struct Contents<Text, Cells, Values, Coefficients> {
     /// Number of cells (states).
     pub n_states: u16,
     /// Number of actions.
@@ -175,27 +273,38 @@ pub struct ArtifactParts<'a> {
     /// Upper bound on `λ_max(AᵀA)` of the dequantized basis rows (a step-size bound for
     /// first-order solvers; the current solver does not need it).
     pub norm_bound: f32,
-    /// Quantization scheme of `phi`.
+    /// Quantization scheme of `phi`, and how `phi_scales` and `b` are stored; for a typed
+    /// binary16 spec each value must be exactly representable at its shift
+    /// ([`crate::half::exact_bits`]).
     pub quant: QuantScheme,
-    /// Name of the environment the basis was learned on.
-    pub env: &'a str,
+    /// Name of the environment the basis was learned on (UTF-8).
+    pub env: Text,
     /// Width of the environment's cell grid.
     pub width: u16,
     /// Height of the environment's cell grid.
     pub height: u16,
-    /// `(row, col)` grid position of every state, as little-endian `u16` pairs.
-    pub cells: &'a [u8],
-    /// One little-endian `f32` scale per row.
-    pub phi_scales: &'a [u8],
-    /// One little-endian `f32` offset `b` per row.
-    pub b: &'a [u8],
-    /// `φ̄`, `n_states × k` little-endian `f32`.
-    pub phibar: &'a [u8],
-    /// A strictly feasible `w` (`k` little-endian `f32`), the anchor of feasibility repair.
-    pub w_feasible: &'a [u8],
-    /// Quantized `φ`, `rows × k` bytes (`i8`).
-    pub phi: &'a [u8],
+    /// `(row, col)` grid position of every state, in row-major order (on the wire as
+    /// little-endian `u16` pairs).
+    pub cells: Cells,
+    /// One scale per row (on the wire [`QuantScheme::value_bytes`] bytes each).
+    pub phi_scales: Values,
+    /// One offset `b` per row (on the wire as the scales).
+    pub b: Values,
+    /// `φ̄`, `n_states × k`, row-major (`f32`).
+    pub phibar: Values,
+    /// A strictly feasible `w` (`k` values, `f32`), the anchor of feasibility repair.
+    pub w_feasible: Values,
+    /// Quantized `φ`, `rows × k`, row-major (`i8`).
+    pub phi: Coefficients,
 }
+
+/// An artifact as borrowed slices of its wire bytes: what decoding returns (zero-copy), and
+/// the input of [`ArtifactParts::encode_into`], which writes those bytes as they are.
+pub type ArtifactParts<'a> = Contents<&'a [u8], &'a [u8], &'a [u8], &'a [u8]>;
+
+/// A new artifact as typed arrays, the input of [`ArtifactSpec::encode_into`], which packs
+/// them into the wire layout itself (without allocating).
+pub type ArtifactSpec<'a> = Contents<&'a str, &'a [(u16, u16)], &'a [f32], &'a [i8]>;
 
 /// A decoded artifact: validated header fields and zero-copy views into the blob.
 #[derive(Clone, Copy, Debug)]
@@ -338,11 +447,50 @@ impl Iterator for Words<'_> {
     }
 }
 
+/// The stored scales or offsets of a slice, as `f32`: little-endian `f32` words, or binary16
+/// halves read by a decoder of their shift ([`crate::half`]).
+pub(crate) struct Values<'a> {
+    bytes: &'a [u8],
+    shift: Option<half::Decoder>,
+}
+
+impl Values<'_> {
+    /// The values from entry `start` on (none past the end).
+    pub(crate) fn skip_to(self, start: usize) -> Self {
+        let width = if self.shift.is_some() { 2 } else { 4 };
+        let bytes = start
+            .checked_mul(width)
+            .and_then(|at| self.bytes.get(at..))
+            .unwrap_or(&[]);
+        Values { bytes, ..self }
+    }
+}
+
+impl Iterator for Values<'_> {
+    type Item = f32;
+
+    #[inline]
+    fn next(&mut self) -> Option<f32> {
+        match self.shift {
+            None => {
+                let (word, rest) = self.bytes.split_first_chunk::<4>()?;
+                self.bytes = rest;
+                Some(f32::from_le_bytes(*word))
+            }
+            Some(decoder) => {
+                let (h, rest) = self.bytes.split_first_chunk::<2>()?;
+                self.bytes = rest;
+                Some(decoder.get(u16::from_le_bytes(*h)))
+            }
+        }
+    }
+}
+
 /// The rows of an artifact, streamed: `k` quantized entries, a scale and an offset each.
 struct Rows<'a> {
     phi: &'a [u8],
-    scales: Words<'a>,
-    b: Words<'a>,
+    scales: Values<'a>,
+    b: Values<'a>,
     k: usize,
 }
 
@@ -354,11 +502,7 @@ impl<'a> Iterator for Rows<'a> {
         let (q, rest) = self.phi.split_at_checked(self.k)?;
         let (scale, b) = (self.scales.next()?, self.b.next()?);
         self.phi = rest;
-        Some(Row {
-            q,
-            scale: f32::from_le_bytes(scale),
-            b: f32::from_le_bytes(b),
-        })
+        Some(Row { q, scale, b })
     }
 }
 
@@ -367,10 +511,15 @@ fn cell_of([r0, r1, c0, c1]: [u8; 4]) -> (u16, u16) {
     (u16::from_le_bytes([r0, r1]), u16::from_le_bytes([c0, c1]))
 }
 
-fn f32_at(bytes: &[u8], index: usize) -> Option<f32> {
-    let start = index.checked_mul(4)?;
-    let c = bytes.get(start..start.checked_add(4)?)?;
-    Some(f32::from_le_bytes(le4(c)))
+/// Stored value `index` of a scale or offset array (`shift` as in [`Values`]).
+fn value_at(bytes: &[u8], index: usize, shift: Option<half::Decoder>) -> Option<f32> {
+    let width = if shift.is_some() { 2 } else { 4 };
+    let start = index.checked_mul(width)?;
+    Values {
+        bytes: bytes.get(start..start.checked_add(width)?)?,
+        shift,
+    }
+    .next()
 }
 
 fn check_len(
@@ -385,8 +534,9 @@ fn check_len(
     }
 }
 
-fn check_finite(bytes: &[u8], field: &'static str) -> Result<(), DecodeError> {
-    if f32s(bytes).all(f32::is_finite) {
+fn check_finite(values: impl Iterator<Item = f32>, field: &'static str) -> Result<(), DecodeError> {
+    let mut values = values;
+    if values.all(f32::is_finite) {
         Ok(())
     } else {
         Err(DecodeError::NonFinite(field))
@@ -401,13 +551,32 @@ impl<'a> ArtifactParts<'a> {
             .checked_mul(self.n_states as usize)
     }
 
+    /// The stored scales, as `f32`.
+    pub(crate) fn scales(&self) -> Values<'a> {
+        Values {
+            bytes: self.phi_scales,
+            shift: self
+                .quant
+                .half_shifts()
+                .map(|(scale, _)| half::Decoder::new(scale)),
+        }
+    }
+
+    /// The stored offsets, as `f32`.
+    pub(crate) fn offsets(&self) -> Values<'a> {
+        Values {
+            bytes: self.b,
+            shift: self.quant.half_shifts().map(|(_, b)| half::Decoder::new(b)),
+        }
+    }
+
     /// Checks dimensions, ranges and finiteness: everything decoding checks after the CRC.
     pub fn validate(&self) -> Result<(), DecodeError> {
         self.validate_shape()?;
-        check_finite(self.phi_scales, "phi_scales")?;
-        check_finite(self.b, "b")?;
-        check_finite(self.phibar, "phibar")?;
-        check_finite(self.w_feasible, "w_feasible")?;
+        check_finite(self.scales(), "phi_scales")?;
+        check_finite(self.offsets(), "b")?;
+        check_finite(f32s(self.phibar), "phibar")?;
+        check_finite(f32s(self.w_feasible), "w_feasible")?;
         let in_grid = Words(self.cells).all(|c| {
             let (row, col) = cell_of(c);
             row < self.height && col < self.width
@@ -441,6 +610,8 @@ impl<'a> ArtifactParts<'a> {
         if k == 0 || k > MAX_K {
             return Err(DecodeError::OutOfRange("k"));
         }
+        let (scale_shift, b_shift) = self.quant.shifts();
+        QuantScheme::from_wire(self.quant.code(), scale_shift, b_shift)?;
         for (value, field) in [
             (self.gamma, "gamma"),
             (self.radius, "radius"),
@@ -460,13 +631,10 @@ impl<'a> ArtifactParts<'a> {
             return Err(DecodeError::OutOfRange("norm_bound"));
         }
         let rows = self.n_rows();
+        let value_bytes = rows.and_then(|r| r.checked_mul(self.quant.value_bytes()));
         check_len(self.cells.len(), n_states.checked_mul(4), "cells")?;
-        check_len(
-            self.phi_scales.len(),
-            rows.and_then(|r| r.checked_mul(4)),
-            "phi_scales",
-        )?;
-        check_len(self.b.len(), rows.and_then(|r| r.checked_mul(4)), "b")?;
+        check_len(self.phi_scales.len(), value_bytes, "phi_scales")?;
+        check_len(self.b.len(), value_bytes, "b")?;
         check_len(
             self.phibar.len(),
             n_states.checked_mul(k).and_then(|x| x.checked_mul(4)),
@@ -477,41 +645,32 @@ impl<'a> ArtifactParts<'a> {
         Ok(())
     }
 
-    /// Serializes the parts into `out` (postcard body, then CRC-32) and returns the length used.
+    /// Validates the parts and writes their bytes as they are into `out` (postcard body, then
+    /// CRC-32); returns the length used.
     pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
         self.validate().map_err(EncodeError::Invalid)?;
-        let wire = Wire {
-            header: Header {
-                magic: MAGIC,
-                version: FORMAT_VERSION,
-                schema: SCHEMA_HASH,
-                n_states: self.n_states,
-                n_actions: self.n_actions,
-                k: self.k,
-                gamma: self.gamma,
-                radius: self.radius,
-                norm_bound: self.norm_bound,
-                quant: self.quant.code(),
-                env: self.env,
-                width: self.width,
-                height: self.height,
-            },
-            cells: self.cells,
-            phi_scales: self.phi_scales,
-            b: self.b,
-            phibar: self.phibar,
-            w_feasible: self.w_feasible,
-            phi: self.phi,
-        };
-        let body_len = postcard::to_slice(&wire, out)
-            .map_err(|_| EncodeError::BufferTooSmall)?
-            .len();
-        let crc = crc32(out.get(..body_len).ok_or(EncodeError::BufferTooSmall)?);
-        let total = body_len + 4;
-        out.get_mut(body_len..total)
-            .ok_or(EncodeError::BufferTooSmall)?
-            .copy_from_slice(&crc.to_le_bytes());
-        Ok(total)
+        let header = Header::new(
+            self.n_states,
+            self.n_actions,
+            self.k,
+            [self.gamma, self.radius, self.norm_bound],
+            self.quant,
+            self.env,
+            self.width,
+            self.height,
+        );
+        write_artifact(
+            &header,
+            [
+                &self.cells,
+                &self.phi_scales,
+                &self.b,
+                &self.phibar,
+                &self.w_feasible,
+                &self.phi,
+            ],
+            out,
+        )
     }
 
     /// An upper bound on the encoded size, for sizing the output buffer.
@@ -523,8 +682,189 @@ impl<'a> ArtifactParts<'a> {
             + self.phibar.len()
             + self.w_feasible.len()
             + self.phi.len();
-        slices + 8 * 10 + 64
+        slices + HEADER_AND_LENGTHS
     }
+}
+
+/// More than the header's scalars, the six array lengths and the CRC take.
+const HEADER_AND_LENGTHS: usize = 8 * 10 + 64;
+
+impl ArtifactSpec<'_> {
+    /// An upper bound on the encoded size, for sizing the output buffer.
+    pub fn max_encoded_len(&self) -> usize {
+        let values = self.phi_scales.len() + self.b.len();
+        self.env.len()
+            + 4 * self.cells.len()
+            + self.quant.value_bytes() * values
+            + 4 * (self.phibar.len() + self.w_feasible.len())
+            + self.phi.len()
+            + HEADER_AND_LENGTHS
+    }
+
+    /// Packs the arrays into `out` in the wire layout (postcard body, then CRC-32), checks the
+    /// result as decoding does, and returns the length used.
+    pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
+        let header = Header::new(
+            self.n_states,
+            self.n_actions,
+            self.k,
+            [self.gamma, self.radius, self.norm_bound],
+            self.quant,
+            self.env.as_bytes(),
+            self.width,
+            self.height,
+        );
+        let (scale_shift, b_shift) = self.quant.shifts();
+        let (scales, b) = match self.quant {
+            QuantScheme::Int8PerRow => (Stored::F32(self.phi_scales), Stored::F32(self.b)),
+            QuantScheme::Int8PerRowF16 { .. } => (
+                Stored::F16(self.phi_scales, scale_shift, "phi_scales"),
+                Stored::F16(self.b, b_shift, "b"),
+            ),
+        };
+        let len = write_artifact(
+            &header,
+            [
+                &Cells(self.cells),
+                &scales,
+                &b,
+                &Stored::F32(self.phibar),
+                &Stored::F32(self.w_feasible),
+                &Coefficients(self.phi),
+            ],
+            out,
+        )?;
+        let written = out.get(..len).ok_or(EncodeError::BufferTooSmall)?;
+        Artifact::decode_trusting_crc(written).map_err(EncodeError::Invalid)?;
+        Ok(len)
+    }
+}
+
+/// Where [`write_artifact`] puts the bytes.
+struct Writer<'o> {
+    out: &'o mut [u8],
+    at: usize,
+}
+
+impl Writer<'_> {
+    fn put(&mut self, bytes: &[u8]) -> Result<(), EncodeError> {
+        let end = self.at + bytes.len();
+        self.out
+            .get_mut(self.at..end)
+            .ok_or(EncodeError::BufferTooSmall)?
+            .copy_from_slice(bytes);
+        self.at = end;
+        Ok(())
+    }
+
+    /// An unsigned LEB128 varint, as postcard writes lengths.
+    fn varint(&mut self, mut value: usize) -> Result<(), EncodeError> {
+        loop {
+            let low = (value & 0x7f) as u8;
+            value >>= 7;
+            if value == 0 {
+                return self.put(&[low]);
+            }
+            self.put(&[low | 0x80])?;
+        }
+    }
+}
+
+/// One array of the wire layout: postcard's byte string, a varint length then the bytes.
+trait Field {
+    /// Bytes of the content.
+    fn len(&self) -> usize;
+    /// Writes the content.
+    fn write(&self, w: &mut Writer<'_>) -> Result<(), EncodeError>;
+}
+
+impl Field for &[u8] {
+    fn len(&self) -> usize {
+        <[u8]>::len(self)
+    }
+
+    fn write(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.put(self)
+    }
+}
+
+/// Cells as pairs of little-endian `u16`.
+struct Cells<'a>(&'a [(u16, u16)]);
+
+impl Field for Cells<'_> {
+    fn len(&self) -> usize {
+        4 * self.0.len()
+    }
+
+    fn write(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        self.0.iter().try_for_each(|&(row, col)| {
+            w.put(&row.to_le_bytes())?;
+            w.put(&col.to_le_bytes())
+        })
+    }
+}
+
+/// `i8` coefficients, one byte each.
+struct Coefficients<'a>(&'a [i8]);
+
+impl Field for Coefficients<'_> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    fn write(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        self.0.iter().try_for_each(|&q| w.put(&q.to_le_bytes()))
+    }
+}
+
+/// `f32` values, little endian, or binary16 values stored exactly at a shift.
+enum Stored<'a> {
+    F32(&'a [f32]),
+    F16(&'a [f32], u8, &'static str),
+}
+
+impl Field for Stored<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Stored::F32(values) => 4 * values.len(),
+            Stored::F16(values, _, _) => 2 * values.len(),
+        }
+    }
+
+    fn write(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        match *self {
+            Stored::F32(values) => values.iter().try_for_each(|x| w.put(&x.to_le_bytes())),
+            Stored::F16(values, shift, field) => values.iter().try_for_each(|&x| {
+                if !x.is_finite() {
+                    return Err(EncodeError::Invalid(DecodeError::NonFinite(field)));
+                }
+                let h = half::exact_bits(x, shift).ok_or(EncodeError::NotRepresentable(field))?;
+                w.put(&h.to_le_bytes())
+            }),
+        }
+    }
+}
+
+/// Writes an artifact: `header` (postcard), the six arrays in wire order (cells, scales,
+/// offsets, `φ̄`, anchor, `φ`), each a byte string, then the CRC-32 of everything before it.
+/// The one writer of the layout that [`Wire`] reads.
+fn write_artifact(
+    header: &Header<'_>,
+    fields: [&dyn Field; 6],
+    out: &mut [u8],
+) -> Result<usize, EncodeError> {
+    let at = postcard::to_slice(header, out)
+        .map_err(|_| EncodeError::BufferTooSmall)?
+        .len();
+    let mut w = Writer { out, at };
+    for field in fields {
+        w.varint(field.len())?;
+        field.write(&mut w)?;
+    }
+    let body = w.at;
+    let crc = crc32(w.out.get(..body).ok_or(EncodeError::BufferTooSmall)?);
+    w.put(&crc.to_le_bytes())?;
+    Ok(w.at)
 }
 
 /// How much [`Artifact`] decoding checks.
@@ -596,7 +936,7 @@ impl<'a> Artifact<'a> {
             gamma: header.gamma,
             radius: header.radius,
             norm_bound: header.norm_bound,
-            quant: QuantScheme::from_code(header.quant)?,
+            quant: QuantScheme::from_wire(header.quant, header.scale_shift, header.b_shift)?,
             env: header.env,
             width: header.width,
             height: header.height,
@@ -650,9 +990,21 @@ impl<'a> Artifact<'a> {
         self.parts.norm_bound
     }
 
-    /// Name of the environment.
-    pub fn env(&self) -> &'a str {
+    /// Name of the environment, as the bytes the host wrote (UTF-8 from `psm export`; the
+    /// device compares them, it does not need to check them).
+    pub fn env(&self) -> &'a [u8] {
         self.parts.env
+    }
+
+    /// Name of the environment as text, or `None` when its bytes are not UTF-8 (for the
+    /// host's display: the device does not link the check).
+    pub fn env_str(&self) -> Option<&'a str> {
+        core::str::from_utf8(self.parts.env).ok()
+    }
+
+    /// How the basis is quantized and its scales and offsets are stored.
+    pub fn quant(&self) -> QuantScheme {
+        self.parts.quant
     }
 
     /// Number of basis rows `nS · nA · nS` (validated not to overflow).
@@ -675,10 +1027,11 @@ impl<'a> Artifact<'a> {
     pub fn row(&self, index: usize) -> Option<Row<'a>> {
         let k = self.k();
         let start = index.checked_mul(k)?;
+        let (scales, offsets) = (self.parts.scales(), self.parts.offsets());
         Some(Row {
             q: self.parts.phi.get(start..start.checked_add(k)?)?,
-            scale: f32_at(self.parts.phi_scales, index)?,
-            b: f32_at(self.parts.b, index)?,
+            scale: value_at(scales.bytes, index, scales.shift)?,
+            b: value_at(offsets.bytes, index, offsets.shift)?,
         })
     }
 
@@ -698,8 +1051,8 @@ impl<'a> Artifact<'a> {
         };
         Rows {
             phi: tail(self.parts.phi, k),
-            scales: Words(tail(self.parts.phi_scales, 4)),
-            b: Words(tail(self.parts.b, 4)),
+            scales: self.parts.scales().skip_to(start),
+            b: self.parts.offsets().skip_to(start),
             k,
         }
     }
@@ -803,7 +1156,7 @@ pub(crate) mod tests {
                 radius: 10.0,
                 norm_bound: 2.0,
                 quant: QuantScheme::Int8PerRow,
-                env: "test",
+                env: b"test",
                 width: self.n_states,
                 height: 1,
                 cells: &self.cells,
@@ -828,6 +1181,175 @@ pub(crate) mod tests {
     pub(crate) fn box_artifact() -> Owned {
         let q = [-127, 0, 0, -127, 0, 127, 127, 0];
         Owned::new(2, 1, 2, &q, &[1.0; 4], &[1.0, 0.0, 0.0, 1.0])
+    }
+
+    /// The box of [`box_artifact`] as typed arrays in `quant`, with values every scheme holds
+    /// exactly (scales `1/128`, offsets `1`, `0.75`, `2⁻²⁰`, `3`).
+    fn box_spec<'a>(
+        quant: QuantScheme,
+        cells: &'a [(u16, u16)],
+        arrays: &'a BoxArrays,
+    ) -> ArtifactSpec<'a> {
+        ArtifactSpec {
+            n_states: 2,
+            n_actions: 1,
+            k: 2,
+            gamma: 0.9,
+            radius: 10.0,
+            norm_bound: 2.0,
+            quant,
+            env: "box",
+            width: 2,
+            height: 1,
+            cells,
+            phi_scales: &arrays.scales,
+            b: &arrays.b,
+            phibar: &arrays.phibar,
+            w_feasible: &arrays.w,
+            phi: &arrays.q,
+        }
+    }
+
+    struct BoxArrays {
+        scales: [f32; 4],
+        b: [f32; 4],
+        phibar: [f32; 4],
+        w: [f32; 2],
+        q: [i8; 8],
+    }
+
+    const BOX: BoxArrays = BoxArrays {
+        scales: [1.0 / 128.0; 4],
+        b: [1.0, 0.75, 1.0 / 1_048_576.0, 3.0],
+        phibar: [1.0, 0.0, 0.0, 1.0],
+        w: [0.25, -0.5],
+        q: [-127, 0, 0, -127, 0, 127, 127, 0],
+    };
+
+    const BOX_CELLS: [(u16, u16); 2] = [(0, 0), (0, 1)];
+
+    const F16: QuantScheme = QuantScheme::Int8PerRowF16 {
+        scale_shift: 17,
+        b_shift: 13,
+    };
+
+    fn encode_spec(spec: &ArtifactSpec<'_>) -> Vec<u8> {
+        let mut out = vec![0u8; spec.max_encoded_len()];
+        let len = spec.encode_into(&mut out).unwrap();
+        out.truncate(len);
+        out
+    }
+
+    /// The wire layout, pinned: a change to the fields, their order or their encodings changes
+    /// these bytes, and must come with a new `FORMAT_VERSION` and `SCHEMA` (then update the
+    /// bytes here and the worked example of `docs/ARTIFACT.md`).
+    #[test]
+    fn the_wire_layout_is_pinned_by_golden_bytes() {
+        assert_eq!((FORMAT_VERSION, SCHEMA_HASH), (2, GOLDEN_SCHEMA));
+        for (quant, golden) in [
+            (QuantScheme::Int8PerRow, &GOLDEN_F32[..]),
+            (F16, &GOLDEN_F16[..]),
+        ] {
+            let bytes = encode_spec(&box_spec(quant, &BOX_CELLS, &BOX));
+            assert_eq!(bytes, golden, "{quant:?}: {bytes:02x?}");
+            // The decoded view re-encodes to the same bytes, and reads back every value.
+            let art = Artifact::decode(golden).unwrap();
+            let mut again = vec![0u8; art.parts().max_encoded_len()];
+            let len = art.parts().encode_into(&mut again).unwrap();
+            assert_eq!(&again[..len], golden);
+            assert_eq!(art.quant(), quant);
+            let rows: Vec<(f32, f32)> = art.rows().map(|r| (r.scale, r.b)).collect();
+            let expected: Vec<(f32, f32)> = BOX.scales.iter().copied().zip(BOX.b).collect();
+            assert_eq!(rows, expected);
+            assert_eq!(art.row(3).map(|r| (r.scale, r.b)), Some(expected[3]));
+            assert_eq!(art.rows_from(2).next().map(|r| r.b), Some(BOX.b[2]));
+            assert_eq!(art.w_feasible().collect::<Vec<_>>(), BOX.w);
+            assert_eq!(art.cell(1), Some((0, 1)));
+            assert_eq!(art.parts().phi, BOX.q.map(|q| q as u8));
+        }
+        // Four bytes per row fewer with binary16 scales and offsets.
+        assert_eq!(GOLDEN_F32.len() - GOLDEN_F16.len(), 4 * 4);
+        assert_eq!(
+            (QuantScheme::Int8PerRow.row_bytes(32), F16.row_bytes(32)),
+            (40, 36)
+        );
+    }
+
+    const GOLDEN_SCHEMA: u32 = 0x90ce_0ed9;
+    const GOLDEN_F32: [u8; 116] = [
+        0x50, 0x53, 0x4d, 0x42, 0x02, 0xd9, 0x9d, 0xb8, 0x86, 0x09, 0x02, 0x01, 0x02, 0x66, 0x66,
+        0x66, 0x3f, 0x00, 0x00, 0x20, 0x41, 0x00, 0x00, 0x00, 0x40, 0x01, 0x00, 0x00, 0x03, 0x62,
+        0x6f, 0x78, 0x02, 0x01, 0x08, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x01, 0x00, 0x10, 0x00,
+        0x00, 0x00, 0x3c, 0x00, 0x00, 0x00, 0x3c, 0x00, 0x00, 0x00, 0x3c, 0x00, 0x00, 0x00, 0x3c,
+        0x10, 0x00, 0x00, 0x80, 0x3f, 0x00, 0x00, 0x40, 0x3f, 0x00, 0x00, 0x80, 0x35, 0x00, 0x00,
+        0x40, 0x40, 0x10, 0x00, 0x00, 0x80, 0x3f, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+        0x00, 0x00, 0x80, 0x3f, 0x08, 0x00, 0x00, 0x80, 0x3e, 0x00, 0x00, 0x00, 0xbf, 0x08, 0x81,
+        0x00, 0x00, 0x81, 0x00, 0x7f, 0x7f, 0x00, 0x6f, 0x21, 0xa2, 0x5f,
+    ];
+    const GOLDEN_F16: [u8; 100] = [
+        0x50, 0x53, 0x4d, 0x42, 0x02, 0xd9, 0x9d, 0xb8, 0x86, 0x09, 0x02, 0x01, 0x02, 0x66, 0x66,
+        0x66, 0x3f, 0x00, 0x00, 0x20, 0x41, 0x00, 0x00, 0x00, 0x40, 0x02, 0x11, 0x0d, 0x03, 0x62,
+        0x6f, 0x78, 0x02, 0x01, 0x08, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x01, 0x00, 0x08, 0x00,
+        0x64, 0x00, 0x64, 0x00, 0x64, 0x00, 0x64, 0x08, 0x00, 0x70, 0x00, 0x6e, 0x00, 0x20, 0x00,
+        0x76, 0x10, 0x00, 0x00, 0x80, 0x3f, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+        0x00, 0x80, 0x3f, 0x08, 0x00, 0x00, 0x80, 0x3e, 0x00, 0x00, 0x00, 0xbf, 0x08, 0x81, 0x00,
+        0x00, 0x81, 0x00, 0x7f, 0x7f, 0x00, 0x65, 0x4e, 0x3e, 0x46,
+    ];
+
+    #[test]
+    fn the_typed_encoder_rejects_what_decoding_would_and_inexact_halves() {
+        let encode = |spec: &ArtifactSpec<'_>| {
+            let mut out = vec![0u8; spec.max_encoded_len()];
+            spec.encode_into(&mut out).map(|_| ())
+        };
+        let spec = box_spec(F16, &BOX_CELLS, &BOX);
+        let inexact = BoxArrays {
+            b: [1.0, 0.75, 1.0e-7, 3.0],
+            ..BOX
+        };
+        assert_eq!(
+            encode(&box_spec(F16, &BOX_CELLS, &inexact)),
+            Err(EncodeError::NotRepresentable("b"))
+        );
+        let nan = BoxArrays {
+            scales: [1.0 / 128.0, f32::NAN, 0.0, 0.0],
+            ..BOX
+        };
+        for quant in [F16, QuantScheme::Int8PerRow] {
+            assert_eq!(
+                encode(&box_spec(quant, &BOX_CELLS, &nan)),
+                Err(EncodeError::Invalid(DecodeError::NonFinite("phi_scales")))
+            );
+        }
+        assert_eq!(
+            encode(&ArtifactSpec {
+                phi: &BOX.q[..6],
+                ..spec
+            }),
+            Err(EncodeError::Invalid(DecodeError::DimensionMismatch("phi")))
+        );
+        assert_eq!(
+            encode(&ArtifactSpec {
+                cells: &[(0, 1), (0, 0)],
+                ..spec
+            }),
+            Err(EncodeError::Invalid(DecodeError::UnsortedCells))
+        );
+        assert_eq!(
+            encode(&ArtifactSpec {
+                quant: QuantScheme::Int8PerRowF16 {
+                    scale_shift: 17,
+                    b_shift: half::MAX_SHIFT + 1,
+                },
+                ..spec
+            }),
+            Err(EncodeError::NotRepresentable("b"))
+        );
+        let mut small = [0u8; 40];
+        assert_eq!(
+            spec.encode_into(&mut small),
+            Err(EncodeError::BufferTooSmall)
+        );
     }
 
     #[test]
@@ -869,7 +1391,7 @@ pub(crate) mod tests {
             (art.n_states(), art.n_actions(), art.k(), art.n_rows()),
             (2, 1, 2, 4)
         );
-        assert_eq!(art.env(), "test");
+        assert_eq!((art.env(), art.env_str()), (&b"test"[..], Some("test")));
         assert_eq!(art.gamma(), 0.9);
         assert_eq!(art.cell(1), Some((0, 1)));
         assert_eq!(art.state_at(0, 1), Some(1));

@@ -38,6 +38,9 @@ pub enum EncodeError {
     BufferTooSmall,
     /// The parts do not describe a valid artifact (the same checks as decoding).
     Invalid(DecodeError),
+    /// A value of the named field is not exactly representable in the scheme's 16-bit
+    /// encoding at its shift (round it first).
+    NotRepresentable(&'static str),
 }
 
 /// Why a task's reward was rejected.
@@ -114,6 +117,12 @@ impl fmt::Display for EncodeError {
         match self {
             EncodeError::BufferTooSmall => write!(f, "output buffer too small"),
             EncodeError::Invalid(e) => write!(f, "invalid artifact parts: {e}"),
+            EncodeError::NotRepresentable(field) => {
+                write!(
+                    f,
+                    "a value of `{field}` is not exact in its 16-bit encoding"
+                )
+            }
         }
     }
 }

@@ -19,6 +19,7 @@
 //! which has neither DSP nor FPU) a portable loop computes the same `i32`.
 
 use crate::artifact::{ArtifactParts, Row};
+use crate::half::Decoder;
 
 /// The kernel [`PassWeights::dot`] runs on this target.
 pub const KERNEL: &str = if cfg!(psm_dsp) { "SMLAD" } else { "portable" };
@@ -233,15 +234,47 @@ impl<const K: usize> PassWeights<K> {
         limit: usize,
         filter: &Filter,
     ) -> usize {
-        let (phi, scales, offsets) = rows_from::<K>(parts, start);
-        let rows = phi.iter().zip(scales).zip(offsets).take(limit);
+        let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
+        // One loop per scheme: a branch on the scheme per row would cost more than the code.
+        match parts.quant.half_shifts() {
+            None => {
+                let (scales, _) = tail(parts.phi_scales, start, 4).as_chunks::<4>();
+                let (offsets, _) = tail(parts.b, start, 4).as_chunks::<4>();
+                let values = scales
+                    .iter()
+                    .zip(offsets)
+                    .map(|(&s, &b)| (f32::from_le_bytes(s), f32::from_le_bytes(b)));
+                self.run_portable(phi, values, limit, filter)
+            }
+            Some((scale_shift, b_shift)) => {
+                let (scales, _) = tail(parts.phi_scales, start, 2).as_chunks::<2>();
+                let (offsets, _) = tail(parts.b, start, 2).as_chunks::<2>();
+                let (scale, offset) = (Decoder::new(scale_shift), Decoder::new(b_shift));
+                let values = scales.iter().zip(offsets).map(|(&s, &b)| {
+                    (
+                        scale.get(u16::from_le_bytes(s)),
+                        offset.get(u16::from_le_bytes(b)),
+                    )
+                });
+                self.run_portable(phi, values, limit, filter)
+            }
+        }
+    }
+
+    /// The loop of [`PassWeights::decided_run_portable`] over rows and their `(σ, b)`.
+    #[inline(always)]
+    fn run_portable(
+        &self,
+        phi: &[[u8; K]],
+        values: impl Iterator<Item = (f32, f32)>,
+        limit: usize,
+        filter: &Filter,
+    ) -> usize {
         let mut n = 0;
-        for ((q, &scale), &b) in rows {
-            let (scale, b) = (u32::from_le_bytes(scale), u32::from_le_bytes(b));
-            if (scale | b) >> 31 != 0 {
+        for (q, (scale, b)) in phi.iter().zip(values).take(limit) {
+            if (scale.to_bits() | b.to_bits()) >> 31 != 0 {
                 break;
             }
-            let (scale, b) = (f32::from_bits(scale), f32::from_bits(b));
             let margin =
                 scale * (self.step * self.dot(q) as f32 + filter.per_scale) + b * filter.per_offset;
             // NaN is not decided.
@@ -257,7 +290,9 @@ impl<const K: usize> PassWeights<K> {
     /// [`PassWeights::decided_run`] at `K = 32` on rows known to be nonnegative, in one
     /// assembly loop: per row two `SXTB16` and two `SMLAD` for each row word, `ŵ` reloaded four
     /// words at a time, and the same `f32` decision as the portable loop (the same operations
-    /// in the same order).
+    /// in the same order). Binary16 scales and offsets are read as halfwords, converted by
+    /// `VCVTB.F32.F16` and multiplied by their `2⁻ˢʰⁱᶠᵗ`: the exact values the portable loop
+    /// computes.
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     fn decided_run_dsp32(
         &self,
@@ -293,68 +328,102 @@ impl<const K: usize> PassWeights<K> {
                 )
             };
         }
-        let (phi, scales, offsets) = rows_from::<K>(parts, start);
-        let n = limit.min(phi.len()).min(scales.len()).min(offsets.len());
+        let width = parts.quant.value_bytes();
+        let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
+        let scales = tail(parts.phi_scales, start, width);
+        let offsets = tail(parts.b, start, width);
+        let n = limit
+            .min(phi.len())
+            .min(scales.len() / width)
+            .min(offsets.len() / width);
         if n == 0 {
             return 0;
         }
         let mut left = n;
         let mut pq = phi.as_ptr().cast::<u8>();
-        let mut ps = scales.as_ptr().cast::<u8>();
-        let mut pb = offsets.as_ptr().cast::<u8>();
+        let mut ps = scales.as_ptr();
+        let mut pb = offsets.as_ptr();
         let mut pw = self.q.as_ptr();
-        let consts = [self.step, filter.per_scale, filter.per_offset, filter.least];
-        // SAFETY: each pass of the loop reads one row: 32 bytes at `pq`, 4 at `ps` and 4 at
-        // `pb`, which advance by those amounts, and the loop runs at most `n ≥ 1` times, `n` no
-        // more than the rows each slice holds; unaligned LDR is allowed on ARMv7-M. It reads
-        // the 64 bytes of `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first
-        // field) and steps `pw` back to their start, and the four constants at `consts`
-        // through `x0` before the loop. The only memory it writes is the stack below `sp`
-        // (`s0`–`s7`, which it uses, pushed and popped: they cannot be declared clobbered on a
-        // single-precision FPU); the flags and the named scratch registers are declared
-        // clobbered.
-        unsafe {
-            core::arch::asm!(
-                "vpush {{s0-s7}}",
-                "vldm {x0}, {{s4-s7}}",
-                "2:",
+        let shifts = parts.quant.half_shifts();
+        let (scale_shift, b_shift) = shifts.unwrap_or((0, 0));
+        let consts = [
+            self.step,
+            filter.per_scale,
+            filter.per_offset,
+            filter.least,
+            crate::half::unit(scale_shift),
+            crate::half::unit(b_shift),
+        ];
+        // SAFETY (each use): each pass of the loop reads one row: 32 bytes at `pq` and one
+        // value (4 or 2 bytes, by the scheme) at each of `ps` and `pb`, which advance by that
+        // amount, and the loop runs at most `n ≥ 1` times, `n` no more than the rows each slice
+        // holds; unaligned LDR and LDRH are allowed on ARMv7-M. It reads the 64 bytes of
+        // `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first field) and steps
+        // `pw` back to their start, and the six constants at `consts` through `x0` before the
+        // loop. The only memory it writes is the stack below `sp` (`s0`–`s9`, which it uses,
+        // pushed and popped: they cannot be declared clobbered on a single-precision FPU); the
+        // flags and the named scratch registers are declared clobbered.
+        macro_rules! row_loop {
+            ($($head:literal),+) => {
+                unsafe {
+                    core::arch::asm!(
+                        "vpush {{s0-s9}}",
+                        "vldm {x0}, {{s4-s9}}",
+                        "2:",
+                        $($head),+,
+                        "ldm {pw}!, {{r2, r3, r4, r5}}",
+                        words2!("smuad", "r2", "r3", "r4", "r5"),
+                        "ldm {pw}!, {{r2, r3, r4, r5}}",
+                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                        "ldm {pw}!, {{r2, r3, r4, r5}}",
+                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                        "ldm {pw}!, {{r2, r3, r4, r5}}",
+                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                        "sub {pw}, {pw}, #64",
+                        "vmov s2, {acc}",
+                        "vcvt.f32.s32 s2, s2",
+                        "vmul.f32 s2, s2, s4",
+                        "vadd.f32 s2, s2, s5",
+                        "vmul.f32 s2, s2, s0",
+                        "vmla.f32 s2, s1, s6",
+                        "vcmp.f32 s2, s7",
+                        "vmrs APSR_nzcv, fpscr",
+                        "blt 3f",
+                        "subs {left}, {left}, #1",
+                        "bne 2b",
+                        "3:",
+                        "vpop {{s0-s9}}",
+                        pq = inout(reg) pq,
+                        ps = inout(reg) ps,
+                        pb = inout(reg) pb,
+                        pw = inout(reg) pw,
+                        left = inout(reg) left,
+                        acc = out(reg) _,
+                        x0 = inout(reg) consts.as_ptr() => _,
+                        x1 = out(reg) _,
+                        out("r2") _,
+                        out("r3") _,
+                        out("r4") _,
+                        out("r5") _,
+                    )
+                }
+            };
+        }
+        if shifts.is_none() {
+            row_loop!(
                 "ldr {x0}, [{ps}], #4",
                 "ldr {x1}, [{pb}], #4",
+                "vmov s0, s1, {x0}, {x1}"
+            );
+        } else {
+            row_loop!(
+                "ldrh {x0}, [{ps}], #2",
+                "ldrh {x1}, [{pb}], #2",
                 "vmov s0, s1, {x0}, {x1}",
-                "ldm {pw}!, {{r2, r3, r4, r5}}",
-                words2!("smuad", "r2", "r3", "r4", "r5"),
-                "ldm {pw}!, {{r2, r3, r4, r5}}",
-                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                "ldm {pw}!, {{r2, r3, r4, r5}}",
-                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                "ldm {pw}!, {{r2, r3, r4, r5}}",
-                words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                "sub {pw}, {pw}, #64",
-                "vmov s2, {acc}",
-                "vcvt.f32.s32 s2, s2",
-                "vmul.f32 s2, s2, s4",
-                "vadd.f32 s2, s2, s5",
-                "vmul.f32 s2, s2, s0",
-                "vmla.f32 s2, s1, s6",
-                "vcmp.f32 s2, s7",
-                "vmrs APSR_nzcv, fpscr",
-                "blt 3f",
-                "subs {left}, {left}, #1",
-                "bne 2b",
-                "3:",
-                "vpop {{s0-s7}}",
-                pq = inout(reg) pq,
-                ps = inout(reg) ps,
-                pb = inout(reg) pb,
-                pw = inout(reg) pw,
-                left = inout(reg) left,
-                acc = out(reg) _,
-                x0 = inout(reg) consts.as_ptr() => _,
-                x1 = out(reg) _,
-                out("r2") _,
-                out("r3") _,
-                out("r4") _,
-                out("r5") _,
+                "vcvtb.f32.f16 s0, s0",
+                "vcvtb.f32.f16 s1, s1",
+                "vmul.f32 s0, s0, s8",
+                "vmul.f32 s1, s1, s9"
             );
         }
         let _ = (pq, ps, pb, pw);
@@ -421,26 +490,23 @@ pub fn rows_nonnegative(parts: &ArtifactParts<'_>) -> bool {
                 | u32::from_le_bytes([c0, c1, c2, c3])
                 | u32::from_le_bytes([d0, d1, d2, d3]);
         }
-        let (words, _) = rest.as_chunks::<4>();
+        let (words, rest) = rest.as_chunks::<4>();
         for &word in words {
             bits |= u32::from_le_bytes(word);
         }
+        // A last binary16 value, its sign moved to bit 31.
+        let (halves, _) = rest.as_chunks::<2>();
+        for &[lo, hi] in halves {
+            bits |= u32::from_le_bytes([0, 0, lo, hi]);
+        }
     }
-    bits >> 31 == 0
-}
-
-/// The rows from `start` on: their `K` coefficients, scales and offsets (each empty past the
-/// end).
-#[allow(clippy::type_complexity)]
-#[inline(always)]
-fn rows_from<'a, const K: usize>(
-    parts: &ArtifactParts<'a>,
-    start: usize,
-) -> (&'a [[u8; K]], &'a [[u8; 4]], &'a [[u8; 4]]) {
-    let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
-    let (scales, _) = tail(parts.phi_scales, start, 4).as_chunks::<4>();
-    let (offsets, _) = tail(parts.b, start, 4).as_chunks::<4>();
-    (phi, scales, offsets)
+    // The sign bit of each value: bit 31 of an `f32` word, bits 15 and 31 of two halves.
+    let signs = if parts.quant.value_bytes() == 2 {
+        0x8000_8000
+    } else {
+        0x8000_0000
+    };
+    bits & signs == 0
 }
 
 /// `bytes` from entry `start` of `width` bytes on (empty past the end).
@@ -467,6 +533,7 @@ mod tests {
     extern crate std;
     use super::*;
     use crate::artifact::tests::Owned;
+    use crate::half;
     use proptest::prelude::*;
     use std::vec::Vec;
 
@@ -521,6 +588,122 @@ mod tests {
             };
             bytes[row * 4..row * 4 + 4].copy_from_slice(&value.to_le_bytes());
             assert!(!rows_nonnegative(&changed.parts()), "{in_scales} {row}");
+        }
+    }
+
+    /// The same rows stored as `f32` and as binary16 (values both hold exactly): the run
+    /// decides the same rows from every start, the rows read back the same, and one sign bit
+    /// among the halves makes them not nonnegative.
+    #[test]
+    fn binary16_rows_decide_as_their_f32_twins() {
+        use crate::artifact::ArtifactSpec;
+        use crate::QuantScheme;
+        let (n_states, n_actions, k) = (4u16, 2u8, 8usize);
+        let rows = 32;
+        let mut state = 0x2545_F491u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let q: Vec<i8> = (0..rows * k).map(|_| (next() % 255) as i32 as i8).collect();
+        // Eleven significant bits at most, spread over six binades; b down to subnormal halves.
+        let scales: Vec<f32> = (0..rows)
+            .map(|_| (1 + next() % 2047) as f32 * libm::ldexpf(1.0, -30 - (next() % 6) as i32))
+            .collect();
+        let b: Vec<f32> = (0..rows)
+            .map(|i| (next() % 2048) as f32 * libm::ldexpf(1.0, -20 - (i % 12) as i32))
+            .collect();
+        let cells: Vec<(u16, u16)> = (0..n_states).map(|s| (0, s)).collect();
+        let phibar = [0.0f32; 32];
+        let w0 = [0.0f32; 8];
+        let spec = |quant| ArtifactSpec {
+            n_states,
+            n_actions,
+            k: k as u16,
+            gamma: 0.9,
+            radius: 10.0,
+            norm_bound: 2.0,
+            quant,
+            env: "twins",
+            width: n_states,
+            height: 1,
+            cells: &cells,
+            phi_scales: &scales,
+            b: &b,
+            phibar: &phibar,
+            w_feasible: &w0,
+            phi: &q,
+        };
+        let half16 = QuantScheme::Int8PerRowF16 {
+            scale_shift: half::shift_for(&scales),
+            b_shift: half::shift_for(&b),
+        };
+        let encode = |quant| {
+            let spec = spec(quant);
+            let mut out = std::vec![0u8; spec.max_encoded_len()];
+            let len = spec.encode_into(&mut out).unwrap();
+            out.truncate(len);
+            out
+        };
+        let (wide, narrow) = (encode(QuantScheme::Int8PerRow), encode(half16));
+        // Four bytes a row, and a byte of each of the two arrays' varint lengths (128 → 64).
+        assert_eq!(wide.len() - narrow.len(), 4 * rows + 2);
+        let (wide, narrow) = (
+            crate::Artifact::decode(&wide).unwrap(),
+            crate::Artifact::decode(&narrow).unwrap(),
+        );
+        for i in 0..rows {
+            let (a, b) = (wide.row(i).unwrap(), narrow.row(i).unwrap());
+            assert_eq!(
+                (a.scale.to_bits(), a.b.to_bits()),
+                (b.scale.to_bits(), b.b.to_bits())
+            );
+        }
+        assert!(rows_nonnegative(wide.parts()) && rows_nonnegative(narrow.parts()));
+        let mut w = [0.0f32; 8];
+        for (j, x) in w.iter_mut().enumerate() {
+            *x = (next() % 2001) as f32 / 1000.0 - 1.0 + j as f32 * 0.01;
+        }
+        let weights = PassWeights::<8>::quantize(&w);
+        let mut decided = 0;
+        for (alpha, beta) in [(0.0, 0.0), (1.0e-4, 1.0e-3), (0.1, 0.5)] {
+            let filter = weights.filter(alpha, beta, 0.0).for_nonnegative_rows(true);
+            for start in 0..rows {
+                let run = |art: &crate::Artifact<'_>| {
+                    let dispatched = weights.decided_run(art.parts(), start, rows, &filter);
+                    let portable = weights.decided_run_portable(art.parts(), start, rows, &filter);
+                    assert_eq!(dispatched, portable);
+                    portable
+                };
+                let n = run(&wide);
+                assert_eq!(n, run(&narrow), "start {start}, filter {alpha} {beta}");
+                decided += n;
+            }
+        }
+        assert!(decided > 0);
+        // A negative offset among the halves (the first half of a word, then the last value).
+        for (field, index) in [("b", 6usize), ("phi_scales", rows - 1)] {
+            let mut bytes = std::vec![0u8; 0];
+            let mut parts = *narrow.parts();
+            let source = if field == "b" {
+                parts.b
+            } else {
+                parts.phi_scales
+            };
+            bytes.extend_from_slice(source);
+            bytes[2 * index + 1] |= 0x80;
+            if field == "b" {
+                parts.b = &bytes;
+            } else {
+                parts.phi_scales = &bytes;
+            }
+            assert!(!rows_nonnegative(&parts), "{field}");
+            assert_eq!(
+                weights.decided_run_portable(&parts, index, 1, &weights.filter(0.1, 0.5, 0.0)),
+                0
+            );
         }
     }
 

@@ -26,6 +26,7 @@ pub mod artifact;
 pub mod crc;
 pub mod error;
 pub mod fixed;
+pub mod half;
 pub mod policy;
 pub mod reward;
 pub mod solver;
@@ -33,7 +34,8 @@ pub mod solver;
 mod vfp;
 
 pub use artifact::{
-    Artifact, ArtifactParts, Header, QuantScheme, Row, FORMAT_VERSION, MAGIC, SCHEMA_HASH,
+    Artifact, ArtifactParts, ArtifactSpec, Contents, Header, QuantScheme, Row, FORMAT_VERSION,
+    MAGIC, SCHEMA_HASH,
 };
 pub use crc::{crc32, Crc32};
 pub use error::{DecodeError, EncodeError, RewardError, SolveError};

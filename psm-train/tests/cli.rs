@@ -138,8 +138,11 @@ fn export_npy_matches_the_artifact_and_inspect_reports_it() {
     assert_eq!(json["bytes"], bytes.len());
     assert_eq!(json["crc_ok"], true);
     assert_eq!(json["valid"], true);
-    assert_eq!(json["quantization"], "int8_per_row");
+    // The default encoding: binary16 scales and offsets, two bytes each per row.
+    assert_eq!(json["quantization"], "int8_per_row_f16");
     assert_eq!(json["blocks"]["section_bytes"]["phi"], rows * k);
+    assert_eq!(json["blocks"]["section_bytes"]["phi_scales"], 2 * rows);
+    assert_eq!(json["blocks"]["section_bytes"]["b"], 2 * rows);
     // Figures are the shortest decimals of their f32 values: they read back exactly.
     let b_max = json["blocks"]["b"]["max"].as_f64().unwrap() as f32;
     assert_eq!(b_max, b.iter().copied().fold(0.0, f32::max));
@@ -586,7 +589,7 @@ fn train_writes_the_artifact_and_a_report_with_the_loss_curve_and_held_out_fit()
     let artifact = Artifact::decode(&bytes).unwrap();
     assert_eq!(
         (artifact.env(), artifact.n_states(), artifact.k()),
-        ("open8", 64, 8)
+        (&b"open8"[..], 64, 8)
     );
     let report = json_file(&run.join("train.json"));
     assert_eq!(report["learner"], "td");

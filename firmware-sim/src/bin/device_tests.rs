@@ -156,7 +156,7 @@ macro_rules! line {
 fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'static>> {
     let (decoded, instructions) = runner.measure(|| Artifact::decode(ARTIFACT));
     let artifact = match decoded {
-        Ok(a) if a.k() == K && a.env() == ENV => {
+        Ok(a) if a.k() == K && a.env() == ENV.as_bytes() => {
             runner.check(
                 "decode",
                 Ok(line!(
@@ -171,7 +171,7 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
             Some(a)
         }
         Ok(a) => {
-            runner.check("decode", Err(line!("env {}, k {}", a.env(), a.k())));
+            runner.check("decode", Err(line!("env {:?}, k {}", a.env(), a.k())));
             None
         }
         Err(e) => {

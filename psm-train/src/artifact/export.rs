@@ -1,18 +1,21 @@
 //! Quantization and export: a host [`Basis`] becomes the device artifact (`docs/DESIGN.md` §4).
 //!
-//! Scale granularity: one `f32` scale per row `(s, a, s⁺)`. Successor-measure rows span many
+//! Scale granularity: one scale per row `(s, a, s⁺)`. Successor-measure rows span many
 //! orders of magnitude (a neighbour gets `≈ 1-γ`, a far cell `≈ 1e-8`), and the greedy action far
 //! from a goal depends on the *relative* differences of those tiny values. A per-row scale keeps
 //! the relative error of every row at `≤ 1/254` of its largest entry, where a per-column or
-//! global scale would round far rows to zero. `b` is stored as `f32` for the same reason
-//! (4 extra bytes per row).
+//! global scale would round far rows to zero. `b` needs the same range. Both are stored as
+//! `f32` or, by default, as binary16 with a power-of-two shift per array ([`RowEncoding`]):
+//! 4 bytes per row instead of 8.
 
 use crate::artifact::anchor::chebyshev_centre;
 use crate::learn::basis::Basis;
 use crate::world::maps::GridMap;
 use faer::Mat;
 use psm_core::artifact::f32s;
-use psm_core::{Artifact, ArtifactParts, DecodeError, EncodeError, QuantScheme};
+use psm_core::half;
+use psm_core::{Artifact, ArtifactSpec, DecodeError, EncodeError, QuantScheme};
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// Margin applied to the largest code-weight norm to obtain the ball radius `R`.
@@ -44,24 +47,82 @@ impl fmt::Display for ExportError {
 
 impl std::error::Error for ExportError {}
 
+/// How an artifact stores each row's scale and offset `b` (the `--encoding` of `psm export`
+/// and `psm eval`): as `f32` (`k + 8` bytes per row) or as binary16 with a power-of-two shift
+/// per array (`k + 4` bytes per row, [`psm_core::half`]).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum RowEncoding {
+    /// `f32` scale and offset ([`QuantScheme::Int8PerRow`]).
+    F32,
+    /// Binary16 scale (rounded up, so that the int8 row absorbs its rounding) and offset
+    /// (rounded to nearest) ([`QuantScheme::Int8PerRowF16`]).
+    #[default]
+    F16,
+}
+
+impl RowEncoding {
+    /// Both encodings, the larger first.
+    pub const ALL: [RowEncoding; 2] = [RowEncoding::F32, RowEncoding::F16];
+
+    /// The name used in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RowEncoding::F32 => "f32",
+            RowEncoding::F16 => "f16",
+        }
+    }
+
+    /// Bytes of one basis row at dimension `k`.
+    pub fn row_bytes(self, k: usize) -> usize {
+        self.scheme(0, 0).row_bytes(k)
+    }
+
+    fn scheme(self, scale_shift: u8, b_shift: u8) -> QuantScheme {
+        match self {
+            RowEncoding::F32 => QuantScheme::Int8PerRow,
+            RowEncoding::F16 => QuantScheme::Int8PerRowF16 {
+                scale_shift,
+                b_shift,
+            },
+        }
+    }
+}
+
 /// A basis quantized the way the artifact stores it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Quantized {
     /// `i8` coefficients, `rows × k`, row-major.
     pub q: Vec<i8>,
-    /// One scale per row.
+    /// One scale per row (exactly representable in `scheme`).
     pub scales: Vec<f32>,
+    /// The scheme, with the scales' shift (the offsets' shift is set by [`export`]).
+    pub scheme: QuantScheme,
 }
 
-/// Quantizes `phi` to symmetric int8 with one scale per row.
-pub fn quantize_rows(phi: &Mat<f64>) -> Quantized {
+/// Quantizes `phi` to symmetric int8 with one scale per row, stored as `encoding` says: the
+/// scale is the row's largest magnitude over 127, rounded up to a binary16 value for
+/// [`RowEncoding::F16`], and the coefficients are rounded against the stored scale.
+pub fn quantize_rows(phi: &Mat<f64>, encoding: RowEncoding) -> Quantized {
     let (rows, k) = (phi.nrows(), phi.ncols());
+    let raw: Vec<f64> = (0..rows)
+        .map(|i| (0..k).map(|j| phi[(i, j)].abs()).fold(0.0, f64::max) / 127.0)
+        .collect();
+    let (scales, scheme) = match encoding {
+        RowEncoding::F32 => (
+            raw.iter().map(|&s| s as f32).collect::<Vec<_>>(),
+            QuantScheme::Int8PerRow,
+        ),
+        RowEncoding::F16 => {
+            let shift = half::shift_for(&raw.iter().map(|&s| s as f32).collect::<Vec<_>>());
+            let scales = raw.iter().map(|&s| round_half(s, shift, true)).collect();
+            (scales, encoding.scheme(shift, 0))
+        }
+    };
     let mut q = Vec::with_capacity(rows * k);
-    let mut scales = Vec::with_capacity(rows);
-    for i in 0..rows {
-        let max = (0..k).map(|j| phi[(i, j)].abs()).fold(0.0, f64::max);
-        let scale = (max / 127.0) as f32;
-        scales.push(scale);
+    for (i, &scale) in scales.iter().enumerate() {
         for j in 0..k {
             let v = if scale > 0.0 {
                 (phi[(i, j)] / scale as f64).round().clamp(-127.0, 127.0)
@@ -71,11 +132,28 @@ pub fn quantize_rows(phi: &Mat<f64>) -> Quantized {
             q.push(v as i8);
         }
     }
-    Quantized { q, scales }
+    Quantized { q, scales, scheme }
 }
 
-fn le_bytes(values: impl IntoIterator<Item = f32>) -> Vec<u8> {
-    values.into_iter().flat_map(f32::to_le_bytes).collect()
+/// `x` rounded to a value that binary16 at `shift` stores exactly ([`half::exact_bits`]):
+/// toward `+∞` when `up`, to nearest otherwise (clamped to the largest binary16 value).
+pub fn round_half(x: f64, shift: u8, up: bool) -> f32 {
+    let unit = f64::from(half::unit(shift));
+    let y = x / unit;
+    if y == 0.0 || !y.is_finite() {
+        return y as f32;
+    }
+    // The binade of y (f64's exponent field; binary16's subnormals share the quantum of its
+    // smallest normal binade, 2⁻¹⁴), and the spacing of binary16 values in it.
+    let exponent = (((y.abs().to_bits() >> 52) & 0x7ff) as i32 - 1023).max(-14);
+    let quantum = 2f64.powi(exponent - 10);
+    let steps = if up {
+        (y / quantum).ceil()
+    } else {
+        (y / quantum).round()
+    };
+    let rounded = (steps * quantum).clamp(-65_504.0, 65_504.0);
+    (rounded * unit) as f32
 }
 
 /// `λ_max(AᵀA)` of a matrix, rounded up to an `f32` bound with a small safety margin.
@@ -88,12 +166,13 @@ pub fn norm_bound(a: &Mat<f64>) -> f32 {
     (lambda * (1.0 + 1e-4)) as f32 + f32::MIN_POSITIVE
 }
 
-/// Writes the artifact of `basis` (learned on `map`) and checks that the core decodes it.
+/// Writes the artifact of `basis` (learned on `map`) with its rows stored as `encoding` says,
+/// and checks that the core decodes it.
 ///
 /// The basis should be orthonormalized first ([`Basis::orthonormalize`]) so that the device
 /// solver's steps are well scaled; the radius is [`RADIUS_MARGIN`] times the largest code norm,
 /// and the anchor is the Chebyshev centre of the quantized rows ([`chebyshev_centre`]).
-pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
+pub fn export(basis: &Basis, map: &GridMap, encoding: RowEncoding) -> Result<Vec<u8>, ExportError> {
     let (ns, na, k) = (basis.n_states, basis.n_actions, basis.k);
     if map.n_states() != ns {
         return Err(ExportError::MapMismatch);
@@ -103,7 +182,7 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
     let k16 = u16::try_from(k).map_err(|_| ExportError::TooLarge("k"))?;
     let width = u16::try_from(map.width).map_err(|_| ExportError::TooLarge("width"))?;
     let height = u16::try_from(map.height).map_err(|_| ExportError::TooLarge("height"))?;
-    let quantized = quantize_rows(&basis.phi);
+    let quantized = quantize_rows(&basis.phi, encoding);
     let dequantized = Mat::from_fn(basis.n_rows(), k, |i, j| {
         quantized.scales[i] as f64 * quantized.q[i * k + j] as f64
     });
@@ -115,55 +194,58 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
         };
         deq.phibar()
     };
-    let cells: Vec<u8> = map
+    let cells: Vec<(u16, u16)> = map
         .cells
         .iter()
-        .flat_map(|&(r, c)| {
-            let mut bytes = (r as u16).to_le_bytes().to_vec();
-            bytes.extend((c as u16).to_le_bytes());
-            bytes
-        })
+        .map(|&(r, c)| (r as u16, c as u16))
         .collect();
-    let phi_bytes: Vec<u8> = quantized.q.iter().map(|&q| q as u8).collect();
-    let scales = le_bytes(quantized.scales.iter().copied());
-    let b_stored: Vec<f32> = basis.b.iter().map(|&b| b.max(0.0) as f32).collect();
-    let b = le_bytes(b_stored.iter().copied());
-    let phibar = le_bytes(
-        (0..ns)
-            .flat_map(|s| (0..k).map(move |j| (s, j)))
-            .map(|(s, j)| phibar[(s, j)] as f32),
-    );
+    let b_raw: Vec<f32> = basis.b.iter().map(|&b| b.max(0.0) as f32).collect();
+    let (b_stored, quant) = match quantized.scheme {
+        QuantScheme::Int8PerRowF16 { scale_shift, .. } => {
+            let b_shift = half::shift_for(&b_raw);
+            let b = basis
+                .b
+                .iter()
+                .map(|&b| round_half(b.max(0.0), b_shift, false))
+                .collect();
+            (b, encoding.scheme(scale_shift, b_shift))
+        }
+        QuantScheme::Int8PerRow => (b_raw, QuantScheme::Int8PerRow),
+    };
+    let phibar: Vec<f32> = (0..ns)
+        .flat_map(|s| (0..k).map(move |j| (s, j)))
+        .map(|(s, j)| phibar[(s, j)] as f32)
+        .collect();
     let radius = (RADIUS_MARGIN * basis.max_code_norm()) as f32;
     let b_wide: Vec<f64> = b_stored.iter().map(|&b| f64::from(b)).collect();
     let centre = chebyshev_centre(&dequantized, &b_wide, f64::from(radius));
     let mut anchor: Vec<f32> =
         centre.map_or(vec![0.0; k], |c| c.w.iter().map(|&w| w as f32).collect());
-    let parts = ArtifactParts {
+    let spec = ArtifactSpec {
         n_states,
         n_actions,
         k: k16,
         gamma: basis.gamma as f32,
         radius,
         norm_bound: norm_bound(&dequantized),
-        quant: QuantScheme::Int8PerRow,
+        quant,
         env: &map.name,
         width,
         height,
         cells: &cells,
-        phi_scales: &scales,
-        b: &b,
+        phi_scales: &quantized.scales,
+        b: &b_stored,
         phibar: &phibar,
         w_feasible: &[],
-        phi: &phi_bytes,
+        phi: &quantized.q,
     };
     // The anchor must satisfy every row as the device evaluates it (in `f32`, on the int8
     // rows). The centre does so with a margin of `ρ‖φᵢ‖`; should rounding still leave a row
     // violated, the anchor moves halfway to `w = 0`, which is feasible since `b ≥ 0`.
     for _ in 0..ANCHOR_HALVINGS {
-        let w_feasible = le_bytes(anchor.iter().copied());
-        let out = encode(&ArtifactParts {
-            w_feasible: &w_feasible,
-            ..parts
+        let out = encode(&ArtifactSpec {
+            w_feasible: &anchor,
+            ..spec
         })?;
         let artifact = Artifact::decode(&out).map_err(ExportError::Verify)?;
         if anchor.iter().all(|&w| w == 0.0) || satisfies_every_row(&artifact, &anchor) {
@@ -171,10 +253,9 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
         }
         anchor.iter_mut().for_each(|w| *w *= 0.5);
     }
-    let w_feasible = le_bytes(std::iter::repeat_n(0.0, k));
-    let out = encode(&ArtifactParts {
-        w_feasible: &w_feasible,
-        ..parts
+    let out = encode(&ArtifactSpec {
+        w_feasible: &vec![0.0; k],
+        ..spec
     })?;
     Artifact::decode(&out).map_err(ExportError::Verify)?;
     Ok(out)
@@ -183,10 +264,10 @@ pub fn export(basis: &Basis, map: &GridMap) -> Result<Vec<u8>, ExportError> {
 /// Halvings of the anchor toward `w = 0` before export settles for `w = 0` itself.
 const ANCHOR_HALVINGS: usize = 8;
 
-/// The artifact bytes of `parts`.
-fn encode(parts: &ArtifactParts<'_>) -> Result<Vec<u8>, ExportError> {
-    let mut out = vec![0u8; parts.max_encoded_len()];
-    let len = parts.encode_into(&mut out).map_err(ExportError::Encode)?;
+/// The artifact bytes of `spec`.
+fn encode(spec: &ArtifactSpec<'_>) -> Result<Vec<u8>, ExportError> {
+    let mut out = vec![0u8; spec.max_encoded_len()];
+    let len = spec.encode_into(&mut out).map_err(ExportError::Encode)?;
     out.truncate(len);
     Ok(out)
 }

@@ -21,7 +21,7 @@ pub fn map_of(artifact: &Artifact<'_>) -> Result<GridMap, MapError> {
         }
     }
     let text: Vec<String> = grid.into_iter().map(String::from_iter).collect();
-    GridMap::parse(artifact.env(), &text.join("\n"))
+    GridMap::parse(&env_name(artifact), &text.join("\n"))
 }
 
 /// Checks that `map` has the artifact's grid and cells, in the same order; the error says how
@@ -35,7 +35,7 @@ pub fn check_map(artifact: &Artifact<'_>, map: &GridMap) -> Result<(), String> {
             map.name,
             map.width,
             map.height,
-            artifact.env()
+            env_name(artifact)
         ));
     }
     let same = map.n_states() == artifact.n_states()
@@ -48,8 +48,13 @@ pub fn check_map(artifact: &Artifact<'_>, map: &GridMap) -> Result<(), String> {
         return Err(format!(
             "map '{}' has other free cells than the artifact's world '{}'",
             map.name,
-            artifact.env()
+            env_name(artifact)
         ));
     }
     Ok(())
+}
+
+/// The artifact's environment name as text (bytes that are not UTF-8 replaced).
+pub fn env_name(artifact: &Artifact<'_>) -> String {
+    String::from_utf8_lossy(artifact.env()).into_owned()
 }

@@ -275,6 +275,7 @@ pub fn run<E: TaskSource>(
         learner: config.learner,
         td: config.td.clone(),
         held_out_codes: 0,
+        ..TrainConfig::default()
     };
     let trained = training::train(&dataset, env.layout(), &train_config, |_, _| {})?;
     let (basis, bytes) = (&trained.basis, &trained.artifact);

@@ -1,6 +1,7 @@
 //! `psm demo`: dataset → train → export → device solve → controller loop, with a report.
 
 use crate::artifact::export::dequantize;
+use crate::artifact::export::RowEncoding;
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::Dataset;
 use crate::eval::oracle::successor_measure;
@@ -35,6 +36,8 @@ pub struct DemoConfig {
     pub suite: SuiteSize,
     /// Closed-loop episodes per start cell and task.
     pub episodes_per_start: usize,
+    /// How the artifact stores each row's scale and offset.
+    pub encoding: RowEncoding,
 }
 
 impl Default for DemoConfig {
@@ -51,6 +54,7 @@ impl Default for DemoConfig {
                 hazards: 5,
             },
             episodes_per_start: 1,
+            encoding: RowEncoding::default(),
         }
     }
 }
@@ -185,6 +189,7 @@ pub fn train(
         learner: config.learner,
         td: config.td.clone(),
         held_out_codes: 0,
+        encoding: config.encoding,
     };
     let trained = training::train(&dataset, &world.map, &train_config, |_, _| {})?;
     let report = &trained.report;
@@ -196,8 +201,10 @@ pub fn train(
         config.learner.describe(report.final_loss),
     ));
     log(&format!(
-        "export: {} bytes (int8 per-row scales)",
-        trained.artifact.len()
+        "export: {} bytes (int8 rows, {} scale and offset per row, {} bytes a row)",
+        trained.artifact.len(),
+        config.encoding.name(),
+        config.encoding.row_bytes(config.td.k)
     ));
     Ok(trained)
 }

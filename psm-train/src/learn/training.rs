@@ -6,7 +6,7 @@
 //! ([`demo::train`](crate::eval::demo::train), on a world's enumerated dataset) and the tests
 //! all go through it.
 
-use crate::artifact::export::export;
+use crate::artifact::export::{export, RowEncoding};
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::data::dataset::{Dataset, DatasetSource};
@@ -95,6 +95,8 @@ pub struct TrainConfig {
     /// Held-out codes whose exact measures (on the dataset's empirical model) the report fits;
     /// 0 skips the check.
     pub held_out_codes: usize,
+    /// How the artifact stores each row's scale and offset.
+    pub encoding: RowEncoding,
 }
 
 impl Default for TrainConfig {
@@ -106,6 +108,7 @@ impl Default for TrainConfig {
             learner: Learner::DEFAULT,
             td: TdConfig::default(),
             held_out_codes: 16,
+            encoding: RowEncoding::default(),
         }
     }
 }
@@ -212,7 +215,7 @@ pub fn train(
     let spec = CodebookSpec::new(config.codebook, config.n_codes);
     let codebook = build_codebook(&spec, dataset, config.learner, &td_config)?;
     let (basis, td_report) = fit(dataset, &codebook, config.learner, &td_config, progress)?;
-    let artifact = export(&basis, map)?;
+    let artifact = export(&basis, map, config.encoding)?;
     let held_out = (config.held_out_codes > 0)
         .then(|| held_out_fit(dataset, &basis, config.held_out_codes, config.seed));
     let loss: Vec<LossPoint> = td_report

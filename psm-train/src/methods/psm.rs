@@ -4,7 +4,7 @@
 //! f64 / int16 precision and solved exactly on the host.
 
 use super::{Setting, ZeroShot};
-use crate::artifact::export::{export, RADIUS_MARGIN};
+use crate::artifact::export::{export, RowEncoding, RADIUS_MARGIN};
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::infer::device;
@@ -56,6 +56,9 @@ pub struct Config {
     pub learner: Learner,
     /// Precision of the basis at inference.
     pub quantization: Quantization,
+    /// How the int8 artifact stores each row's scale and offset.
+    #[serde(default)]
+    pub encoding: RowEncoding,
 }
 
 impl Default for Config {
@@ -68,6 +71,7 @@ impl Default for Config {
             lr: td.lr,
             learner: Learner::DEFAULT,
             quantization: Quantization::Int8,
+            encoding: RowEncoding::default(),
         }
     }
 }
@@ -131,7 +135,12 @@ pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Er
 /// Learns the basis from the setting's dataset (collected on `map`) and prepares it at the
 /// configured precision.
 pub fn train(setting: &Setting<'_>, map: &GridMap, config: &Config) -> Result<Psm, Box<dyn Error>> {
-    prepare(learn(setting, config)?, map, config.quantization)
+    prepare(
+        learn(setting, config)?,
+        map,
+        config.quantization,
+        config.encoding,
+    )
 }
 
 /// A learned basis of `map` at `quantization`: exported to the artifact, or rounded (int16) or
@@ -140,10 +149,11 @@ pub fn prepare(
     mut basis: Basis,
     map: &GridMap,
     quantization: Quantization,
+    encoding: RowEncoding,
 ) -> Result<Psm, Box<dyn Error>> {
     Ok(match quantization {
         Quantization::Int8 => Psm::Device {
-            artifact: export(&basis, map)?,
+            artifact: export(&basis, map, encoding)?,
         },
         Quantization::Int16 | Quantization::F64 => {
             let radius = RADIUS_MARGIN * basis.max_code_norm();

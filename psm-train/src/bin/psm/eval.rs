@@ -6,6 +6,7 @@ use super::{
     ConfigArg, Failure,
 };
 use crate::progress;
+use psm_train::artifact::export::RowEncoding;
 use psm_train::data::codebook::CodebookKind;
 use psm_train::eval::harness::{self, EvalConfig};
 use psm_train::eval::study::continuous::{
@@ -116,6 +117,10 @@ pub struct EvalArgs {
     /// empirical model).
     #[arg(long, value_enum)]
     learner: Option<Learner>,
+    /// Study: how PSM's artifact stores each row's scale and offset (f16: binary16, k + 4 bytes
+    /// per row, the default; f32: k + 8 bytes per row).
+    #[arg(long, value_enum)]
+    encoding: Option<RowEncoding>,
     /// Study: ablations of PSM, comma-separated (k, codebook, coverage, quantization, slip,
     /// basis, codebook_kind, or all; default none). codebook_kind runs on every condition of
     /// the study, the others on the first world.
@@ -300,6 +305,7 @@ fn study_config(args: &EvalArgs) -> Result<StudyConfig, Failure> {
     c.resamples = args.resamples;
     c.codebook = args.codebook.unwrap_or(c.codebook);
     c.learner = args.learner.unwrap_or(c.learner);
+    c.encoding = args.encoding.unwrap_or(c.encoding);
     c.threads = args.threads.unwrap_or(c.threads).max(1);
     if c.seeds == 0 {
         return Err("--seeds must be at least 1".into());

@@ -2,7 +2,7 @@
 
 use super::{ConfigArg, Failure};
 use psm_core::crc::crc32;
-use psm_core::{Artifact, DecodeError, Header, QuantScheme, FORMAT_VERSION, SCHEMA_HASH};
+use psm_core::{Artifact, DecodeError, Header, FORMAT_VERSION, SCHEMA_HASH};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -31,10 +31,10 @@ pub struct InspectArgs {
 
 /// The name of an artifact's quantization scheme code.
 fn quantization(code: u8) -> String {
-    if code == QuantScheme::Int8PerRow.code() {
-        "int8_per_row".into()
-    } else {
-        format!("unknown ({code})")
+    match code {
+        1 => "int8_per_row".into(),
+        2 => "int8_per_row_f16".into(),
+        _ => format!("unknown ({code})"),
     }
 }
 
@@ -244,7 +244,7 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
             "format_version": FORMAT_VERSION,
             "schema_hash": format!("0x{:08x}", header.schema),
             "schema_ok": header.schema == SCHEMA_HASH,
-            "env": header.env,
+            "env": String::from_utf8_lossy(header.env),
             "width": header.width,
             "height": header.height,
             "n_states": header.n_states,
@@ -269,10 +269,13 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
             None => format!("ok (CRC-32 0x{stored:08x}, schema hash, dimensions, finite values)"),
             Some(e) => format!("FAILED: {e}"),
         };
-        let quant = if header.quant == QuantScheme::Int8PerRow.code() {
-            "int8, one f32 scale per row".to_string()
-        } else {
-            quantization(header.quant)
+        let quant = match header.quant {
+            1 => "int8, one f32 scale and offset per row".to_string(),
+            2 => format!(
+                "int8, one binary16 scale and offset per row (times 2^-{} and 2^-{})",
+                header.scale_shift, header.b_shift
+            ),
+            _ => quantization(header.quant),
         };
         println!(
             "{}: PSM artifact, format {FORMAT_VERSION}, {} bytes",
@@ -282,7 +285,9 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode, Failure> {
         println!("  verification  {status}");
         println!(
             "  environment   {}, grid {} wide × {} high, {ns} cells",
-            header.env, header.width, header.height
+            String::from_utf8_lossy(header.env),
+            header.width,
+            header.height
         );
         println!(
             "  dimensions    n_states {ns}, n_actions {na}, k {}, rows {rows}",

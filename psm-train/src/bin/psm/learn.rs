@@ -173,6 +173,7 @@ fn demo_config(
         seed,
         codebook: learn.codebook,
         learner: learn.learner,
+        encoding: learn.encoding,
         ..DemoConfig::default()
     };
     config.td.k = learn.k;
@@ -511,6 +512,7 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
         codebook: args.learn.codebook,
         learner: args.learn.learner,
         held_out_codes: args.held_out,
+        encoding: args.learn.encoding,
         ..TrainConfig::default()
     };
     config.td.k = args.learn.k;

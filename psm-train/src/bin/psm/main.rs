@@ -11,6 +11,7 @@ mod serial;
 
 use clap::{CommandFactory, Parser, Subcommand};
 use psm_core::Artifact;
+use psm_train::artifact::export::RowEncoding;
 use psm_train::artifact::map::{check_map, map_of};
 use psm_train::data::codebook::CodebookKind;
 use psm_train::infer::device;
@@ -131,6 +132,10 @@ struct LearnArgs {
     /// the data's empirical model).
     #[arg(long, value_enum, default_value_t = Learner::DEFAULT)]
     learner: Learner,
+    /// How the artifact stores each row's scale and offset: f16 (binary16 with a shift per
+    /// array, k + 4 bytes per row) or f32 (k + 8 bytes per row).
+    #[arg(long, value_enum, default_value_t = RowEncoding::default())]
+    encoding: RowEncoding,
 }
 
 type Failure = Box<dyn std::error::Error>;

@@ -13,6 +13,7 @@ pub mod figures;
 pub mod report;
 pub mod scoring;
 
+use crate::artifact::export::RowEncoding;
 use crate::data::codebook::CodebookKind;
 use crate::data::dataset::{Dataset, DatasetError};
 use crate::eval::tasks::{generate_split, SplitSize, Task};
@@ -220,6 +221,8 @@ pub struct StudyConfig {
     pub codebook: CodebookKind,
     /// How PSM and GPI fit their basis (every candidate of their tuning grids).
     pub learner: Learner,
+    /// How PSM's artifact stores each row's scale and offset (every candidate).
+    pub encoding: RowEncoding,
     /// Bootstrap resamples per interval.
     pub resamples: usize,
     /// Worker threads.
@@ -232,7 +235,15 @@ impl StudyConfig {
     /// The candidates `method` is tuned over: its tuning grid, with the study's codebook and
     /// learner for the methods that have them.
     pub fn grid(&self, method: Method) -> Vec<MethodConfig> {
-        method.tuning_grid_with(self.codebook, self.learner)
+        let encoding = self.encoding;
+        method
+            .tuning_grid_with(self.codebook, self.learner)
+            .into_iter()
+            .map(|c| match c {
+                MethodConfig::Psm(c) => MethodConfig::Psm(psm::Config { encoding, ..c }),
+                other => other,
+            })
+            .collect()
     }
 
     /// The full study of the issue: fourrooms and maze, slip 0 and 0.2, 10 seeds.
@@ -262,6 +273,7 @@ impl StudyConfig {
             methods: Method::ALL.to_vec(),
             codebook: CodebookKind::DEFAULT,
             learner: Learner::DEFAULT,
+            encoding: RowEncoding::default(),
             resamples: 2000,
             threads: 2,
             ablations: AblationConfig::default(),
@@ -699,6 +711,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                                 basis.clone(),
                                 map,
                                 encoding.unwrap_or(c.quantization),
+                                c.encoding,
                             )
                             .map_err(err)?;
                             scores
@@ -883,6 +896,7 @@ mod tests {
             ],
             codebook: CodebookKind::DEFAULT,
             learner: Learner::DEFAULT,
+            encoding: RowEncoding::default(),
             resamples: 200,
             threads: 2,
             ablations: AblationConfig::default(),
