@@ -1537,6 +1537,374 @@ pub(crate) mod tests {
         assert_eq!(parts.validate(), Err(DecodeError::UnsortedCells));
     }
 
+    /// A valid artifact taken apart: its header and its six arrays as wire bytes, put back
+    /// together (CRC recomputed) by the one writer of the layout, without validation.
+    #[derive(Clone)]
+    struct Raw<'a> {
+        header: Header<'a>,
+        arrays: [Vec<u8>; 6],
+    }
+
+    /// Indices of [`Raw::arrays`].
+    const CELLS: usize = 0;
+    const SCALES: usize = 1;
+    const B: usize = 2;
+    const PHIBAR: usize = 3;
+    const W: usize = 4;
+    const PHI: usize = 5;
+
+    impl<'a> Raw<'a> {
+        fn of(bytes: &'a [u8]) -> Raw<'a> {
+            let (wire, rest): (Wire<'a>, _) =
+                postcard::take_from_bytes(&bytes[..bytes.len() - 4]).unwrap();
+            assert!(rest.is_empty());
+            let arrays = [
+                wire.cells,
+                wire.phi_scales,
+                wire.b,
+                wire.phibar,
+                wire.w_feasible,
+                wire.phi,
+            ]
+            .map(<[u8]>::to_vec);
+            Raw {
+                header: wire.header,
+                arrays,
+            }
+        }
+
+        fn bytes(&self) -> Vec<u8> {
+            let fields: Vec<&[u8]> = self.arrays.iter().map(Vec::as_slice).collect();
+            let fields: [&dyn Field; 6] = [
+                &fields[0], &fields[1], &fields[2], &fields[3], &fields[4], &fields[5],
+            ];
+            let mut out = vec![0u8; 256 + self.arrays.iter().map(Vec::len).sum::<usize>()];
+            let len = write_artifact(&self.header, fields, &mut out).unwrap();
+            out.truncate(len);
+            out
+        }
+    }
+
+    /// Writes value `index` of an array of `f32` or binary16 values.
+    fn set_value(array: &mut [u8], index: usize, quant: QuantScheme, value: f32) {
+        match quant.half_shifts() {
+            None => array[4 * index..4 * index + 4].copy_from_slice(&value.to_le_bytes()),
+            Some(_) => {
+                let h: u16 = if value.is_nan() { 0x7e00 } else { 0x7c00 };
+                array[2 * index..2 * index + 2].copy_from_slice(&h.to_le_bytes());
+            }
+        }
+    }
+
+    /// One structural change to a valid artifact and the error each decoder must return
+    /// (`reopen` checks the structure only, so value errors pass it).
+    struct Mutation {
+        name: &'static str,
+        apply: fn(&mut Raw<'_>),
+        decode: DecodeError,
+        reopen: Option<DecodeError>,
+    }
+
+    /// A mutation's name, change, and errors of `decode` and `reopen`.
+    type Case = (
+        &'static str,
+        fn(&mut Raw<'_>),
+        (DecodeError, Option<DecodeError>),
+    );
+
+    fn mutations() -> Vec<Mutation> {
+        use DecodeError::*;
+        let same = |e: DecodeError| (e, Some(e));
+        let cases: Vec<Case> = vec![
+            (
+                "version 1",
+                |r| r.header.version = 1,
+                same(UnsupportedVersion(1)),
+            ),
+            (
+                "version 3",
+                |r| r.header.version = 3,
+                same(UnsupportedVersion(3)),
+            ),
+            (
+                "schema",
+                |r| r.header.schema ^= 1 << 20,
+                same(SchemaMismatch),
+            ),
+            (
+                "unknown quant",
+                |r| r.header.quant = 7,
+                same(UnknownQuantization(7)),
+            ),
+            (
+                "f32 with a scale shift",
+                |r| {
+                    r.header.quant = 1;
+                    r.header.scale_shift = 3;
+                },
+                same(OutOfRange("scale_shift")),
+            ),
+            (
+                "b shift too large",
+                |r| {
+                    r.header.quant = 2;
+                    r.header.b_shift = half::MAX_SHIFT + 1;
+                },
+                same(OutOfRange("b_shift")),
+            ),
+            (
+                "other scheme, same arrays",
+                |r| {
+                    r.header.quant = 3 - r.header.quant;
+                    (r.header.scale_shift, r.header.b_shift) = (0, 0);
+                },
+                same(DimensionMismatch("phi_scales")),
+            ),
+            (
+                "no states",
+                |r| r.header.n_states = 0,
+                same(OutOfRange("n_states")),
+            ),
+            (
+                "one state more",
+                |r| r.header.n_states += 1,
+                same(DimensionMismatch("cells")),
+            ),
+            (
+                "no actions",
+                |r| r.header.n_actions = 0,
+                same(OutOfRange("n_actions")),
+            ),
+            (
+                "one action more",
+                |r| r.header.n_actions += 1,
+                same(DimensionMismatch("phi_scales")),
+            ),
+            ("k = 0", |r| r.header.k = 0, same(OutOfRange("k"))),
+            (
+                "k too large",
+                |r| r.header.k = MAX_K as u16 + 1,
+                same(OutOfRange("k")),
+            ),
+            (
+                "k one more",
+                |r| r.header.k += 1,
+                same(DimensionMismatch("phibar")),
+            ),
+            (
+                "gamma 1",
+                |r| r.header.gamma = 1.0,
+                same(OutOfRange("gamma")),
+            ),
+            (
+                "gamma NaN",
+                |r| r.header.gamma = f32::NAN,
+                same(NonFinite("gamma")),
+            ),
+            (
+                "radius 0",
+                |r| r.header.radius = 0.0,
+                same(OutOfRange("radius")),
+            ),
+            (
+                "norm bound infinite",
+                |r| r.header.norm_bound = f32::INFINITY,
+                same(NonFinite("norm_bound")),
+            ),
+            (
+                "norm bound negative",
+                |r| r.header.norm_bound = -1.0,
+                same(OutOfRange("norm_bound")),
+            ),
+            (
+                "cells short",
+                |r| {
+                    r.arrays[CELLS].pop();
+                },
+                same(DimensionMismatch("cells")),
+            ),
+            (
+                "scales short",
+                |r| {
+                    r.arrays[SCALES].pop();
+                },
+                same(DimensionMismatch("phi_scales")),
+            ),
+            (
+                "b long",
+                |r| r.arrays[B].extend([0, 0]),
+                same(DimensionMismatch("b")),
+            ),
+            (
+                "phibar short",
+                |r| {
+                    r.arrays[PHIBAR].truncate(4);
+                },
+                same(DimensionMismatch("phibar")),
+            ),
+            (
+                "anchor long",
+                |r| r.arrays[W].extend([0; 4]),
+                same(DimensionMismatch("w_feasible")),
+            ),
+            (
+                "phi short",
+                |r| {
+                    r.arrays[PHI].pop();
+                },
+                same(DimensionMismatch("phi")),
+            ),
+            (
+                "scale NaN",
+                |r| {
+                    let quant = r.quant();
+                    set_value(&mut r.arrays[SCALES], 1, quant, f32::NAN);
+                },
+                (NonFinite("phi_scales"), None),
+            ),
+            (
+                "b infinite",
+                |r| {
+                    let quant = r.quant();
+                    set_value(&mut r.arrays[B], 3, quant, f32::INFINITY);
+                },
+                (NonFinite("b"), None),
+            ),
+            (
+                "phibar infinite",
+                |r| {
+                    r.arrays[PHIBAR][4..8].copy_from_slice(&f32::NEG_INFINITY.to_le_bytes());
+                },
+                (NonFinite("phibar"), None),
+            ),
+            (
+                "anchor NaN",
+                |r| {
+                    r.arrays[W][..4].copy_from_slice(&f32::NAN.to_le_bytes());
+                },
+                (NonFinite("w_feasible"), None),
+            ),
+            (
+                "cell below the grid",
+                |r| {
+                    r.arrays[CELLS][4..6].copy_from_slice(&1u16.to_le_bytes());
+                },
+                (OutOfRange("cells"), None),
+            ),
+            (
+                "cells swapped",
+                |r| {
+                    let cells = &mut r.arrays[CELLS];
+                    let first: Vec<u8> = cells[..4].to_vec();
+                    cells.copy_within(4..8, 0);
+                    cells[4..8].copy_from_slice(&first);
+                },
+                (UnsortedCells, None),
+            ),
+            (
+                "cell repeated",
+                |r| {
+                    r.arrays[CELLS].copy_within(0..4, 4);
+                },
+                (UnsortedCells, None),
+            ),
+        ];
+        cases
+            .into_iter()
+            .map(|(name, apply, (decode, reopen))| Mutation {
+                name,
+                apply,
+                decode,
+                reopen,
+            })
+            .collect()
+    }
+
+    impl Raw<'_> {
+        fn quant(&self) -> QuantScheme {
+            QuantScheme::from_wire(
+                self.header.quant,
+                self.header.scale_shift,
+                self.header.b_shift,
+            )
+            .unwrap()
+        }
+    }
+
+    /// Structure-aware mutations of valid artifacts in both schemes, the CRC recomputed, so
+    /// that validation itself answers: each gives its own error from `decode`,
+    /// `decode_trusting_crc` and (for structural ones) `reopen`.
+    #[test]
+    fn mutated_artifacts_with_a_valid_crc_fail_validation_with_their_error() {
+        for quant in [QuantScheme::Int8PerRow, F16] {
+            let good = encode_spec(&box_spec(quant, &BOX_CELLS, &BOX));
+            let raw = Raw::of(&good);
+            // The writer alone changes nothing: the control decodes.
+            assert_eq!(raw.bytes(), good);
+            for mutation in mutations() {
+                let mut bad = raw.clone();
+                (mutation.apply)(&mut bad);
+                let bytes = bad.bytes();
+                let what = std::format!("{quant:?}, {}", mutation.name);
+                assert_eq!(
+                    Artifact::decode(&bytes).err(),
+                    Some(mutation.decode),
+                    "{what}"
+                );
+                assert_eq!(
+                    Artifact::decode_trusting_crc(&bytes).err(),
+                    Some(mutation.decode),
+                    "{what}"
+                );
+                assert_eq!(Artifact::reopen(&bytes).err(), mutation.reopen, "{what}");
+                // The same bytes with a stale CRC are caught before validation.
+                if mutation.decode != DecodeError::UnsupportedVersion(bad.header.version) {
+                    let mut stale = bytes.clone();
+                    let n = stale.len();
+                    stale[n - 4..].copy_from_slice(&good[good.len() - 4..]);
+                    if stale != good {
+                        assert_eq!(
+                            Artifact::decode(&stale).err(),
+                            Some(DecodeError::BadCrc),
+                            "{what}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A body cut inside a field, or followed by a byte, with the CRC recomputed.
+    #[test]
+    fn a_cut_or_extended_body_with_a_valid_crc_is_malformed_or_trailing() {
+        let good = encode_spec(&box_spec(F16, &BOX_CELLS, &BOX));
+        let body = &good[..good.len() - 4];
+        let with_crc = |body: &[u8]| {
+            let mut bytes = body.to_vec();
+            bytes.extend(crc32(body).to_le_bytes());
+            bytes
+        };
+        for cut in [20, 40, body.len() - 1] {
+            let bytes = with_crc(&body[..cut]);
+            assert_eq!(
+                Artifact::decode(&bytes).err(),
+                Some(DecodeError::Malformed),
+                "{cut}"
+            );
+            assert_eq!(
+                Artifact::reopen(&bytes).err(),
+                Some(DecodeError::Malformed),
+                "{cut}"
+            );
+        }
+        let mut longer = body.to_vec();
+        longer.push(0);
+        assert_eq!(
+            Artifact::decode_trusting_crc(&with_crc(&longer)).err(),
+            Some(DecodeError::TrailingBytes)
+        );
+    }
+
     proptest::proptest! {
         #[test]
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..256)) {
