@@ -368,6 +368,7 @@ impl Row<'_> {
 
     /// Adds `alpha · φ` to `acc` (never inlined, as [`Row::dot`]).
     #[inline(never)]
+    #[allow(unsafe_code)]
     pub fn add_scaled_to(&self, alpha: f32, acc: &mut [f32]) {
         let a = alpha * self.scale;
         let n = acc.len().min(self.q.len());
@@ -397,6 +398,7 @@ impl Row<'_> {
 /// over the common blocks, each lane accumulated in order (on the Cortex-M4F's FPU by the
 /// kernels of `vfp.rs`).
 #[inline(always)]
+#[allow(unsafe_code)]
 fn lane_sum(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> f32 {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     {

@@ -140,6 +140,7 @@ impl<const K: usize> PassWeights<K> {
     /// `SMLAD`; the remainder of `K` in portable Rust.
     #[cfg(psm_dsp)]
     #[inline(always)]
+    #[allow(unsafe_code)]
     pub fn dot_dsp(&self, q: &[u8; K]) -> i32 {
         // Four multiply-adds of the row word at `{pq}` against the `ŵ` pairs in `$lo`, `$hi`.
         macro_rules! word {
@@ -294,6 +295,7 @@ impl<const K: usize> PassWeights<K> {
     /// `VCVTB.F32.F16` and multiplied by their `2⁻ˢʰⁱᶠᵗ`: the exact values the portable loop
     /// computes.
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    #[allow(unsafe_code)]
     fn decided_run_dsp32(
         &self,
         parts: &ArtifactParts<'_>,

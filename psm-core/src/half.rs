@@ -16,6 +16,7 @@ pub const MAX_SHIFT: u8 = 100;
 /// the Cortex-M4F one `VCVTB.F32.F16` (IEEE half precision, subnormals kept: the reset state of
 /// `FPSCR`), elsewhere [`f16_to_f32_portable`].
 #[inline]
+#[allow(unsafe_code)]
 pub fn f16_to_f32(h: u16) -> f32 {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     {

@@ -11,6 +11,12 @@
 //! ```
 #![no_std]
 #![deny(missing_docs)]
+// `unsafe` is denied everywhere but in the Cortex-M kernels, the documented exception: the
+// naked FPU loops of `vfp`, the DSP row pass of `fixed` (`dot_dsp`, `decided_run_dsp32`),
+// `VCVTB` in `half`, the key search of the solver's working set and the calls into `vfp`. Each
+// is allowed on its function with a SAFETY comment, and each has a portable twin it is checked
+// against bit for bit on the device.
+#![deny(unsafe_code)]
 // No panicking paths outside the tests.
 #![cfg_attr(
     not(test),
@@ -31,6 +37,7 @@ pub mod policy;
 pub mod reward;
 pub mod solver;
 #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+#[allow(unsafe_code)]
 mod vfp;
 
 pub use artifact::{

@@ -31,6 +31,7 @@ pub(super) fn distance2(a: &[f32], b: &[f32]) -> f32 {
 /// The correctly rounded square root: the FPU's `VSQRT` on the Cortex-M4F, libm's (also
 /// correctly rounded, so the same value) elsewhere.
 #[inline(always)]
+#[allow(unsafe_code)]
 pub(super) fn sqrtf(x: f32) -> f32 {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     {
@@ -100,6 +101,7 @@ pub(super) fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sig
 /// `y += alpha · x` over the common length (each entry one product and one sum, as in the
 /// plain loop): four entries per step on the Cortex-M4F's FPU (`vfp.rs`).
 #[inline(always)]
+#[allow(unsafe_code)]
 pub(super) fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
     let n = y.len().min(x.len());
     let (Some(y), Some(x)) = (y.get_mut(..n), x.get(..n)) else {
@@ -129,6 +131,7 @@ pub(super) fn add_scaled(y: &mut [f32], x: &[f32], alpha: f32) {
 /// `s − Σ aⱼbⱼ` over the common length, subtracted one product at a time in order `j = 0, 1, …`
 /// (the rounding of the plain loop): four products per step on the Cortex-M4F's FPU.
 #[inline(always)]
+#[allow(unsafe_code)]
 pub(super) fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (Some(a), Some(b)) = (a.get(..n), b.get(..n)) else {

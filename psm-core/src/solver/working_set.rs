@@ -65,6 +65,7 @@ impl Entry {
 /// The slot of the entry in `held` for row `key`: the same key but for the [`ACTIVE`] bit. On
 /// Armv7E-M a loop of six instructions per entry (the portable search counts in three
 /// registers).
+#[allow(unsafe_code)]
 fn find_key(held: &[Entry], key: u32) -> Option<usize> {
     #[cfg(psm_dsp)]
     {
@@ -76,7 +77,6 @@ fn find_key(held: &[Entry], key: u32) -> Option<usize> {
         // SAFETY: reads the first word (`key`, `repr(C)`) of each of the `n ≥ 1` entries of
         // `held`, stepping by the size of an entry, and stops after the last; it writes no
         // memory and declares the flags clobbered (no `preserves_flags`).
-        #[allow(unsafe_code)]
         unsafe {
             core::arch::asm!(
                 "2:",
