@@ -255,9 +255,9 @@ pub fn evaluate(
         let reward = task.dense(ns);
         let device_reward = task.device_reward();
         let reference = WeightProblem::new(&device_basis, &reward, radius);
-        let exact = reference.solve_exact()?;
         let solved = device::solve(&artifact, &device_reward, &SolverConfig::DEFAULT)?;
         let w_dev: Vec<f64> = solved.w.iter().map(|&x| x as f64).collect();
+        let exact = reference.solve_exact_near(Some(&w_dev))?;
         let gap = reference.relative_gap(&exact, &w_dev);
         solver.max_gap = solver.max_gap.max(gap);
         solver.mean_gap += gap / tasks.len() as f64;
@@ -265,7 +265,9 @@ pub fn evaluate(
         solver.mean_passes += solved.passes as f64 / tasks.len() as f64;
         solver.max_passes = solver.max_passes.max(solved.passes);
 
-        let host_w = WeightProblem::new(basis, &reward, radius).solve_exact()?.w;
+        let host_w = WeightProblem::new(basis, &reward, radius)
+            .solve_exact_near(Some(&w_dev))?
+            .w;
         let optimal = optimal_policy(&true_model, task, gamma);
         let h = horizons(world, &optimal, task);
         let s = |p: &Policy| score(world, &true_model, p, task, gamma, &h);

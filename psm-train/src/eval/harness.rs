@@ -228,9 +228,9 @@ pub fn evaluate(
     for (index, task) in tasks.iter().enumerate() {
         let reward = task.dense(ns);
         let problem = WeightProblem::new(&basis, &reward, radius);
-        let exact = problem.solve_exact()?;
         let solved = device::solve(artifact, &task.device_reward(), &SolverConfig::DEFAULT)?;
         let w: Vec<f64> = solved.w.iter().map(|&x| f64::from(x)).collect();
+        let exact = problem.solve_exact_near(Some(&w))?;
         let optimal = optimal_policy(&model, task, gamma);
         let h = horizons(world, &optimal, task);
         let scored = |policy| TaskScores::from(score(world, &model, policy, task, gamma, &h));

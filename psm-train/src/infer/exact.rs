@@ -170,6 +170,13 @@ impl<'a> WeightProblem<'a> {
     /// [`ROW_TOLERANCE`]. A solution feasible for every row and optimal for a subset of them is
     /// optimal for all of them. Should a round fail, it solves on every row instead.
     pub fn solve_exact(&self) -> Result<ExactSolution, InferenceError> {
+        self.solve_exact_near(None)
+    }
+
+    /// [`WeightProblem::solve_exact`], with the first round also holding the [`FIRST_ROWS`] rows
+    /// closest to tight at `hint` (a good guess of the optimum, such as the device's solution):
+    /// the same optimum, in fewer rounds when the guess is good.
+    pub fn solve_exact_near(&self, hint: Option<&[f64]>) -> Result<ExactSolution, InferenceError> {
         let rows = self.phi.nrows();
         let norm = self.c.iter().map(|c| c * c).sum::<f64>().sqrt();
         if rows <= FIRST_ROWS + ROWS_PER_ROUND || norm == 0.0 {
@@ -187,6 +194,24 @@ impl<'a> WeightProblem<'a> {
         hit.sort_by(|x, y| x.0.total_cmp(&y.0));
         let mut in_set = vec![false; rows];
         let mut set: Vec<usize> = hit.iter().take(FIRST_ROWS).map(|&(_, i)| i).collect();
+        if let Some(hint) = hint {
+            // Slack relative to the row's norm: the distance from `hint` to the row's plane.
+            let slack = self.slacks(hint);
+            let mut near: Vec<(f64, usize)> = (0..rows)
+                .filter(|&i| first[i])
+                .map(|i| {
+                    let norm = (0..self.phi.ncols())
+                        .map(|j| self.phi[(i, j)] * self.phi[(i, j)])
+                        .sum::<f64>()
+                        .sqrt();
+                    (slack[i] / norm.max(f64::MIN_POSITIVE), i)
+                })
+                .collect();
+            near.sort_by(|x, y| x.0.total_cmp(&y.0));
+            set.extend(near.iter().take(FIRST_ROWS).map(|&(_, i)| i));
+            set.sort_unstable();
+            set.dedup();
+        }
         for &i in &set {
             in_set[i] = true;
         }
@@ -386,6 +411,10 @@ mod tests {
             };
             let full = problem.solve_exact_all_rows().unwrap();
             let generated = problem.solve_exact().unwrap();
+            // Started from a hint (here the optimum itself), it reaches the same optimum.
+            let near = problem.solve_exact_near(Some(&full.w)).unwrap();
+            assert!(problem.relative_gap(&full, &near.w) < 1e-7, "seed {seed}");
+            assert!(problem.max_violation(&near.w) <= ROW_TOLERANCE);
             assert_eq!(full.rows_used, 3000);
             assert!(generated.rows_used < 3000, "{}", generated.rows_used);
             assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
