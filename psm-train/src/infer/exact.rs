@@ -68,7 +68,7 @@ pub const EXACT: Tolerances = Tolerances {
 pub const ROW_TOLERANCE: f64 = 1e-9;
 
 /// Rows in the first constraint-generation round: those first hit along the objective direction.
-const FIRST_ROWS: usize = 256;
+pub const FIRST_ROWS: usize = 256;
 
 /// Most violated rows added per round.
 const ROWS_PER_ROUND: usize = 512;
