@@ -8,9 +8,9 @@
 //! a value of the wrong type or one the flag rejects is an error naming the file and its line.
 //!
 //! The file is merged by turning its pairs into `--key=value` arguments placed before the
-//! user's own, so flags given on the command line override the file when the command is built
-//! with [`clap::Command::args_override_self`]. A file's key is dropped when its flag conflicts
-//! with one given on the command line (a file's `env` yields to `--map`).
+//! user's own. A file's key is dropped when the user gives the same flag (so a list on the
+//! command line replaces the file's list instead of extending it) or one that conflicts with it
+//! (a file's `env` yields to `--map`).
 
 use clap::{error::ErrorKind, Arg, ArgAction, Command};
 use psm_train::data::transitions::{line_of, parse_toml};
@@ -327,8 +327,10 @@ pub fn merge(
             }
         }
     }
-    // A key yields to a conflicting flag on the command line; two conflicting keys are an error.
+    // A key yields to the same or a conflicting flag on the command line (a list the user gives
+    // replaces the file's rather than extending it); two conflicting keys are an error.
     let typed = user_flags(user);
+    chosen.retain(|key, _| !typed.iter().any(|t| t == key));
     let conflicts = |key: &str| -> Vec<String> {
         find_flag(sub, key).map_or_else(Vec::new, |arg| {
             sub.get_arg_conflicts_with(arg)
@@ -451,6 +453,20 @@ mod tests {
             merged("train", "env = \"maze\"\n", &["--map=m.txt"]).unwrap(),
             Vec::<String>::new()
         );
+        // A list on the command line replaces the file's list; other keys stay.
+        assert_eq!(
+            merged(
+                "train",
+                "slips = [0, 0.2]\nadd = [\"a\"]\nk = 4\n",
+                &["--slips", "0"]
+            )
+            .unwrap(),
+            ["--add=a", "--k=4"]
+        );
+        assert_eq!(
+            merged("train", "add = [\"a\", \"b\"]\n", &["--add=c"]).unwrap(),
+            Vec::<String>::new()
+        );
     }
 
     #[test]
@@ -501,10 +517,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("psm-config-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("run.toml");
-        std::fs::write(&path, "k = 16\n").unwrap();
+        std::fs::write(&path, "k = 16\nseed = 3\n").unwrap();
         let flag = format!("--config={}", path.display());
         let args = expand(&cli(), os(&["psm", "train", &flag, "--k", "8"])).unwrap();
-        assert_eq!(args, os(&["psm", "train", "--k=16", &flag, "--k", "8"]));
+        assert_eq!(args, os(&["psm", "train", "--seed=3", &flag, "--k", "8"]));
         let untouched = os(&["psm", "train", "--k", "8"]);
         assert_eq!(expand(&cli(), untouched.clone()).unwrap(), untouched);
         let missing = dir.join("missing.toml");
