@@ -13,7 +13,7 @@ use crate::artifact::export::RADIUS_MARGIN;
 use crate::data::codebook::{CodeOrigin, Codebook, CodebookKind, CodebookSpec};
 use crate::data::dataset::Dataset;
 use crate::eval::oracle::{normalized_return, value_iteration};
-use crate::infer::exact::WeightProblem;
+use crate::infer::exact::{WarmStart, WeightProblem};
 use crate::learn::basis::Basis;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{fit, Learner};
@@ -87,10 +87,11 @@ pub fn grow(
     let mut rng = ChaCha8Rng::seed_from_u64(td.seed ^ PROBE_SEED);
     for round in 0..config.rounds {
         let (basis, _) = fit(dataset, &book, learner, td, |_, _| {})?;
+        let start = WarmStart::default();
         let mut losses: Vec<(f64, Vec<f64>)> = (0..config.probes)
             .map(|i| {
                 let reward = probe_reward(&mut rng, &cells, model.n_states, i % 2 == 1);
-                (lp_loss(&basis, &model, &reward), reward)
+                (lp_loss(&basis, &model, &reward, &start), reward)
             })
             .collect();
         losses.sort_by(|a, b| b.0.total_cmp(&a.0));
@@ -122,10 +123,11 @@ fn probe_reward(rng: &mut ChaCha8Rng, cells: &[usize], ns: usize, hazards: bool)
 }
 
 /// `1 −` the normalized return, on `model`, of the greedy policy of the LP's solution for
-/// `reward` in `basis` (1 when the LP fails: the basis serves that reward not at all).
-fn lp_loss(basis: &Basis, model: &TabularModel, reward: &[f64]) -> f64 {
+/// `reward` in `basis` (1 when the LP fails: the basis serves that reward not at all), solved
+/// from `start`.
+fn lp_loss(basis: &Basis, model: &TabularModel, reward: &[f64], start: &WarmStart) -> f64 {
     let radius = RADIUS_MARGIN * basis.max_code_norm();
-    let Ok(solution) = WeightProblem::new(basis, reward, radius).solve_exact() else {
+    let Ok(solution) = start.solve(&WeightProblem::new(basis, reward, radius)) else {
         return 1.0;
     };
     let policy = basis.greedy_policy(&solution.w, reward);

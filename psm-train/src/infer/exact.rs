@@ -1,11 +1,13 @@
 //! The reward-weight problem (`docs/DESIGN.md` §3) on the host, solved exactly with `clarabel`:
 //! maximize `cᵀw` subject to `Φw + b ≥ 0` (nonnegative cone) and `‖w‖₂ ≤ R` (second-order cone).
 //!
-//! It is the reference the device's cutting-plane solver is measured against. Only a few
-//! hundred of the `nS·nA·nS` rows are active at the optimum, so [`WeightProblem::solve_exact`]
-//! generates constraints: it solves on a growing set of rows until `w` satisfies all of them,
-//! which is the optimum of the whole problem. [`WeightProblem::solve_exact_all_rows`] hands every
-//! row to clarabel at once, as a check; [`WeightProblem::solve_all_rows_to`] does so to given
+//! It is the reference the device's cutting-plane solver is measured against. Only a small share
+//! of the `nS·nA·nS` rows is active at the optimum (hundreds to a few thousand), so
+//! [`WeightProblem::solve_exact`] generates constraints: it solves on a growing set of rows until
+//! `w` satisfies all of them, which is the optimum of the whole problem; [`WarmStart`] starts
+//! each solve on one basis from the rows active at the last one.
+//! [`WeightProblem::solve_exact_all_rows`] hands every row to clarabel at once, as a check;
+//! [`WeightProblem::solve_all_rows_to`] does so to given
 //! tolerances, as the benchmark's reference.
 
 use crate::learn::basis::Basis;
@@ -16,6 +18,7 @@ use clarabel::solver::{
 };
 use faer::Mat;
 use std::fmt;
+use std::sync::Mutex;
 
 /// One instance of the reward-weight problem.
 #[derive(Clone, Debug)]
@@ -43,6 +46,49 @@ pub struct ExactSolution {
     pub iterations: u32,
     /// Constraint rows in the last interior-point solve.
     pub rows_used: usize,
+    /// The rows of that solve that are active at `w` (slack at most [`ACTIVE_SLACK`]), in
+    /// increasing order: a good start for another reward on the same basis.
+    pub active: Vec<usize>,
+}
+
+/// Where constraint generation starts, besides the rows first hit along the objective.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Start<'s> {
+    /// A guess of the optimum, such as the device's solution: the [`FIRST_ROWS`] rows closest
+    /// to tight there join the first round.
+    pub near: Option<&'s [f64]>,
+    /// Rows that join the first round, such as those active at the optimum of another reward on
+    /// the same basis ([`ExactSolution::active`]).
+    pub rows: &'s [usize],
+}
+
+/// The active rows of the last exact solve on one basis, kept as the start of the next: rewards
+/// on the same basis share most of their active rows, so the next solve needs fewer rounds.
+/// The optimum does not depend on the start, only the time to reach it.
+#[derive(Debug, Default)]
+pub struct WarmStart(Mutex<Vec<usize>>);
+
+impl WarmStart {
+    /// Solves `problem` exactly from the rows active at the last solution, then keeps its own.
+    pub fn solve(&self, problem: &WeightProblem<'_>) -> Result<ExactSolution, InferenceError> {
+        let rows = self.0.lock().map(|r| r.clone()).unwrap_or_default();
+        let solution = problem.solve_exact_from(Start {
+            near: None,
+            rows: &rows,
+        })?;
+        if let Ok(mut kept) = self.0.lock() {
+            kept.clone_from(&solution.active);
+        }
+        Ok(solution)
+    }
+}
+
+impl Clone for WarmStart {
+    fn clone(&self) -> WarmStart {
+        WarmStart(Mutex::new(
+            self.0.lock().map(|r| r.clone()).unwrap_or_default(),
+        ))
+    }
 }
 
 /// Clarabel's stopping tolerances: it stops once the duality gap is below `gap_abs` or below
@@ -69,6 +115,9 @@ pub const ROW_TOLERANCE: f64 = 1e-9;
 
 /// Rows in the first constraint-generation round: those first hit along the objective direction.
 pub const FIRST_ROWS: usize = 256;
+
+/// Slack at or below which a row of the last solve counts as active at its solution.
+pub const ACTIVE_SLACK: f64 = 1e-7;
 
 /// Most violated rows added per round.
 const ROWS_PER_ROUND: usize = 512;
@@ -170,13 +219,23 @@ impl<'a> WeightProblem<'a> {
     /// [`ROW_TOLERANCE`]. A solution feasible for every row and optimal for a subset of them is
     /// optimal for all of them. Should a round fail, it solves on every row instead.
     pub fn solve_exact(&self) -> Result<ExactSolution, InferenceError> {
-        self.solve_exact_near(None)
+        self.solve_exact_from(Start::default())
     }
 
     /// [`WeightProblem::solve_exact`], with the first round also holding the [`FIRST_ROWS`] rows
     /// closest to tight at `hint` (a good guess of the optimum, such as the device's solution):
     /// the same optimum, in fewer rounds when the guess is good.
     pub fn solve_exact_near(&self, hint: Option<&[f64]>) -> Result<ExactSolution, InferenceError> {
+        self.solve_exact_from(Start {
+            near: hint,
+            rows: &[],
+        })
+    }
+
+    /// [`WeightProblem::solve_exact`], with the first round also holding the rows `start`
+    /// names: the same optimum, in fewer rounds when they are the ones that end up active.
+    pub fn solve_exact_from(&self, start: Start<'_>) -> Result<ExactSolution, InferenceError> {
+        let hint = start.near;
         let rows = self.phi.nrows();
         let norm = self.c.iter().map(|c| c * c).sum::<f64>().sqrt();
         if rows <= FIRST_ROWS + ROWS_PER_ROUND || norm == 0.0 {
@@ -209,9 +268,10 @@ impl<'a> WeightProblem<'a> {
                 .collect();
             near.sort_by(|x, y| x.0.total_cmp(&y.0));
             set.extend(near.iter().take(FIRST_ROWS).map(|&(_, i)| i));
-            set.sort_unstable();
-            set.dedup();
         }
+        set.extend(start.rows.iter().filter(|&&i| i < rows && first[i]));
+        set.sort_unstable();
+        set.dedup();
         for &i in &set {
             in_set[i] = true;
         }
@@ -318,12 +378,22 @@ impl<'a> WeightProblem<'a> {
         solver.solve();
         let sol = &solver.solution;
         match sol.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(ExactSolution {
-                objective: self.objective(&sol.x),
-                w: sol.x.clone(),
-                iterations: sol.iterations,
-                rows_used: rows,
-            }),
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                let mut active: Vec<usize> = set
+                    .iter()
+                    .zip(&sol.s)
+                    .filter(|&(_, &s)| s <= ACTIVE_SLACK)
+                    .map(|(&i, _)| i)
+                    .collect();
+                active.sort_unstable();
+                Ok(ExactSolution {
+                    objective: self.objective(&sol.x),
+                    w: sol.x.clone(),
+                    iterations: sol.iterations,
+                    rows_used: rows,
+                    active,
+                })
+            }
             other => Err(InferenceError::NotSolved(format!("{other:?}"))),
         }
     }
@@ -434,5 +504,53 @@ mod tests {
             let norm = generated.w.iter().map(|w| w * w).sum::<f64>().sqrt();
             assert!(norm < 9.9, "seed {seed}: ‖w‖ = {norm}");
         }
+    }
+
+    /// Related rewards on one basis, solved in turn from the rows active at the last optimum:
+    /// each reaches the optimum of all rows, in fewer interior-point iterations than cold.
+    #[test]
+    fn a_warm_start_reaches_each_optimum_in_fewer_iterations() {
+        // Degenerate like a successor-measure basis: half the rows pass within 0.01 of one
+        // point `w₀`, so the optimum has many rows nearly tight and cold starts take rounds.
+        let (phi, _, base) = instance(3000, 8, 11);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let w0: Vec<f64> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f64> = (0..3000)
+            .map(|i| {
+                let at = (0..8).map(|j| phi[(i, j)] * w0[j]).sum::<f64>();
+                (-at).max(0.0) + 0.01 * rng.random_range(0.0..1.0)
+            })
+            .collect();
+        let start = WarmStart::default();
+        let (mut cold_iterations, mut warm_iterations) = (0, 0);
+        for task in 0..6 {
+            let c = base
+                .iter()
+                .map(|c| c + 0.2 * rng.random_range(-1.0..1.0))
+                .collect();
+            let problem = WeightProblem {
+                phi: &phi,
+                b: &b,
+                c,
+                c0: 0.0,
+                radius: 10.0,
+            };
+            let cold = problem.solve_exact().unwrap();
+            let warm = start.solve(&problem).unwrap();
+            let gap = problem.relative_gap(&cold, &warm.w);
+            assert!(gap.abs() < 1e-7, "task {task}: gap {gap}");
+            assert!(problem.max_violation(&warm.w) <= ROW_TOLERANCE);
+            // The active rows are sorted, distinct and tight at the solution.
+            assert!(warm.active.windows(2).all(|p| p[0] < p[1]));
+            assert!(!warm.active.is_empty() && warm.active.len() <= warm.rows_used);
+            let slack = problem.slacks(&warm.w);
+            assert!(warm.active.iter().all(|&i| slack[i] <= 2.0 * ACTIVE_SLACK));
+            cold_iterations += cold.iterations;
+            warm_iterations += warm.iterations;
+        }
+        assert!(
+            warm_iterations < cold_iterations,
+            "warm {warm_iterations}, cold {cold_iterations}"
+        );
     }
 }

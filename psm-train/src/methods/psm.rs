@@ -8,7 +8,7 @@ use crate::artifact::export::{export, RowEncoding, RADIUS_MARGIN};
 use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::infer::device;
-use crate::infer::exact::WeightProblem;
+use crate::infer::exact::{WarmStart, WeightProblem};
 use crate::learn::basis::Basis;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{fit, Learner};
@@ -110,6 +110,8 @@ pub enum Psm {
         basis: Basis,
         /// Ball radius of the reward-weight problem.
         radius: f64,
+        /// The rows active at the last reward's optimum, where the next solve starts.
+        start: WarmStart,
     },
 }
 
@@ -160,7 +162,11 @@ pub fn prepare(
             if quantization == Quantization::Int16 {
                 basis.phi = round_rows_int16(&basis.phi);
             }
-            Psm::Host { basis, radius }
+            Psm::Host {
+                basis,
+                radius,
+                start: WarmStart::default(),
+            }
         }
     })
 }
@@ -214,10 +220,14 @@ impl ZeroShot for Psm {
                     })
                     .collect()
             }
-            Psm::Host { basis, radius } => {
+            Psm::Host {
+                basis,
+                radius,
+                start,
+            } => {
                 let problem = WeightProblem::new(basis, reward, *radius);
-                let w = problem
-                    .solve_exact()
+                let w = start
+                    .solve(&problem)
                     .map_or_else(|_| vec![0.0; basis.k], |s| s.w);
                 basis.q_values(&w, reward)
             }
