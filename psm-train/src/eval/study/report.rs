@@ -4,10 +4,13 @@
 
 use super::scoring::TaskScore;
 use super::{Ablation, StudyConfig, StudyRuns, Tuning};
+use crate::artifact::export::RowEncoding;
+use crate::data::codebook::CodebookKind;
 use crate::eval::stats::{
     bootstrap, paired_test, Interval, PairedComparison, BOOTSTRAP_SEED, CONFIDENCE,
 };
 use crate::eval::tasks::{SplitSize, TaskKind};
+use crate::learn::training::Learner;
 use crate::methods::{Method, MethodConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -111,6 +114,12 @@ pub struct ConfigRecord {
     pub tuning_seeds: Vec<u64>,
     /// Representation size.
     pub k: usize,
+    /// The codebook of PSM and GPI.
+    pub codebook: CodebookKind,
+    /// How PSM and GPI fit their basis.
+    pub learner: Learner,
+    /// How PSM's artifact stores each row's scale and offset.
+    pub encoding: RowEncoding,
     /// Discount.
     pub gamma: f64,
     /// Dataset of each seed.
@@ -308,6 +317,9 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                 .map(|t| super::TUNING_SEED_BASE + t)
                 .collect(),
             k: config.k,
+            codebook: config.codebook,
+            learner: config.learner,
+            encoding: config.encoding,
             gamma: config.gamma,
             dataset: config.dataset,
             split: config.split,
