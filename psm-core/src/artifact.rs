@@ -545,7 +545,7 @@ fn check_finite(values: impl Iterator<Item = f32>, field: &'static str) -> Resul
     }
 }
 
-impl<'a> ArtifactParts<'a> {
+impl<Text: AsRef<[u8]>, Cells, Values, Coefficients> Contents<Text, Cells, Values, Coefficients> {
     /// Number of basis rows, `nS · nA · nS`.
     pub fn n_rows(&self) -> Option<usize> {
         (self.n_states as usize)
@@ -553,6 +553,57 @@ impl<'a> ArtifactParts<'a> {
             .checked_mul(self.n_states as usize)
     }
 
+    /// Bytes of the six arrays on the wire, in wire order (cells, scales, offsets, `φ̄`,
+    /// anchor, `φ`), as the dimensions fix them; `None` where a length overflows.
+    fn array_lens(&self) -> [Option<usize>; 6] {
+        let (n_states, k) = (self.n_states as usize, self.k as usize);
+        let rows = self.n_rows();
+        let values = rows.and_then(|r| r.checked_mul(self.quant.value_bytes()));
+        [
+            n_states.checked_mul(4),
+            values,
+            values,
+            n_states.checked_mul(k).and_then(|x| x.checked_mul(4)),
+            k.checked_mul(4),
+            rows.and_then(|r| r.checked_mul(k)),
+        ]
+    }
+
+    /// The exact length of the encoded artifact (header, the six arrays with their length
+    /// prefixes, CRC), from the scalar fields alone: the arrays are not read, so a spec with
+    /// empty arrays sizes an artifact before its basis exists. `None` if a length overflows.
+    pub fn encoded_len(&self) -> Option<usize> {
+        let header = Header::new(
+            self.n_states,
+            self.n_actions,
+            self.k,
+            [self.gamma, self.radius, self.norm_bound],
+            self.quant,
+            self.env.as_ref(),
+            self.width,
+            self.height,
+        );
+        let header =
+            postcard::serialize_with_flavor(&header, postcard::ser_flavors::Size::default())
+                .ok()?;
+        self.array_lens()
+            .into_iter()
+            .try_fold(header + CRC_BYTES, |total, len| {
+                total.checked_add(varint_len(len?))?.checked_add(len?)
+            })
+    }
+}
+
+/// Bytes of the CRC-32 that closes an artifact.
+const CRC_BYTES: usize = 4;
+
+/// Bytes of `value` as an unsigned LEB128 varint ([`Writer::varint`]).
+fn varint_len(value: usize) -> usize {
+    let bits = usize::BITS - value.leading_zeros();
+    (bits as usize).div_ceil(7).max(1)
+}
+
+impl<'a> ArtifactParts<'a> {
     /// The stored scales, as `f32`.
     pub(crate) fn scales(&self) -> Values<'a> {
         Values {
@@ -632,18 +683,13 @@ impl<'a> ArtifactParts<'a> {
         if self.norm_bound <= 0.0 {
             return Err(DecodeError::OutOfRange("norm_bound"));
         }
-        let rows = self.n_rows();
-        let value_bytes = rows.and_then(|r| r.checked_mul(self.quant.value_bytes()));
-        check_len(self.cells.len(), n_states.checked_mul(4), "cells")?;
-        check_len(self.phi_scales.len(), value_bytes, "phi_scales")?;
-        check_len(self.b.len(), value_bytes, "b")?;
-        check_len(
-            self.phibar.len(),
-            n_states.checked_mul(k).and_then(|x| x.checked_mul(4)),
-            "phibar",
-        )?;
-        check_len(self.w_feasible.len(), k.checked_mul(4), "w_feasible")?;
-        check_len(self.phi.len(), rows.and_then(|r| r.checked_mul(k)), "phi")?;
+        let [cells, phi_scales, b, phibar, w_feasible, phi] = self.array_lens();
+        check_len(self.cells.len(), cells, "cells")?;
+        check_len(self.phi_scales.len(), phi_scales, "phi_scales")?;
+        check_len(self.b.len(), b, "b")?;
+        check_len(self.phibar.len(), phibar, "phibar")?;
+        check_len(self.w_feasible.len(), w_feasible, "w_feasible")?;
+        check_len(self.phi.len(), phi, "phi")?;
         Ok(())
     }
 
@@ -1240,6 +1286,53 @@ pub(crate) mod tests {
         let len = spec.encode_into(&mut out).unwrap();
         out.truncate(len);
         out
+    }
+
+    /// `encoded_len` is the length `encode_into` returns, with or without the arrays: on the
+    /// golden box and on a spec whose length prefixes and name take several varint bytes.
+    #[test]
+    fn encoded_len_is_the_encoded_length() {
+        for quant in [QuantScheme::Int8PerRow, F16] {
+            let spec = box_spec(quant, &BOX_CELLS, &BOX);
+            let len = encode_spec(&spec).len();
+            assert_eq!(spec.encoded_len(), Some(len));
+            let empty = ArtifactSpec {
+                cells: &[],
+                phi_scales: &[],
+                b: &[],
+                phibar: &[],
+                w_feasible: &[],
+                phi: &[],
+                ..spec
+            };
+            assert_eq!(empty.encoded_len(), Some(len));
+            let (n_states, n_actions, k) = (300u16, 2u8, 8u16);
+            let rows = 300 * 2 * 300;
+            let cells: Vec<(u16, u16)> = (0..n_states).map(|c| (0, c)).collect();
+            let env = "x".repeat(130);
+            let big = ArtifactSpec {
+                n_states,
+                n_actions,
+                k,
+                env: &env,
+                width: n_states,
+                height: 1,
+                cells: &cells,
+                phi_scales: &vec![1.0 / 128.0; rows],
+                b: &vec![1.0; rows],
+                phibar: &vec![0.0; 300 * 8],
+                w_feasible: &[0.0; 8],
+                phi: &vec![1; rows * 8],
+                ..spec
+            };
+            let len = encode_spec(&big).len();
+            assert!(len > 1_000_000 + rows * quant.value_bytes() * 2);
+            assert_eq!(big.encoded_len(), Some(len), "{quant:?}");
+        }
+        assert_eq!(
+            [0, 127, 128, 16_383, 16_384].map(varint_len),
+            [1, 1, 2, 2, 3]
+        );
     }
 
     /// The wire layout, pinned: a change to the fields, their order or their encodings changes

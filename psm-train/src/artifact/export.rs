@@ -261,6 +261,37 @@ pub fn export(basis: &Basis, map: &GridMap, encoding: RowEncoding) -> Result<Vec
     Ok(out)
 }
 
+/// The exact byte length of the artifact [`export`] writes for a basis of dimension `k` with
+/// `n_actions` actions on `map`, stored as `encoding` says, known before any training: the
+/// core's [`ArtifactSpec::encoded_len`] of the same header with the arrays left out.
+pub fn encoded_len(
+    map: &GridMap,
+    n_actions: usize,
+    k: usize,
+    encoding: RowEncoding,
+) -> Result<usize, ExportError> {
+    let too_large = ExportError::TooLarge;
+    let spec = ArtifactSpec {
+        n_states: u16::try_from(map.n_states()).map_err(|_| too_large("n_states"))?,
+        n_actions: u8::try_from(n_actions).map_err(|_| too_large("n_actions"))?,
+        k: u16::try_from(k).map_err(|_| too_large("k"))?,
+        gamma: 0.0,
+        radius: 0.0,
+        norm_bound: 0.0,
+        quant: encoding.scheme(0, 0),
+        env: &map.name,
+        width: u16::try_from(map.width).map_err(|_| too_large("width"))?,
+        height: u16::try_from(map.height).map_err(|_| too_large("height"))?,
+        cells: &[],
+        phi_scales: &[],
+        b: &[],
+        phibar: &[],
+        w_feasible: &[],
+        phi: &[],
+    };
+    spec.encoded_len().ok_or(too_large("the artifact"))
+}
+
 /// Halvings of the anchor toward `w = 0` before export settles for `w = 0` itself.
 const ANCHOR_HALVINGS: usize = 8;
 
@@ -307,4 +338,42 @@ pub fn stored_phibar(artifact: &Artifact<'_>) -> Mat<f64> {
 /// Reads the little-endian `f32` array of an artifact field (e.g. for inspection).
 pub fn read_f32s(bytes: &[u8]) -> Vec<f32> {
     f32s(bytes).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::dataset::Dataset;
+    use crate::learn::training::{train, TrainConfig};
+    use crate::world::grid::{GridWorld, N_ACTIONS};
+
+    /// The size known before training is the length of the artifact training exports, for
+    /// both encodings and for a map and `k` of its own.
+    #[test]
+    fn encoded_len_is_the_exported_length() {
+        let room = GridMap::parse("room", "....\n.#..\n....\n").unwrap();
+        for (map, k) in [(GridMap::builtin("open8").unwrap(), 16), (room, 8)] {
+            let world = GridWorld::new(map, 0.0).unwrap();
+            let dataset = Dataset::enumerate(&world);
+            for encoding in RowEncoding::ALL {
+                let mut config = TrainConfig {
+                    encoding,
+                    held_out_codes: 0,
+                    ..TrainConfig::default()
+                };
+                config.td.k = k;
+                let trained = train(&dataset, &world.map, &config, |_, _| {}).unwrap();
+                let len = encoded_len(&world.map, N_ACTIONS, k, encoding).unwrap();
+                assert_eq!(
+                    trained.artifact.len(),
+                    len,
+                    "{}, k = {k}, {encoding:?}",
+                    world.map.name
+                );
+            }
+        }
+        let sizes = RowEncoding::ALL
+            .map(|e| encoded_len(&GridMap::builtin("fourrooms").unwrap(), N_ACTIONS, 32, e));
+        assert_eq!(sizes, [Ok(933_963), Ok(841_483)]);
+    }
 }
