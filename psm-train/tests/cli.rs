@@ -963,6 +963,22 @@ fn demo_runs_the_point_mass_in_continuous_physics_and_reports_the_same_fields() 
     );
 }
 
+/// `psm plot --frontier` draws the frontier figure from the committed measurements.
+#[test]
+fn plot_draws_the_frontier_from_measured_results() {
+    let dir = TempDir::new("plot-frontier");
+    let measured = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/frontier");
+    let out = psm_ok(&argv("plot --frontier {} --out {}", &[&measured, &dir.0]));
+    let path = dir.0.join("frontier.png");
+    assert!(stdout(&out).contains("frontier.png"));
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    psm_fails(
+        &argv("plot --frontier {} --out {}", &[&dir.0, &dir.0]),
+        &["holds no results.json"],
+    );
+}
+
 #[test]
 fn plot_draws_the_readme_figures_from_real_runs() {
     let dir = TempDir::new("plot");

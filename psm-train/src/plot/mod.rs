@@ -1,5 +1,6 @@
 //! PNG pictures: value heatmaps with greedy arrows, training loss curves, evaluation bars with
-//! confidence intervals, the `k` ablation curve and quantization error histograms.
+//! confidence intervals, the `k` ablation curve, quantization error histograms and the bytes
+//! against return frontier.
 //!
 //! Every function takes plain data, draws with `plotters` into an RGB buffer and writes one PNG
 //! with the `png` crate. Text uses DejaVu Sans compiled into the binary (the `dejavu` crate),
@@ -8,13 +9,15 @@
 //!
 //! One module per chart: [`heatmap`] (values and greedy arrows on a map), [`loss`] (training
 //! loss curves), [`bars`] (evaluation bars with confidence intervals), [`k_ablation`] (the `k`
-//! ablation curve) and [`histogram`] (quantization errors); [`common`] holds the drawing code
+//! ablation curve), [`histogram`] (quantization errors) and [`frontier`] (artifact bytes
+//! against return); [`common`] holds the drawing code
 //! they share, and [`readme::readme_figures`] produces the README's figure set from real runs
 //! of the pipeline. The error type is defined here; intervals are the evaluation's
 //! [`Interval`].
 
 pub mod bars;
 pub mod common;
+pub mod frontier;
 pub mod heatmap;
 pub mod histogram;
 pub mod k_ablation;
@@ -83,7 +86,10 @@ fn input(what: impl Into<String>) -> PlotError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use super::{bars::*, common::*, heatmap::*, histogram::*, k_ablation::*, loss::*, readme::*};
+    use super::{
+        bars::*, common::*, frontier::*, heatmap::*, histogram::*, k_ablation::*, loss::*,
+        readme::*,
+    };
     use crate::eval::demo::DemoConfig;
     use crate::eval::tasks::SuiteSize;
     use crate::world::grid::{GridWorld, N_ACTIONS};
@@ -312,6 +318,70 @@ mod tests {
         k_ablation(&path, &one).unwrap();
         let (_, _, rgb) = decode(&path);
         assert_eq!(count(&rgb, PALETTE[1]), 0);
+    }
+
+    /// The leftmost column holding `color`, if any.
+    fn leftmost(rgb: &[u8], width: u32, color: RGBColor) -> Option<u32> {
+        rgb.chunks_exact(3)
+            .enumerate()
+            .filter(|(_, p)| (p[0], p[1], p[2]) == (color.0, color.1, color.2))
+            .map(|(i, _)| i as u32 % width)
+            .min()
+    }
+
+    #[test]
+    fn frontier_writes_a_chart() {
+        let series = |name: &str, extra: f64, means: [f64; 3]| FrontierSeries {
+            name: name.into(),
+            points: [(8, 12.0), (16, 20.0), (32, 36.0)]
+                .iter()
+                .zip(means)
+                .map(|(&(k, row), mean)| FrontierPoint {
+                    bytes: 23_000.0 * (row + extra),
+                    label: format!("k = {k}"),
+                    value: iv(mean, 0.003),
+                })
+                .collect(),
+        };
+        let f16 = series("f16", 0.0, [0.955, 0.963, 0.968]);
+        let data = FrontierChart {
+            title: "frontier".into(),
+            y_label: "normalized return".into(),
+            frontier: f16.points.iter().map(|p| (p.bytes, p.value.mean)).collect(),
+            series: vec![f16, series("f32", 4.0, [0.9555, 0.9625, 0.9683])],
+        };
+        let path = out("frontier.png");
+        frontier(&path, &data).unwrap();
+        let (w, h, rgb) = decode(&path);
+        assert_eq!((w, h), CHART_SIZE);
+        let (first, second) = (count(&rgb, PALETTE[0]), count(&rgb, PALETTE[1]));
+        assert!(first > 200 && second > 200, "{first} {second}");
+        let stairs = count(&rgb, FRONTIER);
+        assert!(stairs > 500, "{stairs}");
+        // The staircase starts at the smallest setting: with the smallest one off the frontier
+        // it starts further right, and without a frontier it is gone.
+        let start = leftmost(&rgb, w, FRONTIER).unwrap();
+        let later = FrontierChart {
+            frontier: data.frontier[1..].to_vec(),
+            ..data.clone()
+        };
+        frontier(&path, &later).unwrap();
+        let (_, _, rgb) = decode(&path);
+        let moved = leftmost(&rgb, w, FRONTIER).unwrap();
+        assert!(moved > start + 50, "{start} {moved}");
+        let none = FrontierChart {
+            frontier: vec![],
+            series: data.series[..1].to_vec(),
+            ..data.clone()
+        };
+        frontier(&path, &none).unwrap();
+        let (_, _, rgb) = decode(&path);
+        assert_eq!(count(&rgb, FRONTIER), 0);
+        assert_eq!(count(&rgb, PALETTE[1]), 0);
+        assert!(count(&rgb, PALETTE[0]) > 200);
+        let mut bad = data.clone();
+        bad.series[1].points[0].bytes = f64::NAN;
+        assert!(matches!(frontier(&path, &bad), Err(PlotError::Input(_))));
     }
 
     #[test]

@@ -4,6 +4,7 @@ use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
 use psm_train::artifact::export::stored_phibar;
+use psm_train::artifact::frontier;
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::explore::{self, ExploreConfig};
 use psm_train::data::npy;
@@ -50,6 +51,15 @@ pub struct PlotArgs {
     /// ablation figure needs two or more).
     #[arg(long, value_delimiter = ',', default_values_t = [8usize, 16, 32, 64])]
     k_values: Vec<usize>,
+    /// Instead of running the pipeline, draw DIR/frontier.png, artifact bytes against
+    /// normalized return, from the `psm eval` results.json files in FRONTIER or its
+    /// subdirectories (one per k and encoding, as docs/eval/frontier/).
+    #[arg(
+        long,
+        value_name = "FRONTIER",
+        conflicts_with_all = ["seeds", "k_values", "k", "encoding", "env", "map"]
+    )]
+    frontier: Option<PathBuf>,
     /// Directory that receives the PNG files and figures.json (created if missing).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -223,8 +233,18 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
     Ok(ExitCode::SUCCESS)
 }
 
-/// Runs `psm plot`: one demo run per seed and `k`, then the README's figures in DIR.
+/// Runs `psm plot`: one demo run per seed and `k`, then the README's figures in DIR; with
+/// `--frontier`, only the frontier figure from measured results.
 pub fn plot(args: PlotArgs) -> Result<ExitCode, Failure> {
+    if let Some(dir) = &args.frontier {
+        let settings = frontier::sized_on_their_world(&frontier::read_dir(dir)?)?;
+        std::fs::create_dir_all(&args.out)
+            .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+        let path = args.out.join("frontier.png");
+        psm_train::plot::frontier::frontier(&path, &frontier::chart(&settings))?;
+        println!("wrote {}", path.display());
+        return Ok(ExitCode::SUCCESS);
+    }
     let (world, demo) = demo_config(&args.world, &args.learn, 0)?;
     let config = psm_train::plot::readme::FigureConfig {
         demo,
