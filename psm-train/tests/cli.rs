@@ -963,6 +963,68 @@ fn demo_runs_the_point_mass_in_continuous_physics_and_reports_the_same_fields() 
     );
 }
 
+/// `psm export --flash-budget` on a small room: a budget between the measured sizes at k = 16
+/// buys k = 16 with binary16 rows, the artifact is exactly the size it was chosen by; a budget
+/// under the smallest size fails and names it; an explicit --k conflicts with a budget.
+#[test]
+fn export_with_a_flash_budget_picks_the_best_setting_that_fits() {
+    use psm_train::artifact::export::{encoded_len, RowEncoding};
+    use psm_train::artifact::frontier;
+    use psm_train::world::grid::N_ACTIONS;
+    let dir = TempDir::new("flash-budget");
+    let map_path = dir.0.join("room.txt");
+    let room = ".....\n.....\n..#..\n.....\n.....\n";
+    std::fs::write(&map_path, room).unwrap();
+    let map = GridMap::load(&map_path).unwrap();
+    let size = |k, encoding| encoded_len(&map, N_ACTIONS, k, encoding).unwrap();
+    let (k16_f16, k16_f32) = (size(16, RowEncoding::F16), size(16, RowEncoding::F32));
+    let budget = (k16_f16 + k16_f32) / 2;
+    let out_dir = dir.0.join("out");
+    let line = format!("export --map {{}} --flash-budget {budget} --out {{}}");
+    let out = psm_ok(&argv(&line, &[&map_path, &out_dir]));
+    let said = stdout(&out);
+    let chosen = format!("flash budget {budget} B: chose k = 16, f16 ({k16_f16} B on room;");
+    assert!(said.contains(&chosen), "{said}");
+    assert!(
+        said.contains("returns were measured on fourrooms"),
+        "{said}"
+    );
+    let bytes = std::fs::read(out_dir.join("basis.psm")).unwrap();
+    assert_eq!(bytes.len(), k16_f16);
+    assert!(bytes.len() <= budget);
+    let artifact = Artifact::decode(&bytes).unwrap();
+    assert_eq!(artifact.k(), 16);
+    assert!(matches!(
+        artifact.quant(),
+        psm_core::QuantScheme::Int8PerRowF16 { .. }
+    ));
+    // The smallest setting is k = 8 with binary16 rows; one byte less fits nothing.
+    let smallest = size(8, RowEncoding::F16);
+    let measured = frontier::sized(&frontier::embedded().unwrap(), &map, N_ACTIONS).unwrap();
+    assert_eq!(measured.iter().map(|s| s.bytes).min(), Some(smallest));
+    let too_small = (smallest - 1).to_string();
+    psm_fails(
+        &argv(
+            &format!("export --map {{}} --flash-budget {too_small} --out {{}}"),
+            &[&map_path, &out_dir],
+        ),
+        &[
+            &format!("--flash-budget {too_small}: no measured setting fits on room"),
+            &format!("the smallest artifact is {smallest} B (k = 8, f16)"),
+        ],
+    );
+    let out = psm(&argv(
+        "export --map {} --flash-budget 100000 --k 8 --out {}",
+        &[&map_path, &out_dir],
+    ));
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("cannot be used with"),
+        "{}",
+        stderr(&out)
+    );
+}
+
 /// `psm plot --frontier` draws the frontier figure from the committed measurements.
 #[test]
 fn plot_draws_the_frontier_from_measured_results() {

@@ -3,7 +3,7 @@
 use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
-use psm_train::artifact::export::stored_phibar;
+use psm_train::artifact::export::{stored_phibar, RowEncoding};
 use psm_train::artifact::frontier;
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::explore::{self, ExploreConfig};
@@ -13,7 +13,7 @@ use psm_train::eval::continuous_demo;
 use psm_train::eval::continuous_demo::{ContinuousDemoConfig, TaskSource};
 use psm_train::eval::demo::{self, DemoConfig};
 use psm_train::learn::training::{self, Learner, TrainConfig};
-use psm_train::world::grid::GridWorld;
+use psm_train::world::grid::{GridWorld, N_ACTIONS};
 use psm_train::world::maps::GridMap;
 use psm_train::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
 use std::path::{Path, PathBuf};
@@ -80,6 +80,21 @@ pub struct ExportArgs {
     /// Directory that receives basis.psm (created if missing).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+    /// Choose k and the encoding from the measured frontier instead of --k and --encoding
+    /// (which it conflicts with): the setting with the best measured normalized return whose
+    /// artifact, sized exactly for this map, fits in BYTES; fails naming the smallest size
+    /// when none fits.
+    #[arg(
+        long,
+        value_name = "BYTES",
+        conflicts_with_all = ["k", "encoding"],
+        value_parser = clap::value_parser!(u64).range(1..)
+    )]
+    flash_budget: Option<u64>,
+    /// With --flash-budget, read the measurements from the results.json files in DIR or its
+    /// subdirectories instead of the ones built in (docs/eval/frontier/ at build time).
+    #[arg(long, value_name = "DIR", requires = "flash_budget")]
+    frontier: Option<PathBuf>,
     /// Also write the dequantized basis as NumPy files: DIR/phi.npy [nS·nA·nS, k] (`scale · q`
     /// in f32, as the device computes it), DIR/b.npy [nS·nA·nS] and DIR/phibar.npy [nS, k];
     /// row (s, a, s⁺) is (s·nA + a)·nS + s⁺.
@@ -261,8 +276,22 @@ pub fn plot(args: PlotArgs) -> Result<ExitCode, Failure> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Runs `psm export`: trains on the enumerated dataset and writes DIR/basis.psm.
-pub fn export(args: ExportArgs) -> Result<ExitCode, Failure> {
+/// Runs `psm export`: trains on the enumerated dataset and writes DIR/basis.psm; with
+/// `--flash-budget`, at the k and encoding chosen from the measured frontier.
+pub fn export(mut args: ExportArgs) -> Result<ExitCode, Failure> {
+    if let Some(budget) = args.flash_budget {
+        let map = args.world.map()?;
+        let measured = match &args.frontier {
+            Some(dir) => frontier::read_dir(dir)?,
+            None => frontier::embedded()?,
+        };
+        let settings = frontier::sized(&measured, &map, N_ACTIONS)?;
+        let budget = usize::try_from(budget).unwrap_or(usize::MAX);
+        let chosen = choose_for_budget(&settings, budget, &map.name)?;
+        println!("{chosen}");
+        args.learn.k = chosen.k;
+        args.learn.encoding = chosen.encoding;
+    }
     let (world, config) = demo_config(&args.world, &args.learn, args.seed)?;
     let trained = demo::train(&world, &config, |line| eprintln!("{line}"))?;
     let path = write_artifact(&args.out, &trained.artifact)?;
@@ -277,6 +306,69 @@ pub fn export(args: ExportArgs) -> Result<ExitCode, Failure> {
         write_basis_npy(&args.out, &trained.artifact)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What `--flash-budget` chose, and why.
+struct Chosen {
+    k: usize,
+    encoding: RowEncoding,
+    reason: String,
+}
+
+impl std::fmt::Display for Chosen {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reason)
+    }
+}
+
+/// The setting `--flash-budget BYTES` exports on map `map_name`, with the sentence saying why;
+/// the error names the smallest size a measured setting reaches.
+fn choose_for_budget(
+    settings: &[frontier::Setting],
+    budget: usize,
+    map_name: &str,
+) -> Result<Chosen, Failure> {
+    let describe =
+        |s: &frontier::Setting| format!("k = {}, {}", s.measured.k, s.measured.encoding.name());
+    match frontier::choose(settings, budget) {
+        Ok(s) => {
+            let m = &s.measured;
+            let fits = settings.iter().filter(|s| s.bytes <= budget).count();
+            let elsewhere = if m.world == map_name {
+                String::new()
+            } else {
+                format!(
+                    "; returns were measured on {}, the sizes are {map_name}'s",
+                    m.world
+                )
+            };
+            Ok(Chosen {
+                k: m.k,
+                encoding: m.encoding,
+                reason: format!(
+                    "flash budget {budget} B: chose {} ({} B on {map_name}; best measured normalized \
+                     return of the {fits} of {} settings that fit: {:.4} [{:.4}, {:.4}] over {} \
+                     seeds on {}{elsewhere})",
+                    describe(s),
+                    s.bytes,
+                    settings.len(),
+                    m.normalized_return.mean,
+                    m.normalized_return.low,
+                    m.normalized_return.high,
+                    m.seeds,
+                    m.world,
+                ),
+            })
+        }
+        Err(Some(smallest)) => Err(format!(
+            "--flash-budget {budget}: no measured setting fits on {map_name}; the smallest \
+             artifact is {} B ({})",
+            smallest.bytes,
+            describe(smallest)
+        )
+        .into()),
+        Err(None) => Err("--flash-budget: the frontier holds no measured setting".into()),
+    }
 }
 
 /// Creates `dir` and writes `dir/basis.psm`.
