@@ -569,11 +569,9 @@ impl<Text: AsRef<[u8]>, Cells, Values, Coefficients> Contents<Text, Cells, Value
         ]
     }
 
-    /// The exact length of the encoded artifact (header, the six arrays with their length
-    /// prefixes, CRC), from the scalar fields alone: the arrays are not read, so a spec with
-    /// empty arrays sizes an artifact before its basis exists. `None` if a length overflows.
-    pub fn encoded_len(&self) -> Option<usize> {
-        let header = Header::new(
+    /// The header that opens the encoded artifact.
+    fn header(&self) -> Header<'_> {
+        Header::new(
             self.n_states,
             self.n_actions,
             self.k,
@@ -582,7 +580,14 @@ impl<Text: AsRef<[u8]>, Cells, Values, Coefficients> Contents<Text, Cells, Value
             self.env.as_ref(),
             self.width,
             self.height,
-        );
+        )
+    }
+
+    /// The exact length of the encoded artifact (header, the six arrays with their length
+    /// prefixes, CRC), from the scalar fields alone: the arrays are not read, so a spec with
+    /// empty arrays sizes an artifact before its basis exists. `None` if a length overflows.
+    pub fn encoded_len(&self) -> Option<usize> {
+        let header = self.header();
         let header =
             postcard::serialize_with_flavor(&header, postcard::ser_flavors::Size::default())
                 .ok()?;
@@ -697,16 +702,7 @@ impl<'a> ArtifactParts<'a> {
     /// CRC-32); returns the length used.
     pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
         self.validate().map_err(EncodeError::Invalid)?;
-        let header = Header::new(
-            self.n_states,
-            self.n_actions,
-            self.k,
-            [self.gamma, self.radius, self.norm_bound],
-            self.quant,
-            self.env,
-            self.width,
-            self.height,
-        );
+        let header = self.header();
         write_artifact(
             &header,
             [
@@ -752,16 +748,7 @@ impl ArtifactSpec<'_> {
     /// Packs the arrays into `out` in the wire layout (postcard body, then CRC-32), checks the
     /// result as decoding does, and returns the length used.
     pub fn encode_into(&self, out: &mut [u8]) -> Result<usize, EncodeError> {
-        let header = Header::new(
-            self.n_states,
-            self.n_actions,
-            self.k,
-            [self.gamma, self.radius, self.norm_bound],
-            self.quant,
-            self.env.as_bytes(),
-            self.width,
-            self.height,
-        );
+        let header = self.header();
         let (scale_shift, b_shift) = self.quant.shifts();
         let (scales, b) = match self.quant {
             QuantScheme::Int8PerRow => (Stored::F32(self.phi_scales), Stored::F32(self.b)),
