@@ -80,8 +80,10 @@ pub fn parse(json: &str, source: &str) -> Result<Measured, FrontierError> {
     let value: Value = serde_json::from_str(json).map_err(|e| fail(&e.to_string()))?;
     let config = &value["config"];
     let k = config["k"].as_u64().ok_or_else(|| fail("no config.k"))? as usize;
-    let encoding: RowEncoding = serde_json::from_value(config["encoding"].clone())
-        .map_err(|_| fail("no config.encoding (written by psm eval since the frontier figure)"))?;
+    let encoding: RowEncoding =
+        serde_json::from_value(config["encoding"].clone()).map_err(|_| {
+            fail("no config.encoding (a results.json from before psm eval recorded it)")
+        })?;
     let seeds = config["seeds"]
         .as_array()
         .ok_or_else(|| fail("no config.seeds"))?

@@ -3,7 +3,7 @@
 use super::{write_file, write_json, ConfigArg, Failure, LearnArgs, WorldArgs};
 use crate::progress;
 use psm_core::Artifact;
-use psm_train::artifact::export::{stored_phibar, RowEncoding};
+use psm_train::artifact::export::stored_phibar;
 use psm_train::artifact::frontier;
 use psm_train::data::dataset::{Dataset, DatasetSource};
 use psm_train::data::explore::{self, ExploreConfig};
@@ -287,10 +287,10 @@ pub fn export(mut args: ExportArgs) -> Result<ExitCode, Failure> {
         };
         let settings = frontier::sized(&measured, &map, N_ACTIONS)?;
         let budget = usize::try_from(budget).unwrap_or(usize::MAX);
-        let chosen = choose_for_budget(&settings, budget, &map.name)?;
-        println!("{chosen}");
-        args.learn.k = chosen.k;
-        args.learn.encoding = chosen.encoding;
+        let (chosen, why) = choose_for_budget(&settings, budget, &map.name)?;
+        println!("{why}");
+        args.learn.k = chosen.measured.k;
+        args.learn.encoding = chosen.measured.encoding;
     }
     let (world, config) = demo_config(&args.world, &args.learn, args.seed)?;
     let trained = demo::train(&world, &config, |line| eprintln!("{line}"))?;
@@ -308,26 +308,13 @@ pub fn export(mut args: ExportArgs) -> Result<ExitCode, Failure> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// What `--flash-budget` chose, and why.
-struct Chosen {
-    k: usize,
-    encoding: RowEncoding,
-    reason: String,
-}
-
-impl std::fmt::Display for Chosen {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.reason)
-    }
-}
-
 /// The setting `--flash-budget BYTES` exports on map `map_name`, with the sentence saying why;
 /// the error names the smallest size a measured setting reaches.
-fn choose_for_budget(
-    settings: &[frontier::Setting],
+fn choose_for_budget<'s>(
+    settings: &'s [frontier::Setting],
     budget: usize,
     map_name: &str,
-) -> Result<Chosen, Failure> {
+) -> Result<(&'s frontier::Setting, String), Failure> {
     let describe =
         |s: &frontier::Setting| format!("k = {}, {}", s.measured.k, s.measured.encoding.name());
     match frontier::choose(settings, budget) {
@@ -342,10 +329,9 @@ fn choose_for_budget(
                     m.world
                 )
             };
-            Ok(Chosen {
-                k: m.k,
-                encoding: m.encoding,
-                reason: format!(
+            Ok((
+                s,
+                format!(
                     "flash budget {budget} B: chose {} ({} B on {map_name}; best measured normalized \
                      return of the {fits} of {} settings that fit: {:.4} [{:.4}, {:.4}] over {} \
                      seeds on {}{elsewhere})",
@@ -358,7 +344,7 @@ fn choose_for_budget(
                     m.seeds,
                     m.world,
                 ),
-            })
+            ))
         }
         Err(Some(smallest)) => Err(format!(
             "--flash-budget {budget}: no measured setting fits on {map_name}; the smallest \
