@@ -943,8 +943,14 @@ mod tests {
         let e = usr.normalized_return;
         assert!(e.low <= e.mean && e.mean <= e.high && e.mean < 1.0, "{e:?}");
         assert_eq!(report::csv(&results).lines().count(), 1 + 3 * 2 * 3);
-        // No PSM in the study: nothing to compare.
+        // No PSM in the study: nothing to compare, and no claim about PSM.
         assert!(results.comparisons.is_empty());
+        let md = report::markdown(&results);
+        assert!(md.contains("| uniform_sr_greedy |"), "{md}");
+        assert!(
+            !md.contains("PSM − baseline") && !md.contains("PSM's"),
+            "{md}"
+        );
     }
 
     #[test]

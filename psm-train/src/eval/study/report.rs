@@ -453,6 +453,10 @@ pub fn markdown(results: &Results) -> String {
         }
     }
     out.push('\n');
+    if results.comparisons.is_empty() {
+        // No PSM, or PSM alone: nothing to compare or claim.
+        return out;
+    }
     let _ = writeln!(
         out,
         "**PSM − baseline, normalized return** (paired by seed; sign-flip permutation p-value)\n"
