@@ -57,24 +57,6 @@ impl Default for EvalConfig {
     }
 }
 
-/// One method's scores on one task.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct TaskScores {
-    /// `(V^π − V^rand)/(V* − V^rand)`, averaged over start cells.
-    pub normalized_return: f64,
-    /// Probability of reaching a goal within twice the optimal path length, averaged over starts.
-    pub success_rate: f64,
-}
-
-impl From<Scores> for TaskScores {
-    fn from(s: Scores) -> Self {
-        TaskScores {
-            normalized_return: s.normalized_return,
-            success_rate: s.success_rate,
-        }
-    }
-}
-
 /// The device solver on one task, against the exact reference.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SolverRecord {
@@ -106,12 +88,12 @@ pub struct TaskRecord {
     /// The task as a `--task` spec (for `psm solve` and `psm sim`).
     pub spec: String,
     /// Scores by method name.
-    pub scores: BTreeMap<String, TaskScores>,
+    pub scores: BTreeMap<String, Scores>,
     /// The device solver's figures.
     pub solver: SolverRecord,
 }
 
-/// Means and intervals of one method over a set of tasks.
+/// Means and intervals of one method over a set of the suite's tasks.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Summary {
     /// Tasks summarized.
@@ -122,9 +104,12 @@ pub struct Summary {
     pub success_rate: Interval,
 }
 
-/// One method over the whole suite and per task kind.
+/// One method on the artifact's task suite, over all tasks and per task kind. Its intervals are
+/// over the tasks of one artifact, where a study's [`MethodResult`] has them over seeds.
+///
+/// [`MethodResult`]: crate::eval::study::report::MethodResult
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct MethodSummary {
+pub struct SuiteSummary {
     /// The method's name (the key of [`TaskRecord::scores`]).
     pub name: String,
     /// What the method is.
@@ -174,7 +159,7 @@ pub struct EvalReport {
     /// Bootstrap resamples per interval.
     pub resamples: usize,
     /// Every method's summary, in [`METHODS`] order.
-    pub methods: Vec<MethodSummary>,
+    pub methods: Vec<SuiteSummary>,
     /// The device solver against the exact reference.
     pub solver: SolverSummary,
     /// Every task.
@@ -233,7 +218,7 @@ pub fn evaluate(
         let exact = problem.solve_exact_near(Some(&w))?;
         let optimal = optimal_policy(&model, task, gamma);
         let h = horizons(world, &optimal, task);
-        let scored = |policy| TaskScores::from(score(world, &model, policy, task, gamma, &h));
+        let scored = |policy| score(world, &model, policy, task, gamma, &h);
         let policies = [
             solved.policy(N_ACTIONS),
             basis.greedy_policy(&exact.w, &reward),
@@ -267,7 +252,7 @@ pub fn evaluate(
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ BOOTSTRAP_SEED);
     let mut summarize = |records: &[&TaskRecord], name: &str| {
-        let pick = |f: fn(&TaskScores) -> f64| -> Vec<f64> {
+        let pick = |f: fn(&Scores) -> f64| -> Vec<f64> {
             records.iter().map(|r| f(&r.scores[name])).collect()
         };
         Summary {
@@ -296,7 +281,7 @@ pub fn evaluate(
                 by_kind.insert(kind_name(kind).to_string(), summarize(&of_kind, name));
             }
         }
-        methods.push(MethodSummary {
+        methods.push(SuiteSummary {
             name: name.to_string(),
             description: description.to_string(),
             all: summarize(&all, name),

@@ -9,7 +9,7 @@ use serde::Serialize;
 /// Tolerance of the value iteration that defines the optimal policy.
 const VI_TOL: f64 = 1e-12;
 
-/// Mean scores of one method over a task set.
+/// One method's scores on a task, or their means over a task set.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Scores {
     /// `(V^π − V^rand)/(V* − V^rand)` averaged over start states, then over tasks.
