@@ -443,7 +443,7 @@ fn quick_check(results: &report::Results) -> ExitCode {
             .methods
             .get(m)
             .and_then(|e| e.conditions.get("fourrooms"))
-            .map(|r| r.normalized_return)
+            .map(|r| r.metrics.normalized_return)
     };
     match (get("psm"), get("uniform_sr_greedy")) {
         (Some(psm), Some(usr)) if psm.mean > usr.high => {

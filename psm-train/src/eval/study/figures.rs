@@ -48,9 +48,9 @@ pub fn write(
                         .map(|k| {
                             let r = &results.methods[m].conditions[k];
                             if metric == "normalized_return" {
-                                r.normalized_return
+                                r.metrics.normalized_return
                             } else {
-                                r.success_rate
+                                r.metrics.success_rate
                             }
                         })
                         .collect(),

@@ -336,7 +336,8 @@ pub fn conditions(config: &StudyConfig) -> Vec<Condition> {
 pub struct Candidate {
     /// The configuration.
     pub config: MethodConfig,
-    /// Mean normalized return on the validation tasks of each tuning seed.
+    /// Mean normalized return on the validation tasks of each tuning seed (on a continuous
+    /// plant every task of a tuning seed is a validation task).
     pub validation_normalized_return: Vec<f64>,
 }
 
@@ -350,6 +351,22 @@ pub struct Tuning {
 }
 
 impl Tuning {
+    /// The tuning that chooses among `candidates` the best mean validation return (the first on
+    /// ties).
+    pub fn choose(candidates: Vec<Candidate>) -> Tuning {
+        let mean = |c: &Candidate| {
+            let v = &c.validation_normalized_return;
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
+        let mut chosen = 0;
+        for (g, candidate) in candidates.iter().enumerate() {
+            if mean(candidate) > mean(&candidates[chosen]) {
+                chosen = g;
+            }
+        }
+        Tuning { candidates, chosen }
+    }
+
     /// The chosen configuration.
     pub fn chosen_config(&self) -> &MethodConfig {
         &self.candidates[self.chosen].config
@@ -603,17 +620,7 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                         .collect(),
                 })
                 .collect();
-            let mean = |c: &Candidate| {
-                let v = &c.validation_normalized_return;
-                v.iter().sum::<f64>() / v.len().max(1) as f64
-            };
-            let mut chosen = 0;
-            for (g, candidate) in candidates.iter().enumerate() {
-                if mean(candidate) > mean(&candidates[chosen]) {
-                    chosen = g;
-                }
-            }
-            per_method.push(Tuning { candidates, chosen });
+            per_method.push(Tuning::choose(candidates));
         }
         tuning.push(per_method);
     }
@@ -922,7 +929,7 @@ mod tests {
                 assert_eq!(seed.runs.len(), 3);
                 for s in &seed.runs[2].scores {
                     assert!((s.normalized_return - 1.0).abs() < 1e-9, "{s:?}");
-                    assert!(s.q_error < 1e-6, "{s:?}");
+                    assert!(s.q_error.unwrap() < 1e-6, "{s:?}");
                 }
             }
             // Laplacian + SF: four candidates, the chosen one has the best validation return.
@@ -938,9 +945,9 @@ mod tests {
         }
         let results = report::summarize(&config, &runs, "test", 0.0);
         let mb = &results.methods["model_based"].conditions["open8_slip0.2"];
-        assert!((mb.normalized_return.mean - 1.0).abs() < 1e-9);
+        assert!((mb.metrics.normalized_return.mean - 1.0).abs() < 1e-9);
         let usr = &results.methods["uniform_sr_greedy"].conditions["open8"];
-        let e = usr.normalized_return;
+        let e = usr.metrics.normalized_return;
         assert!(e.low <= e.mean && e.mean <= e.high && e.mean < 1.0, "{e:?}");
         assert_eq!(report::csv(&results).lines().count(), 1 + 3 * 2 * 3);
         // No PSM in the study: nothing to compare.

@@ -15,26 +15,36 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-/// The three metrics of one method in one condition (or one task kind of it).
+/// The metrics of one method in one condition (or one task kind of it), means over seeds.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Metrics {
     /// Normalized return.
     pub normalized_return: Interval,
     /// Goal success within the horizon.
     pub success_rate: Interval,
-    /// Mean absolute Q error on the greedy actions.
-    pub q_error: Interval,
+    /// Mean absolute Q error on the greedy actions (absent on the continuous plants).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub q_error: Option<Interval>,
 }
 
-/// One method in one condition.
+impl Metrics {
+    /// The metrics present, by their report names, in report order.
+    pub fn named(&self) -> Vec<(&'static str, Interval)> {
+        let mut out = vec![
+            ("normalized_return", self.normalized_return),
+            ("success_rate", self.success_rate),
+        ];
+        out.extend(self.q_error.map(|q| ("q_error", q)));
+        out
+    }
+}
+
+/// One method in one condition (a grid world with its slip, or a continuous plant).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MethodResult {
-    /// Normalized return over all test tasks.
-    pub normalized_return: Interval,
-    /// Goal success over all test tasks.
-    pub success_rate: Interval,
-    /// Q error over all test tasks.
-    pub q_error: Interval,
+    /// The metrics over all test tasks.
+    #[serde(flatten)]
+    pub metrics: Metrics,
     /// Per-seed means over the test tasks, in seed order.
     pub per_seed: Vec<TaskScore>,
     /// The same metrics per task kind.
@@ -172,7 +182,7 @@ fn sr(s: &TaskScore) -> f64 {
 }
 
 fn qe(s: &TaskScore) -> f64 {
-    s.q_error
+    s.q_error.unwrap_or(f64::NAN)
 }
 
 /// Summarizes the runs of `config` into the report.
@@ -226,15 +236,17 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                         Metrics {
                             normalized_return: ci(&metric(&of_kind, nr)),
                             success_rate: ci(&metric(&of_kind, sr)),
-                            q_error: ci(&metric(&of_kind, qe)),
+                            q_error: Some(ci(&metric(&of_kind, qe))),
                         },
                     );
                 }
             }
             let result = MethodResult {
-                normalized_return: ci(&metric(&per_seed, nr)),
-                success_rate: ci(&metric(&per_seed, sr)),
-                q_error: ci(&metric(&per_seed, qe)),
+                metrics: Metrics {
+                    normalized_return: ci(&metric(&per_seed, nr)),
+                    success_rate: ci(&metric(&per_seed, sr)),
+                    q_error: Some(ci(&metric(&per_seed, qe))),
+                },
                 per_seed: per_seed.clone(),
                 by_kind,
                 config: runs.tuning[c][m].chosen_config().clone(),
@@ -346,11 +358,7 @@ pub fn csv(results: &Results) -> String {
             ) else {
                 continue;
             };
-            for (name, e) in [
-                ("normalized_return", r.normalized_return),
-                ("success_rate", r.success_rate),
-                ("q_error", r.q_error),
-            ] {
+            for (name, e) in r.metrics.named() {
                 let _ = writeln!(
                     out,
                     "{method},{key},{},{},{name},{:.6},{:.6},{:.6},{}",
@@ -391,7 +399,10 @@ pub fn markdown(results: &Results) -> String {
         c.tuning_seeds.len(),
     );
     for (title, pick) in [
-        ("Normalized return", nr_of as fn(&MethodResult) -> Interval),
+        (
+            "Normalized return",
+            nr_of as fn(&MethodResult) -> Option<Interval>,
+        ),
         ("Goal success", sr_of),
         ("Q error against Q* on the greedy actions", qe_of),
     ] {
@@ -406,7 +417,8 @@ pub fn markdown(results: &Results) -> String {
                         .methods
                         .get(method)
                         .and_then(|m| m.conditions.get(k))
-                        .map_or("–".into(), |r| pick(r).to_string())
+                        .and_then(pick)
+                        .map_or("–".into(), |i| i.to_string())
                 })
                 .collect();
             let _ = writeln!(out, "| {method} | {} |", row.join(" | "));
@@ -482,16 +494,16 @@ pub fn markdown(results: &Results) -> String {
     out
 }
 
-fn nr_of(r: &MethodResult) -> Interval {
-    r.normalized_return
+fn nr_of(r: &MethodResult) -> Option<Interval> {
+    Some(r.metrics.normalized_return)
 }
 
-fn sr_of(r: &MethodResult) -> Interval {
-    r.success_rate
+fn sr_of(r: &MethodResult) -> Option<Interval> {
+    Some(r.metrics.success_rate)
 }
 
-fn qe_of(r: &MethodResult) -> Interval {
-    r.q_error
+fn qe_of(r: &MethodResult) -> Option<Interval> {
+    r.metrics.q_error
 }
 
 /// Validation tasks per seed of a split on a world of `n_states` cells.

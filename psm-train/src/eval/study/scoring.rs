@@ -12,33 +12,35 @@ use serde::Serialize;
 /// Tolerance of the value iteration that defines `Q*`.
 const VI_TOL: f64 = 1e-12;
 
-/// One method's scores on one task.
+/// One method's scores on one task (or their means over a seed's tasks).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct TaskScore {
     /// `(mean V^π − mean V^rand) / (mean V* − mean V^rand)` over start cells.
     pub normalized_return: f64,
     /// Probability of reaching a goal within twice the optimal path length, mean over starts.
     pub success_rate: f64,
-    /// `mean_s |Q̂(s, π(s)) − Q*(s, π(s))|` on the method's own greedy actions.
-    pub q_error: f64,
+    /// `mean_s |Q̂(s, π(s)) − Q*(s, π(s))|` on the method's own greedy actions (absent on the
+    /// continuous plants, which have no exact `Q*`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub q_error: Option<f64>,
 }
 
 impl TaskScore {
-    /// The mean of each metric over `scores` (NaN for none).
+    /// The mean of each metric over `scores` (NaN for none; no Q error if one score has none).
     pub fn mean(scores: impl IntoIterator<Item = TaskScore>) -> TaskScore {
         let mut n = 0.0;
-        let mut sum = TaskScore::default();
+        let (mut normalized_return, mut success_rate, mut q_error) = (0.0, 0.0, Some(0.0));
         for s in scores {
-            sum.normalized_return += s.normalized_return;
-            sum.success_rate += s.success_rate;
-            sum.q_error += s.q_error;
+            normalized_return += s.normalized_return;
+            success_rate += s.success_rate;
+            q_error = q_error.zip(s.q_error).map(|(a, b)| a + b);
             n += 1.0;
         }
         let n: f64 = if n > 0.0 { n } else { f64::NAN };
         TaskScore {
-            normalized_return: sum.normalized_return / n,
-            success_rate: sum.success_rate / n,
-            q_error: sum.q_error / n,
+            normalized_return: normalized_return / n,
+            success_rate: success_rate / n,
+            q_error: q_error.map(|q| q / n),
         }
     }
 }
@@ -116,7 +118,7 @@ impl TaskOracle {
         let score = TaskScore {
             normalized_return,
             success_rate: mean(&success),
-            q_error,
+            q_error: Some(q_error),
         };
         (score, policy)
     }
@@ -142,7 +144,7 @@ mod tests {
             let oracle = TaskOracle::new(&world, &model, &task, 0.95);
             let (best, _) = oracle.score(&model, &oracle.q_star, 0.95);
             assert!((best.normalized_return - 1.0).abs() < 1e-9);
-            assert!(best.q_error < 1e-9, "{best:?}");
+            assert!(best.q_error.unwrap() < 1e-9, "{best:?}");
             // A poor Q table: prefer "stay" everywhere.
             let stay: Vec<f64> = (0..model.n_states * 5)
                 .map(|i| if i % 5 == 0 { 1.0 } else { 0.0 })
@@ -151,7 +153,10 @@ mod tests {
             let reference = score(&world, &model, &policy, &task, 0.95, &oracle.horizons);
             assert!((s.normalized_return - reference.normalized_return).abs() < 1e-9);
             assert!((s.success_rate - reference.success_rate).abs() < 1e-12);
-            assert!(s.normalized_return < 0.5 && s.q_error > 0.0, "{s:?}");
+            assert!(
+                s.normalized_return < 0.5 && s.q_error.unwrap() > 0.0,
+                "{s:?}"
+            );
         }
     }
 }
