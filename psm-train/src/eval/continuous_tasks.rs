@@ -75,6 +75,14 @@ pub enum ContinuousKind {
 }
 
 impl ContinuousKind {
+    /// Every kind, in report order.
+    pub const ALL: [ContinuousKind; 4] = [
+        ContinuousKind::Reach,
+        ContinuousKind::ReachAvoid,
+        ContinuousKind::SwingUp,
+        ContinuousKind::HoldAngle,
+    ];
+
     /// The report name.
     pub fn name(self) -> &'static str {
         match self {

@@ -345,10 +345,7 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     }
     let config = study_config(args)?;
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let command = std::iter::once("psm".to_string())
-        .chain(std::env::args().skip(1))
-        .collect::<Vec<_>>()
-        .join(" ");
+    let command = command_line();
     let start = Instant::now();
     let bar = progress::bar(study::job_count(&config) as u64, "eval");
     let runs = study::run(&config, || bar.inc(1))?;
@@ -376,6 +373,14 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The command line as a report records it (`psm eval …`).
+fn command_line() -> String {
+    std::iter::once("psm".to_string())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// The continuous study of `worlds` (`--seeds`, `--k`, `--methods`, `--threads`,
 /// `--resamples` apply), written to DIR/continuous.json and DIR/continuous.md.
 fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(), Failure> {
@@ -398,9 +403,8 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
     if !args.methods.is_empty() {
         config.methods = parse_methods(&args.methods)?;
     }
-    let start = Instant::now();
     let bar = progress::bar(continuous_study::job_count(&config) as u64, "eval");
-    let results = continuous_study::run(&config, || bar.inc(1))?;
+    let results = continuous_study::run(&config, &command_line(), || bar.inc(1))?;
     bar.finish_and_clear();
     write_json(&dir.join("continuous.json"), &results)?;
     let markdown = continuous_study::markdown(&results);
@@ -412,7 +416,7 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
         println!(
             "wrote {}/continuous.json and continuous.md ({:.0} s)",
             dir.display(),
-            start.elapsed().as_secs_f64()
+            results.elapsed_seconds
         );
     }
     Ok(())

@@ -9,15 +9,16 @@
 //! and tasks), and the best mean normalized return there picks the configuration the
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
+use super::report::{Comparison, MethodEntry, MethodResult, Metrics, Order};
+use super::scoring::TaskScore;
+use super::{Candidate, Tuning};
 use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
-use crate::eval::continuous_demo::{actions_of, ScoreList, TaskSource};
+use crate::eval::continuous_demo::{actions_of, ContinuousScores, ScoreList, TaskSource};
 use crate::eval::continuous_reference::{Reference, ReferenceConfig};
 use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
 use crate::eval::continuous_tasks::ContinuousKind;
-use crate::eval::stats::{
-    bootstrap, paired_test, Interval, PairedComparison, CONFIDENCE, RESAMPLES,
-};
+use crate::eval::stats::{bootstrap, paired_test, CONFIDENCE, RESAMPLES};
 use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
 use crate::learn::training::Learner;
@@ -26,8 +27,10 @@ use crate::world::{PendulumEnv, PointMassEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::error::Error;
 use std::fmt::Write;
+use std::time::Instant;
 
 /// Mixed into a seed for the exploration data, the tasks and the starts.
 pub(crate) const DATA_SEED: u64 = 0xC047_DA7A;
@@ -93,54 +96,10 @@ impl Default for ContinuousStudyConfig {
     }
 }
 
-/// One method on one seed: its mean scores over the seed's tasks.
+/// What a plant was run on: the continuous counterpart of the grid study's
+/// [`ConditionInfo`](super::report::ConditionInfo).
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct SeedScores {
-    /// The seed.
-    pub seed: u64,
-    /// Mean normalized return over all tasks.
-    pub normalized_return: f64,
-    /// Mean success rate over all tasks.
-    pub success_rate: f64,
-    /// `(kind, normalized return, success rate)` per task kind.
-    pub per_kind: Vec<(ContinuousKind, f64, f64)>,
-}
-
-/// Means over seeds of one task kind.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct KindEstimate {
-    /// The task kind.
-    pub kind: ContinuousKind,
-    /// Normalized return.
-    pub normalized_return: Interval,
-    /// Success rate.
-    pub success_rate: Interval,
-}
-
-/// One method on one plant.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct MethodSummary {
-    /// The method.
-    pub method: Method,
-    /// The configuration the tuning chose.
-    pub config: MethodConfig,
-    /// Mean normalized return of every candidate on the tuning seeds, in grid order.
-    pub tuning: Vec<f64>,
-    /// Normalized return over all tasks.
-    pub normalized_return: Interval,
-    /// Success rate over all tasks.
-    pub success_rate: Interval,
-    /// The same per task kind.
-    pub per_kind: Vec<KindEstimate>,
-    /// PSM minus this method on normalized return, paired by seed (absent for PSM).
-    pub psm_minus_this: Option<PairedComparison>,
-    /// Per-seed scores, in seed order.
-    pub per_seed: Vec<SeedScores>,
-}
-
-/// One plant's results.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct WorldSummary {
+pub struct PlantInfo {
     /// The plant.
     pub world: String,
     /// Cells (states of every method).
@@ -155,22 +114,41 @@ pub struct WorldSummary {
     pub reference_success_rate: f64,
     /// Mean dataset coverage of `(cell, action)` pairs over seeds.
     pub coverage: f64,
-    /// The methods.
-    pub methods: Vec<MethodSummary>,
 }
 
-/// The continuous study's results (`continuous.json`).
+/// The continuous study's results (`continuous.json`), laid out as the grid study's
+/// [`Results`](super::report::Results) with each plant a condition, so that a method's results
+/// have one shape on a grid and on a plant (without the Q error, which needs an exact `Q*`).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ContinuousResults {
+    /// The command line that produced the file.
+    pub command: String,
+    /// Wall-clock seconds of the run.
+    pub elapsed_seconds: f64,
     /// The settings.
     pub config: ContinuousStudyConfig,
-    /// Per plant.
-    pub worlds: Vec<WorldSummary>,
+    /// Plants by name.
+    pub conditions: BTreeMap<String, PlantInfo>,
+    /// Methods by name, then plants by name.
+    pub methods: BTreeMap<String, MethodEntry>,
+    /// PSM against each baseline, by baseline name then plant name.
+    pub comparisons: BTreeMap<String, BTreeMap<String, Comparison>>,
+    /// The tuning record, by plant name then method name.
+    pub tuning: BTreeMap<String, BTreeMap<String, Tuning>>,
+    /// Plant and method names in report order.
+    pub order: Order,
+}
+
+/// One plant's results: what it was run on, and per method (in study order) the tuning, the result
+/// and the comparison of PSM with it (absent for PSM, or without PSM in the study).
+struct PlantResults {
+    info: PlantInfo,
+    methods: Vec<(Tuning, MethodResult, Option<Comparison>)>,
 }
 
 /// One seed of one plant: every method's scores, the reference's success and the coverage.
 struct SeedRun {
-    methods: Vec<SeedScores>,
+    methods: Vec<ContinuousScores>,
     reference_success: f64,
     coverage: f64,
 }
@@ -240,22 +218,7 @@ fn run_seed<E: TaskSource>(
             list.push(task, outcome, random, best.mean_return);
         }
     }
-    let methods = lists
-        .iter()
-        .map(|list| {
-            let mean = list.mean();
-            SeedScores {
-                seed,
-                normalized_return: mean.normalized_return,
-                success_rate: mean.success_rate,
-                per_kind: mean
-                    .per_kind
-                    .iter()
-                    .map(|k| (k.kind, k.normalized_return, k.success_rate))
-                    .collect(),
-            }
-        })
-        .collect();
+    let methods = lists.iter().map(ScoreList::mean).collect();
     Ok(SeedRun {
         methods,
         reference_success,
@@ -268,18 +231,15 @@ fn grid(config: &ContinuousStudyConfig, method: Method) -> Vec<MethodConfig> {
     method.tuning_grid_with(config.codebook, config.learner)
 }
 
-/// One method's tuning: the chosen configuration (the first best) and every candidate's mean
-/// normalized return on the tuning seeds (empty for a method with one candidate, not tried).
-type Tuned = (MethodConfig, Vec<f64>);
-
-/// The tuning of every method of the study.
+/// The tuning of every method of the study: each candidate's normalized return on every tuning
+/// seed, and the first best by its mean (a method with one candidate is not tried).
 fn tune<E: TaskSource>(
     env: &E,
     reference: &Reference<E>,
     config: &ContinuousStudyConfig,
     data: PlantData,
     progress: &(impl Fn() + Sync),
-) -> Result<Vec<Tuned>, Box<dyn Error>> {
+) -> Result<Vec<Tuning>, Box<dyn Error>> {
     let grids: Vec<Vec<MethodConfig>> = config.methods.iter().map(|&m| grid(config, m)).collect();
     let jobs: Vec<(usize, usize, u64)> = grids
         .iter()
@@ -304,25 +264,20 @@ fn tune<E: TaskSource>(
         .into_iter()
         .enumerate()
         .map(|(m, grid)| {
-            let means: Vec<f64> = (0..grid.len())
-                .map(|c| {
-                    let mine: Vec<f64> = jobs
+            let candidates = grid
+                .into_iter()
+                .enumerate()
+                .map(|(c, config)| Candidate {
+                    config,
+                    validation_normalized_return: jobs
                         .iter()
                         .zip(&scores)
                         .filter(|((jm, jc, _), _)| (*jm, *jc) == (m, c))
                         .map(|(_, &v)| v)
-                        .collect();
-                    mine.iter().sum::<f64>() / mine.len().max(1) as f64
+                        .collect(),
                 })
                 .collect();
-            let mut chosen = 0;
-            for (c, &v) in means.iter().enumerate() {
-                if v > means[chosen] {
-                    chosen = c;
-                }
-            }
-            let tried = if grid.len() > 1 { means } else { Vec::new() };
-            (grid[chosen].clone(), tried)
+            Tuning::choose(candidates)
         })
         .collect())
 }
@@ -332,10 +287,10 @@ fn run_world<E: TaskSource>(
     config: &ContinuousStudyConfig,
     data: PlantData,
     progress: &(impl Fn() + Sync),
-) -> Result<WorldSummary, Box<dyn Error>> {
+) -> Result<PlantResults, Box<dyn Error>> {
     let reference = Reference::build(env, &config.reference);
     let tuned = tune(env, &reference, config, data, progress)?;
-    let chosen: Vec<MethodConfig> = tuned.iter().map(|t| t.0.clone()).collect();
+    let chosen: Vec<MethodConfig> = tuned.iter().map(|t| t.chosen_config().clone()).collect();
     let seeds: Vec<u64> = (0..config.seeds as u64).collect();
     let runs = run_parallel(
         &seeds,
@@ -345,51 +300,66 @@ fn run_world<E: TaskSource>(
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(0xC047_B007);
     let mut estimate = |xs: &[f64]| bootstrap(xs, config.resamples, CONFIDENCE, &mut rng);
-    let per_method: Vec<Vec<SeedScores>> = (0..config.methods.len())
-        .map(|m| runs.iter().map(|r| r.methods[m].clone()).collect())
+    let per_method: Vec<Vec<&ContinuousScores>> = (0..config.methods.len())
+        .map(|m| runs.iter().map(|r| &r.methods[m]).collect())
         .collect();
     let returns =
         |m: usize| -> Vec<f64> { per_method[m].iter().map(|s| s.normalized_return).collect() };
+    let successes =
+        |m: usize| -> Vec<f64> { per_method[m].iter().map(|s| s.success_rate).collect() };
     let psm = config.methods.iter().position(|&m| m == Method::Psm);
     let mut methods = Vec::new();
-    for (m, &method) in config.methods.iter().enumerate() {
+    for (m, tuning) in tuned.into_iter().enumerate() {
         let seeds = &per_method[m];
         let kinds: Vec<ContinuousKind> = seeds
             .first()
-            .map(|s| s.per_kind.iter().map(|k| k.0).collect())
+            .map(|s| s.per_kind.iter().map(|k| k.kind).collect())
             .unwrap_or_default();
-        let per_kind = kinds
-            .iter()
-            .enumerate()
-            .map(|(j, &kind)| {
-                let ret: Vec<f64> = seeds.iter().map(|s| s.per_kind[j].1).collect();
-                let suc: Vec<f64> = seeds.iter().map(|s| s.per_kind[j].2).collect();
-                KindEstimate {
-                    kind,
-                    normalized_return: estimate(&ret),
-                    success_rate: estimate(&suc),
-                }
-            })
-            .collect();
-        let ret = returns(m);
-        let suc: Vec<f64> = seeds.iter().map(|s| s.success_rate).collect();
-        let psm_minus_this = psm.filter(|&p| p != m).map(|p| {
+        let mut by_kind = BTreeMap::new();
+        for (j, kind) in kinds.iter().enumerate() {
+            let ret: Vec<f64> = seeds
+                .iter()
+                .map(|s| s.per_kind[j].normalized_return)
+                .collect();
+            let suc: Vec<f64> = seeds.iter().map(|s| s.per_kind[j].success_rate).collect();
+            let metrics = Metrics {
+                normalized_return: estimate(&ret),
+                success_rate: estimate(&suc),
+                q_error: None,
+            };
+            by_kind.insert(kind.name().to_string(), metrics);
+        }
+        let (ret, suc) = (returns(m), successes(m));
+        let comparison = psm.filter(|&p| p != m).map(|p| {
             let mut rng = ChaCha8Rng::seed_from_u64(0xC047_9A1D ^ m as u64);
-            paired_test(&returns(p), &ret, config.resamples, CONFIDENCE, &mut rng)
+            let mut test =
+                |a: &[f64], b: &[f64]| paired_test(a, b, config.resamples, CONFIDENCE, &mut rng);
+            Comparison {
+                normalized_return: test(&returns(p), &ret),
+                success_rate: test(&successes(p), &suc),
+            }
         });
-        methods.push(MethodSummary {
-            method,
-            config: tuned[m].0.clone(),
-            tuning: tuned[m].1.clone(),
-            normalized_return: estimate(&ret),
-            success_rate: estimate(&suc),
-            per_kind,
-            psm_minus_this,
-            per_seed: seeds.clone(),
-        });
+        let result = MethodResult {
+            metrics: Metrics {
+                normalized_return: estimate(&ret),
+                success_rate: estimate(&suc),
+                q_error: None,
+            },
+            per_seed: seeds
+                .iter()
+                .map(|s| TaskScore {
+                    normalized_return: s.normalized_return,
+                    success_rate: s.success_rate,
+                    q_error: None,
+                })
+                .collect(),
+            by_kind,
+            config: tuning.chosen_config().clone(),
+        };
+        methods.push((tuning, result, comparison));
     }
     let n = runs.len().max(1) as f64;
-    Ok(WorldSummary {
+    let info = PlantInfo {
         world: env.name().to_string(),
         n_cells: env.n_cells(),
         n_actions: env.n_actions(),
@@ -397,8 +367,8 @@ fn run_world<E: TaskSource>(
         reference_cells: reference.fine.n_cells(),
         reference_success_rate: runs.iter().map(|r| r.reference_success).sum::<f64>() / n,
         coverage: runs.iter().map(|r| r.coverage).sum::<f64>() / n,
-        methods,
-    })
+    };
+    Ok(PlantResults { info, methods })
 }
 
 /// Tuning and seed jobs of a study (for a progress bar).
@@ -413,14 +383,33 @@ pub fn job_count(config: &ContinuousStudyConfig) -> usize {
     config.worlds.len() * (tuning + config.seeds)
 }
 
-/// Runs the study; `progress()` is called after each seed of each plant.
+/// Runs the study, recording `command` as the command line that asked for it; `progress()` is
+/// called after each seed of each plant.
 pub fn run(
     config: &ContinuousStudyConfig,
+    command: &str,
     progress: impl Fn() + Sync,
 ) -> Result<ContinuousResults, Box<dyn Error>> {
-    let mut worlds = Vec::new();
+    let start = Instant::now();
+    let mut results = ContinuousResults {
+        command: command.to_string(),
+        elapsed_seconds: 0.0,
+        config: config.clone(),
+        conditions: BTreeMap::new(),
+        methods: BTreeMap::new(),
+        comparisons: BTreeMap::new(),
+        tuning: BTreeMap::new(),
+        order: Order {
+            conditions: config.worlds.clone(),
+            methods: config
+                .methods
+                .iter()
+                .map(|m| m.name().to_string())
+                .collect(),
+        },
+    };
     for name in &config.worlds {
-        worlds.push(match name.as_str() {
+        let plant = match name.as_str() {
             "pointmass" => run_world(
                 &PointMassEnv::standard(),
                 config,
@@ -448,23 +437,62 @@ pub fn run(
                 )
                 .into())
             }
-        });
+        };
+        let mut tuned = BTreeMap::new();
+        for (&method, (tuning, result, comparison)) in config.methods.iter().zip(plant.methods) {
+            let name = method.name().to_string();
+            results
+                .methods
+                .entry(name.clone())
+                .or_insert_with(|| MethodEntry {
+                    description: method.description().to_string(),
+                    conditions: BTreeMap::new(),
+                })
+                .conditions
+                .insert(plant.info.world.clone(), result);
+            if let Some(comparison) = comparison {
+                results
+                    .comparisons
+                    .entry(name.clone())
+                    .or_default()
+                    .insert(plant.info.world.clone(), comparison);
+            }
+            tuned.insert(name, tuning);
+        }
+        results.tuning.insert(plant.info.world.clone(), tuned);
+        results
+            .conditions
+            .insert(plant.info.world.clone(), plant.info);
     }
-    Ok(ContinuousResults {
-        config: config.clone(),
-        worlds,
-    })
+    results.elapsed_seconds = start.elapsed().as_secs_f64();
+    Ok(results)
 }
 
 /// The results as Markdown tables: one per plant, methods by row, with 95% intervals.
 pub fn markdown(results: &ContinuousResults) -> String {
     let mut out = String::new();
-    for w in &results.worlds {
-        let kinds: Vec<ContinuousKind> = w
-            .methods
-            .first()
-            .map(|m| m.per_kind.iter().map(|k| k.kind).collect())
-            .unwrap_or_default();
+    for world in &results.order.conditions {
+        let Some(w) = results.conditions.get(world) else {
+            continue;
+        };
+        let of = |method: &str| {
+            results
+                .methods
+                .get(method)
+                .and_then(|m| m.conditions.get(world))
+        };
+        let kinds: Vec<&str> = ContinuousKind::ALL
+            .iter()
+            .map(|k| k.name())
+            .filter(|k| {
+                results
+                    .order
+                    .methods
+                    .first()
+                    .and_then(|m| of(m))
+                    .is_some_and(|r| r.by_kind.contains_key(*k))
+            })
+            .collect();
         let _ = writeln!(
             out,
             "### {} ({} cells × {} actions, k = {}, {} seeds, {} tuning seed(s), reference: VI on {} fine cells, success {:.3}; coverage {:.3})\n",
@@ -481,25 +509,32 @@ pub fn markdown(results: &ContinuousResults) -> String {
         let mut header = "| method | normalized return | success |".to_string();
         let mut rule = "|---|---|---|".to_string();
         for k in &kinds {
-            let _ = write!(header, " {} return | {} success |", k.name(), k.name());
+            let _ = write!(header, " {k} return | {k} success |");
             rule += "---|---|";
         }
         header += " PSM − method (p) |";
         rule += "---|";
         let _ = writeln!(out, "{header}\n{rule}");
-        for m in &w.methods {
+        for method in &results.order.methods {
+            let Some(r) = of(method) else {
+                continue;
+            };
             let mut row = format!(
-                "| {} | {} | {} |",
-                m.method.name(),
-                m.normalized_return,
-                m.success_rate
+                "| {method} | {} | {} |",
+                r.metrics.normalized_return, r.metrics.success_rate
             );
-            for k in &m.per_kind {
-                let _ = write!(row, " {} | {} |", k.normalized_return, k.success_rate);
+            for k in &kinds {
+                match r.by_kind.get(*k) {
+                    Some(m) => {
+                        let _ = write!(row, " {} | {} |", m.normalized_return, m.success_rate);
+                    }
+                    None => row += " – | – |",
+                }
             }
-            match &m.psm_minus_this {
+            match results.comparisons.get(method).and_then(|c| c.get(world)) {
                 Some(c) => {
-                    let _ = write!(row, " {:+.3} (p {:.3}) |", c.difference.mean, c.p_value);
+                    let t = &c.normalized_return;
+                    let _ = write!(row, " {:+.3} (p {:.3}) |", t.difference.mean, t.p_value);
                 }
                 None => row += " — |",
             }
@@ -532,35 +567,48 @@ mod tests {
             resamples: 100,
             ..ContinuousStudyConfig::default()
         };
-        let results = run(&config, || {}).unwrap();
-        let w = &results.worlds[0];
-        assert_eq!(
-            (w.world.as_str(), w.n_cells, w.methods.len()),
-            ("pointmass", 30, 3)
-        );
-        for m in &w.methods {
-            assert_eq!(m.per_seed.len(), 2);
-            let e = m.normalized_return;
-            assert!(e.low <= e.mean && e.mean <= e.high, "{m:?}");
-            assert_eq!(m.per_kind.len(), 2);
-            assert_eq!(m.psm_minus_this.is_none(), m.method == Method::Psm);
+        let results = run(&config, "test", || {}).unwrap();
+        let w = &results.conditions["pointmass"];
+        assert_eq!((w.world.as_str(), w.n_cells), ("pointmass", 30));
+        assert_eq!(results.order.methods.len(), 3);
+        assert_eq!(results.methods.len(), 3);
+        for (name, entry) in &results.methods {
+            let r = &entry.conditions["pointmass"];
+            assert_eq!(r.per_seed.len(), 2);
+            let e = r.metrics.normalized_return;
+            assert!(e.low <= e.mean && e.mean <= e.high, "{r:?}");
+            // The plants have no exact `Q*`: no Q error anywhere.
+            assert!(r.metrics.q_error.is_none() && r.per_seed.iter().all(|s| s.q_error.is_none()));
+            let kinds: Vec<&str> = r.by_kind.keys().map(|k| k.as_str()).collect();
+            assert_eq!(kinds, ["reach", "reach_avoid"]);
+            let compared = results.comparisons.get(name).map(|c| &c["pointmass"]);
+            assert_eq!(compared.is_none(), name == "psm");
             // PSM and GPI try their whole grid on the tuning seed and run the best of it: two
-            // candidates in closed form (the TD settings drop out), four for the others.
-            let tried = m.tuning.len();
+            // candidates in closed form (the TD settings drop out), four for the others; a
+            // method with one candidate is not tried.
+            let t = &results.tuning["pointmass"][name];
+            assert_eq!(t.chosen_config(), &r.config);
+            let tried: Vec<f64> = t
+                .candidates
+                .iter()
+                .flat_map(|c| c.validation_normalized_return.iter().copied())
+                .collect();
             assert_eq!(
-                tried,
-                match m.method {
-                    Method::UniformSrGreedy => 0,
-                    Method::Psm | Method::Gpi => 2,
-                    _ => 4,
+                (t.candidates.len(), tried.len()),
+                match name.as_str() {
+                    "uniform_sr_greedy" => (1, 0),
+                    "psm" | "gpi" => (2, 2),
+                    _ => (4, 4),
                 }
             );
-            if tried > 0 {
-                let best = m.tuning.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                let chosen = grid(&config, m.method).iter().position(|c| *c == m.config);
-                assert_eq!(m.tuning[chosen.unwrap()], best, "{m:?}");
+            if !tried.is_empty() {
+                let best = tried.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                assert_eq!(t.candidates[t.chosen].validation_normalized_return[0], best);
             }
         }
+        let json = serde_json::to_value(&results).unwrap();
+        let psm = &json["methods"]["psm"]["pointmass"];
+        assert!(psm["normalized_return"]["low"].is_f64() && psm.get("q_error").is_none());
         // Tuning: PSM's and GPI's two candidates on one seed; then the two evaluation seeds.
         assert_eq!(job_count(&config), 2 + 2 + 2);
         let table = markdown(&results);
@@ -569,6 +617,9 @@ mod tests {
             worlds: vec!["moon".into()],
             ..config
         };
-        assert!(run(&bad, || {}).unwrap_err().to_string().contains("moon"));
+        assert!(run(&bad, "test", || {})
+            .unwrap_err()
+            .to_string()
+            .contains("moon"));
     }
 }
