@@ -5,8 +5,8 @@
 
 use firmware_sim::app::{App, Budget};
 use firmware_sim::flash::SimFlash;
-use firmware_sim::link::Wire;
-use firmware_sim::rig::Rig;
+use firmware_sim::sim::rig::Rig;
+use firmware_sim::sim::wire::Wire;
 use psm_core::SolverConfig;
 use psm_train::data::explore::{explore, ExploreConfig};
 use psm_train::eval::continuous_reference::{Reference, ReferenceConfig};

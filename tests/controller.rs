@@ -1,7 +1,7 @@
 //! Core ↔ loop: the plant simulator against the world model, the controller on the plant.
 
 use firmware_sim::controller::{Controller, SolvePhase};
-use firmware_sim::plant::GridPlant;
+use firmware_sim::sim::plant::GridPlant;
 use psm_core::{Artifact, RewardError, SolveError, SolveStatus, SolverConfig};
 use psm_integration::fourrooms;
 use psm_train::world::grid::GridWorld;

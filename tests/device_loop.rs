@@ -6,10 +6,10 @@
 use firmware_sim::app::{App, Budget};
 use firmware_sim::flash::SimFlash;
 use firmware_sim::frame;
-use firmware_sim::link::Wire;
-use firmware_sim::plant::GridPlant;
 use firmware_sim::protocol::{NackReason, Reply, ReplyBody, Request, RequestBody};
-use firmware_sim::rig::{Rig, RigError};
+use firmware_sim::sim::plant::GridPlant;
+use firmware_sim::sim::rig::{Rig, RigError};
+use firmware_sim::sim::wire::Wire;
 use psm_core::SolverConfig;
 use psm_integration::{fourrooms, fourrooms_slip, Fixture};
 use psm_train::world::grid::GridWorld;

@@ -7,8 +7,8 @@ use firmware_sim::frame;
 use firmware_sim::protocol::{
     DeviceStatus, NackReason, Reply, ReplyBody, Request, RequestBody, SolveState, MAX_FRAME_BYTES,
 };
+use firmware_sim::sim::testkit::synthetic_artifact;
 use firmware_sim::storage::Storage;
-use firmware_sim::testkit::synthetic_artifact;
 use psm_core::crc32;
 use std::path::Path;
 

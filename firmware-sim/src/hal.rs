@@ -1,6 +1,6 @@
 //! The device's view of its hardware: small traits the application loop is generic over.
 //!
-//! Host simulators implement them for tests ([`crate::plant::GridPlant`], [`crate::link::Wire`], [`crate::rig::TickClock`]);
+//! Host simulators implement them for tests ([`crate::sim::plant::GridPlant`], [`crate::sim::wire::Wire`], [`crate::sim::rig::TickClock`]);
 //! the QEMU binary implements them over semihosting and memory. Flash is
 //! [`crate::flash::Flash`]. The ecosystem's drivers plug in through
 //! [`crate::io_link::IoLink`] (a serial port as a [`Link`]) and

@@ -436,7 +436,7 @@ mod tests {
         use crate::frame::{self, Deframer};
         use crate::hal::{Reading, Recorded};
         use crate::protocol::{Reply, ReplyBody, Request, RequestBody, MAX_FRAME_BYTES};
-        use crate::rig::TickClock;
+        use crate::sim::rig::TickClock;
 
         let mut buf = [0u8; MAX_FRAME_BYTES];
         let request = Request {

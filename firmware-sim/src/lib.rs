@@ -9,10 +9,11 @@
 //! [`norflash::MappedNorFlash`] and [`io_link::IoLink`] make any `embedded-storage` NOR flash
 //! driver and any `embedded-io` serial port that flash and that link.
 //!
-//! On the host, [`plant::GridPlant`] plays the physical world (walls, slip), or the continuous
-//! [`plant::pointmass`] and [`plant::pendulum`] with their noisy sensors, [`link::Wire`]
-//! the serial line (with seeded corruption), [`flash::SimFlash`] the flash (with power cuts),
-//! and [`rig::Rig`] the host's end of the protocol. On bare metal (`target_os = "none"`) the
+//! The simulators that test it are in [`sim`]: [`sim::plant::GridPlant`] plays the physical world
+//! (walls, slip), or the continuous [`sim::plant::pointmass`] and [`sim::plant::pendulum`] with
+//! their noisy sensors, [`sim::wire::Wire`] the serial line (with seeded corruption), and
+//! [`sim::rig::Rig`] the host's end of the protocol; [`flash::SimFlash`] is the flash (with
+//! power cuts). On bare metal (`target_os = "none"`) the
 //! crate is `no_std` and the `device-tests` binary runs the same application, and the
 //! [`reference`](mod@reference) cases, on a Cortex-M4 or, with the `microbit` feature, a Cortex-M0.
 //!
@@ -50,22 +51,16 @@
 
 pub mod app;
 pub mod controller;
-#[cfg(not(target_os = "none"))]
-pub mod episode;
 pub mod flash;
 pub mod frame;
 pub mod hal;
 pub mod io_link;
-pub mod link;
 pub mod norflash;
-pub mod plant;
 pub mod protocol;
 pub mod reference;
-pub mod rig;
+pub mod sim;
 pub mod standalone;
 pub mod storage;
-#[cfg(not(target_os = "none"))]
-pub mod testkit;
 
 /// Grid moves of the five actions (stay, up, down, left, right) as `(d_row, d_col)`.
 pub const MOVES: [(i32, i32); 5] = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)];

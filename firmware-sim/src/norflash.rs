@@ -139,7 +139,7 @@ mod tests {
     use super::*;
     use crate::flash::tests::refuses_misaligned_and_out_of_range;
     use crate::flash::{MemFlash, ERASED};
-    use crate::testkit::NorMock;
+    use crate::sim::testkit::NorMock;
 
     #[test]
     fn mapped_nor_flash_refuses_a_geometry_it_cannot_serve() {

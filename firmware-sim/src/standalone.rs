@@ -8,8 +8,8 @@
 use crate::app::{App, Budget, TickReport};
 use crate::flash::Flash;
 use crate::hal::Link;
-use crate::plant::GridPlant;
-use crate::rig::{tick_plant, TickClock};
+use crate::sim::plant::GridPlant;
+use crate::sim::rig::{tick_plant, TickClock};
 use psm_core::SolverConfig;
 
 /// The application, its tick clock and its plant.

@@ -592,7 +592,7 @@ mod tests {
 
     /// A valid artifact of `n_states` cells in one row whose contents depend on `seed`.
     fn artifact(n_states: u16, n_actions: u8, k: u16, seed: u32) -> Vec<u8> {
-        crate::testkit::synthetic_artifact(n_states, 1, n_actions, k, seed)
+        crate::sim::testkit::synthetic_artifact(n_states, 1, n_actions, k, seed)
     }
 
     /// About 500 bytes: eight data pages of [`PAGE`].

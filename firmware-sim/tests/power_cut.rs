@@ -7,8 +7,8 @@
 
 use firmware_sim::flash::{Flash, FlashError, SimFlash};
 use firmware_sim::norflash::MappedNorFlash;
+use firmware_sim::sim::testkit::{synthetic_artifact, NorMock};
 use firmware_sim::storage::{SlotInfo, Storage, StorageError};
-use firmware_sim::testkit::{synthetic_artifact, NorMock};
 use psm_core::{crc32, Artifact};
 use std::time::Instant;
 

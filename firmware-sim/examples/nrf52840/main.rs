@@ -27,7 +27,7 @@ mod board {
     use firmware_sim::io_link::{Duplex, IoLink};
     use firmware_sim::norflash::MappedNorFlash;
     use firmware_sim::reference::K;
-    use firmware_sim::rig::TickClock;
+    use firmware_sim::sim::rig::TickClock;
     use firmware_sim::MOVES;
     use nrf52840_hal::gpio::{p0, Level};
     use nrf52840_hal::nvmc::Nvmc;

@@ -14,8 +14,6 @@
 use core::fmt::{self, Write};
 use firmware_sim::app::{App, Budget};
 use firmware_sim::flash::{Flash, FlashError};
-use firmware_sim::link::Wire;
-use firmware_sim::plant::GridPlant;
 #[cfg(not(any(feature = "flash-1mib", feature = "microbit")))]
 use firmware_sim::reference as profile;
 #[cfg(feature = "flash-1mib")]
@@ -23,7 +21,9 @@ use firmware_sim::reference::flash_1mib as profile;
 #[cfg(feature = "microbit")]
 use firmware_sim::reference::microbit as profile;
 use firmware_sim::reference::Case;
-use firmware_sim::rig::Rig;
+use firmware_sim::sim::plant::GridPlant;
+use firmware_sim::sim::rig::Rig;
+use firmware_sim::sim::wire::Wire;
 use profile::{ARTIFACT, CASES, ENV, K};
 use psm_core::{
     fixed::PassWeights, greedy_action, Artifact, DecodeError, Reward, RewardError, SolveError,

@@ -27,7 +27,7 @@ use crate::data::dataset::{Dataset, DatasetSource, Transition};
 use crate::data::npy::{self, NpyError};
 use crate::world::continuous::layout_of;
 use crate::world::maps::GridMap;
-use firmware_sim::plant::bins::Bins;
+use firmware_sim::sim::plant::bins::Bins;
 use std::fmt;
 use std::io::Write;
 use std::path::{Path, PathBuf};

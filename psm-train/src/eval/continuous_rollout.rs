@@ -157,7 +157,7 @@ mod tests {
         let Region::Rect { lo, .. } = task.rewards[0].0 else {
             unreachable!()
         };
-        let inside = firmware_sim::plant::pointmass::PointMassState {
+        let inside = firmware_sim::sim::plant::pointmass::PointMassState {
             x: lo[0] + 0.5,
             y: lo[1] + 0.5,
             ..Default::default()

@@ -8,7 +8,7 @@
 //! succeed when the plant is in a goal region at every one of the last `hold` ticks.
 
 use crate::world::{ContinuousEnv, PendulumEnv, PointMassEnv};
-use firmware_sim::plant::pendulum::wrap_angle;
+use firmware_sim::sim::plant::pendulum::wrap_angle;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

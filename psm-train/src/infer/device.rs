@@ -4,8 +4,8 @@
 use crate::world::grid::GridWorld;
 use crate::world::model::Policy;
 use firmware_sim::controller::{Controller, Tick};
-use firmware_sim::episode;
-use firmware_sim::plant::GridPlant;
+use firmware_sim::sim::episode;
+use firmware_sim::sim::plant::GridPlant;
 use psm_core::{greedy_action, Artifact, Reward, SolveError, SolveStatus, Solver, SolverConfig};
 
 /// Basis dimensions the host can run the (const-generic) device solver for.

@@ -3,7 +3,7 @@
 
 use super::continuous::{layout_of, ContinuousEnv};
 use crate::world::maps::GridMap;
-use firmware_sim::plant::pendulum::{Pendulum, PendulumCells, PendulumParams, PendulumState};
+use firmware_sim::sim::plant::pendulum::{Pendulum, PendulumCells, PendulumParams, PendulumState};
 use rand::Rng;
 use std::f64::consts::PI;
 

@@ -4,7 +4,9 @@
 
 use super::continuous::{layout_of, ContinuousEnv};
 use crate::world::maps::GridMap;
-use firmware_sim::plant::pointmass::{PointMass, PointMassCells, PointMassParams, PointMassState};
+use firmware_sim::sim::plant::pointmass::{
+    PointMass, PointMassCells, PointMassParams, PointMassState,
+};
 use rand::Rng;
 
 /// The built-in maze of the point mass: 6 × 7 map cells, 30 free, with two loops.

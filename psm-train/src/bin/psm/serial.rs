@@ -9,7 +9,7 @@ use crate::progress;
 use firmware_sim::protocol::{
     DeviceStatus, NackReason, ReplyBody, RequestBody, SolveState, MAX_FRAME_BYTES,
 };
-use firmware_sim::rig::{upload_requests, Heard, HostEnd};
+use firmware_sim::sim::rig::{upload_requests, Heard, HostEnd};
 use psm_train::eval::task_spec;
 use psm_train::world::grid::ACTION_NAMES;
 use serde_json::json;

@@ -1,7 +1,7 @@
 //! Closed-loop episodes: controller and plant, one action per tick, until a goal or a horizon.
 
 use crate::controller::Controller;
-use crate::plant::GridPlant;
+use crate::sim::plant::GridPlant;
 use psm_core::Artifact;
 
 /// Most ticks an episode waits for a first solution before it gives up.

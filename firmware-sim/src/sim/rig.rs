@@ -10,10 +10,10 @@ use crate::app::{App, TickReport};
 use crate::flash::Flash;
 use crate::frame::{self, Deframer};
 use crate::hal::{Actuator, Clock, Link, Reading, Recorded, Sensor};
-use crate::link::Wire;
 use crate::protocol::{
     NackReason, Reply, ReplyBody, Request, RequestBody, CHUNK_BYTES, MAX_FRAME_BYTES,
 };
+use crate::sim::wire::Wire;
 use heapless::Vec as HVec;
 
 /// A clock that advances one tick per [`Rig::tick`].
