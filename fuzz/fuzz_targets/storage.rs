@@ -9,8 +9,8 @@
 #![no_main]
 
 use firmware_sim::flash::{Flash, SimFlash};
-use firmware_sim::storage::{Layout, Storage, ARTIFACT_CRC_RESIDUE, HEADER_LEN, SLOT_MAGIC};
 use firmware_sim::sim::testkit::synthetic_artifact;
+use firmware_sim::storage::{Layout, Storage, ARTIFACT_CRC_RESIDUE, HEADER_LEN, SLOT_MAGIC};
 use libfuzzer_sys::fuzz_target;
 use psm_core::{crc32, Artifact};
 use std::sync::OnceLock;
