@@ -3,8 +3,9 @@
 //!
 //! It is the reference the device's cutting-plane solver is measured against. Only a small share
 //! of the `nS·nA·nS` rows is active at the optimum (hundreds to a few thousand), so
-//! [`WeightProblem::solve_exact`] generates constraints: it solves on a growing set of rows until
-//! `w` satisfies all of them, which is the optimum of the whole problem; [`WarmStart`] starts
+//! [`WeightProblem::solve_exact`] generates constraints: it solves on a small set of rows (those
+//! active so far and the most violated) until `w` satisfies all of them, which is the optimum of
+//! the whole problem; [`WarmStart`] starts
 //! each solve on one basis from the rows active at the last one.
 //! [`WeightProblem::solve_exact_all_rows`] hands every row to clarabel at once, as a check;
 //! [`WeightProblem::solve_all_rows_to`] does so to given
@@ -44,6 +45,8 @@ pub struct ExactSolution {
     pub objective: f64,
     /// Interior-point iterations, summed over the constraint-generation rounds.
     pub iterations: u32,
+    /// Interior-point solves: the constraint-generation rounds, or 1 on every row at once.
+    pub rounds: u32,
     /// Constraint rows in the last interior-point solve.
     pub rows_used: usize,
     /// The rows of that solve that are active at `w` (slack at most [`ACTIVE_SLACK`]), in
@@ -119,8 +122,9 @@ pub const FIRST_ROWS: usize = 256;
 /// Slack at or below which a row of the last solve counts as active at its solution.
 pub const ACTIVE_SLACK: f64 = 1e-7;
 
-/// Most violated rows added per round.
-const ROWS_PER_ROUND: usize = 512;
+/// Most violated rows added per round (256 was the fastest of 128, 256, 512 and 1 024 on the
+/// codebook ablation's `fourrooms`, slip 0.2, k = 32 job).
+const ROWS_PER_ROUND: usize = 256;
 
 /// Rounds before constraint generation falls back to solving on every row.
 const MAX_ROUNDS: usize = 40;
@@ -215,9 +219,12 @@ impl<'a> WeightProblem<'a> {
     /// Solves the problem exactly by constraint generation with clarabel.
     ///
     /// The first round takes the rows hit first when moving from `w = 0` along `c`; each next
-    /// round adds the most violated rows, until no row is violated by more than
-    /// [`ROW_TOLERANCE`]. A solution feasible for every row and optimal for a subset of them is
-    /// optimal for all of them. Should a round fail, it solves on every row instead.
+    /// round keeps the rows active at some earlier round's solution, drops the others, and adds
+    /// the most violated rows, until no row is violated by more than [`ROW_TOLERANCE`]. Dropping
+    /// a row that is slack at a round's optimum leaves that optimum optimal, so each round's
+    /// objective is no better than the last. A solution feasible for every row and optimal for a
+    /// subset of them is optimal for all of them. Should a round fail, or 40 rounds pass, it
+    /// solves on every row instead.
     pub fn solve_exact(&self) -> Result<ExactSolution, InferenceError> {
         self.solve_exact_from(Start::default())
     }
@@ -275,8 +282,11 @@ impl<'a> WeightProblem<'a> {
         for &i in &set {
             in_set[i] = true;
         }
+        // Rows active at some round's solution stay for good; the rest of a round's rows leave
+        // once they are slack, so that each solve stays near the size of the active set.
+        let mut kept = vec![false; rows];
         let mut iterations = 0;
-        for _ in 0..MAX_ROUNDS {
+        for round in 1..=MAX_ROUNDS {
             let Ok(solution) = self.solve_rows(&set, &EXACT) else {
                 break;
             };
@@ -289,9 +299,17 @@ impl<'a> WeightProblem<'a> {
             if violated.is_empty() {
                 return Ok(ExactSolution {
                     iterations,
+                    rounds: round as u32,
                     ..solution
                 });
             }
+            for &i in &solution.active {
+                kept[i] = true;
+            }
+            set.retain(|&i| {
+                in_set[i] = kept[i];
+                kept[i]
+            });
             violated.sort_by(|x, y| x.0.total_cmp(&y.0));
             for &(_, i) in violated.iter().take(ROWS_PER_ROUND) {
                 in_set[i] = true;
@@ -390,6 +408,7 @@ impl<'a> WeightProblem<'a> {
                     objective: self.objective(&sol.x),
                     w: sol.x.clone(),
                     iterations: sol.iterations,
+                    rounds: 1,
                     rows_used: rows,
                     active,
                 })
@@ -504,6 +523,44 @@ mod tests {
             let norm = generated.w.iter().map(|w| w * w).sum::<f64>().sqrt();
             assert!(norm < 9.9, "seed {seed}: ‖w‖ = {norm}");
         }
+    }
+
+    /// Rows slack at a round's solution leave the next round, so the last solve holds the rows
+    /// ever active (at most `k + 1` per round at a random instance's vertices) and one round's
+    /// new rows, not every row added so far.
+    #[test]
+    fn each_round_solves_on_the_active_rows_and_the_new_ones() {
+        let (phi, _, c) = instance(20_000, 8, 11);
+        // Degenerate as in the warm-start test below: the first round's rows miss some of the
+        // many nearly tight rows, so further rounds are needed.
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let w0: Vec<f64> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f64> = (0..20_000)
+            .map(|i| {
+                let at = (0..8).map(|j| phi[(i, j)] * w0[j]).sum::<f64>();
+                (-at).max(0.0) + 0.01 * rng.random_range(0.0..1.0)
+            })
+            .collect();
+        let problem = WeightProblem {
+            phi: &phi,
+            b: &b,
+            c,
+            c0: 0.0,
+            radius: 10.0,
+        };
+        let generated = problem.solve_exact().unwrap();
+        let full = problem.solve_exact_all_rows().unwrap();
+        let gap = problem.relative_gap(&full, &generated.w);
+        assert!(gap < 1e-7, "gap {gap}");
+        assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
+        let rounds = generated.rounds as usize;
+        assert!((3..40).contains(&rounds), "{rounds} rounds");
+        let bound = ROWS_PER_ROUND + rounds * 9;
+        assert!(
+            generated.rows_used <= bound,
+            "{} > {bound}",
+            generated.rows_used
+        );
     }
 
     /// Related rewards on one basis, solved in turn from the rows active at the last optimum:
