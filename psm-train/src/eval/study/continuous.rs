@@ -9,7 +9,7 @@
 //! and tasks), and the best mean normalized return there picks the configuration the
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
-use super::report::{Comparison, MethodEntry, MethodResult, Metrics, Order};
+use super::report::{Comparison, MethodResult, Metrics, Order, Results};
 use super::scoring::TaskScore;
 use super::{Candidate, Tuning};
 use crate::data::codebook::CodebookKind;
@@ -116,28 +116,9 @@ pub struct PlantInfo {
     pub coverage: f64,
 }
 
-/// The continuous study's results (`continuous.json`), laid out as the grid study's
-/// [`Results`](super::report::Results) with each plant a condition, so that a method's results
-/// have one shape on a grid and on a plant (without the Q error, which needs an exact `Q*`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ContinuousResults {
-    /// The command line that produced the file.
-    pub command: String,
-    /// Wall-clock seconds of the run.
-    pub elapsed_seconds: f64,
-    /// The settings.
-    pub config: ContinuousStudyConfig,
-    /// Plants by name.
-    pub conditions: BTreeMap<String, PlantInfo>,
-    /// Methods by name, then plants by name.
-    pub methods: BTreeMap<String, MethodEntry>,
-    /// PSM against each baseline, by baseline name then plant name.
-    pub comparisons: BTreeMap<String, BTreeMap<String, Comparison>>,
-    /// The tuning record, by plant name then method name.
-    pub tuning: BTreeMap<String, BTreeMap<String, Tuning>>,
-    /// Plant and method names in report order.
-    pub order: Order,
-}
+/// The continuous study's results (`continuous.json`): the grid study's [`Results`] with each
+/// plant a condition, without ablations (and without the Q error, which needs an exact `Q*`).
+pub type ContinuousResults = Results<ContinuousStudyConfig, PlantInfo>;
 
 /// One plant's results: what it was run on, and per method (in study order) the tuning, the result
 /// and the comparison of PSM with it (absent for PSM, or without PSM in the study).
@@ -399,14 +380,8 @@ pub fn run(
         methods: BTreeMap::new(),
         comparisons: BTreeMap::new(),
         tuning: BTreeMap::new(),
-        order: Order {
-            conditions: config.worlds.clone(),
-            methods: config
-                .methods
-                .iter()
-                .map(|m| m.name().to_string())
-                .collect(),
-        },
+        ablations: None,
+        order: Order::new(config.worlds.clone(), &config.methods),
     };
     for name in &config.worlds {
         let plant = match name.as_str() {
@@ -440,24 +415,11 @@ pub fn run(
         };
         let mut tuned = BTreeMap::new();
         for (&method, (tuning, result, comparison)) in config.methods.iter().zip(plant.methods) {
-            let name = method.name().to_string();
-            results
-                .methods
-                .entry(name.clone())
-                .or_insert_with(|| MethodEntry {
-                    description: method.description().to_string(),
-                    conditions: BTreeMap::new(),
-                })
-                .conditions
-                .insert(plant.info.world.clone(), result);
+            results.insert_result(method, &plant.info.world, result);
             if let Some(comparison) = comparison {
-                results
-                    .comparisons
-                    .entry(name.clone())
-                    .or_default()
-                    .insert(plant.info.world.clone(), comparison);
+                results.insert_comparison(method, &plant.info.world, comparison);
             }
-            tuned.insert(name, tuning);
+            tuned.insert(method.name().to_string(), tuning);
         }
         results.tuning.insert(plant.info.world.clone(), tuned);
         results
@@ -609,6 +571,8 @@ mod tests {
         let json = serde_json::to_value(&results).unwrap();
         let psm = &json["methods"]["psm"]["pointmass"];
         assert!(psm["normalized_return"]["low"].is_f64() && psm.get("q_error").is_none());
+        // No ablations on the plants: the field is left out.
+        assert!(json.get("ablations").is_none());
         // Tuning: PSM's and GPI's two candidates on one seed; then the two evaluation seeds.
         assert_eq!(job_count(&config), 2 + 2 + 2);
         let table = markdown(&results);

@@ -61,7 +61,7 @@ pub fn write(
         bars::eval_bars(&path, &bars)?;
         files.push(path);
     }
-    if let Some(rows) = results.ablations.get("k") {
+    if let Some(rows) = results.ablation("k") {
         let curves = k_curves(rows, |r| r.method.name().to_string());
         let path = dir.join("ablation_k.png");
         k_ablation::k_ablation(
@@ -78,7 +78,7 @@ pub fn write(
         )?;
         files.push(path);
     }
-    if let Some(rows) = results.ablations.get("codebook_kind") {
+    if let Some(rows) = results.ablation("codebook_kind") {
         for condition in &results.order.conditions {
             let mine = rows.iter().filter(|r| &r.condition == condition);
             let curves = k_curves(mine, |r| r.value.clone());

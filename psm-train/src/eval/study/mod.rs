@@ -997,7 +997,12 @@ mod tests {
             assert_eq!(r.per_seed.len(), 2, "{} {}", r.ablation.name(), r.value);
         }
         let results = report::summarize(&config, &runs, "test", 0.0);
-        let names: Vec<&str> = results.ablations.keys().map(|k| k.as_str()).collect();
+        let names: Vec<&str> = results
+            .ablations
+            .iter()
+            .flatten()
+            .map(|(k, _)| k.as_str())
+            .collect();
         assert_eq!(
             names,
             [
@@ -1011,7 +1016,9 @@ mod tests {
             ]
         );
         let get = |ablation: &str, value: &str, method: Method| {
-            results.ablations[ablation]
+            results
+                .ablation(ablation)
+                .unwrap()
                 .iter()
                 .find(|r| r.value == value && r.method == method)
                 .map(|r| r.normalized_return.mean)
@@ -1039,7 +1046,7 @@ mod tests {
         );
         assert!(get("coverage", "walks 2000x50", Method::Psm) > 0.0);
         assert!(get("basis", "closed_form", Method::Psm) > 0.8);
-        let slip = &results.ablations["slip"];
+        let slip = results.ablation("slip").unwrap();
         assert_eq!(
             slip.iter().filter_map(|r| r.x).collect::<Vec<_>>(),
             [0.0, 0.2]
@@ -1053,7 +1060,9 @@ mod tests {
         // The kind ablation: both encodings of each kind scored on one basis per seed; at
         // k = 16 goal codes serve open8's tasks better than random ones, and int8 loses little.
         let kind = |value: &str, k: f64| {
-            results.ablations["codebook_kind"]
+            results
+                .ablation("codebook_kind")
+                .unwrap()
                 .iter()
                 .find(|r| r.value == value && r.x == Some(k) && r.condition == "open8")
                 .map(|r| r.normalized_return.mean)

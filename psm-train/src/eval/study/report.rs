@@ -146,27 +146,59 @@ pub struct ConfigRecord {
     pub ablation_seeds: usize,
 }
 
-/// `results.json`.
+/// A study's results: with the default parameters the grid study's `results.json`, as
+/// [`ContinuousResults`](super::continuous::ContinuousResults) the continuous study's
+/// `continuous.json` with each plant a condition, so that a method's results have one shape.
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Results {
+pub struct Results<Config = ConfigRecord, Condition = ConditionInfo> {
     /// The command line that produced the file.
     pub command: String,
     /// Wall-clock seconds of the run.
     pub elapsed_seconds: f64,
     /// The settings.
-    pub config: ConfigRecord,
+    pub config: Config,
     /// Conditions by key.
-    pub conditions: BTreeMap<String, ConditionInfo>,
+    pub conditions: BTreeMap<String, Condition>,
     /// Methods by name, then conditions by key.
     pub methods: BTreeMap<String, MethodEntry>,
     /// PSM against each baseline, by baseline name then condition key.
     pub comparisons: BTreeMap<String, BTreeMap<String, Comparison>>,
     /// The tuning record, by condition key then method name.
     pub tuning: BTreeMap<String, BTreeMap<String, Tuning>>,
-    /// Ablations by name.
-    pub ablations: BTreeMap<String, Vec<AblationResult>>,
+    /// Ablations by name; `None` (and absent from the JSON) in a study without ablations,
+    /// the continuous one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ablations: Option<BTreeMap<String, Vec<AblationResult>>>,
     /// Condition keys and method names in report order.
     pub order: Order,
+}
+
+impl<Config, Condition> Results<Config, Condition> {
+    /// Adds `result` as `method`'s in the condition `key`, with the method's description if it
+    /// is the method's first.
+    pub fn insert_result(&mut self, method: Method, key: &str, result: MethodResult) {
+        self.methods
+            .entry(method.name().to_string())
+            .or_insert_with(|| MethodEntry {
+                description: method.description().to_string(),
+                conditions: BTreeMap::new(),
+            })
+            .conditions
+            .insert(key.to_string(), result);
+    }
+
+    /// Adds the comparison of PSM with `baseline` in the condition `key`.
+    pub fn insert_comparison(&mut self, baseline: Method, key: &str, comparison: Comparison) {
+        self.comparisons
+            .entry(baseline.name().to_string())
+            .or_default()
+            .insert(key.to_string(), comparison);
+    }
+
+    /// The rows of the ablation `name`, if the study ran it.
+    pub fn ablation(&self, name: &str) -> Option<&[AblationResult]> {
+        self.ablations.as_ref()?.get(name).map(Vec::as_slice)
+    }
 }
 
 /// Report order of conditions and methods (JSON maps are sorted by key).
@@ -176,6 +208,16 @@ pub struct Order {
     pub conditions: Vec<String>,
     /// Method names.
     pub methods: Vec<String>,
+}
+
+impl Order {
+    /// The order of `conditions` and of `methods` by name.
+    pub fn new(conditions: Vec<String>, methods: &[Method]) -> Order {
+        Order {
+            conditions,
+            methods: methods.iter().map(|m| m.name().to_string()).collect(),
+        }
+    }
 }
 
 fn metric(scores: &[TaskScore], f: fn(&TaskScore) -> f64) -> Vec<f64> {
@@ -199,14 +241,43 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
     let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
     let resamples = config.resamples.max(1);
     let mut ci = |v: &[f64]| bootstrap(v, resamples, CONFIDENCE, &mut rng);
-    let mut methods: BTreeMap<String, MethodEntry> = BTreeMap::new();
+    let mut results = Results {
+        command: command.to_string(),
+        elapsed_seconds: elapsed,
+        config: ConfigRecord {
+            worlds: config.worlds.iter().map(|w| w.name.clone()).collect(),
+            slips: config.slips.clone(),
+            seeds: (0..config.seeds as u64).collect(),
+            tuning_seeds: (0..config.tuning_seeds as u64)
+                .map(|t| super::TUNING_SEED_BASE + t)
+                .collect(),
+            k: config.k,
+            codebook: config.codebook,
+            learner: config.learner,
+            encoding: config.encoding,
+            gamma: config.gamma,
+            dataset: config.dataset,
+            split: config.split,
+            resamples,
+            confidence: CONFIDENCE,
+            tuning_budget: crate::methods::TUNING_BUDGET,
+            ablation_seeds: config.ablations.seeds,
+        },
+        conditions: BTreeMap::new(),
+        methods: BTreeMap::new(),
+        comparisons: BTreeMap::new(),
+        tuning: BTreeMap::new(),
+        ablations: None,
+        order: Order::new(
+            runs.conditions.iter().map(|c| c.key.clone()).collect(),
+            &config.methods,
+        ),
+    };
     let mut per_seed_of: BTreeMap<(usize, Method), Vec<TaskScore>> = BTreeMap::new();
-    let mut conditions = BTreeMap::new();
-    let mut tuning = BTreeMap::new();
     for (c, cond) in runs.conditions.iter().enumerate() {
         let seeds = &runs.seeds[c];
         let n_seeds = seeds.len().max(1) as f64;
-        conditions.insert(
+        results.conditions.insert(
             cond.key.clone(),
             ConditionInfo {
                 world: config.worlds[cond.world].name.clone(),
@@ -260,19 +331,11 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                 by_kind,
                 config: runs.tuning[c][m].chosen_config().clone(),
             };
-            methods
-                .entry(method.name().to_string())
-                .or_insert_with(|| MethodEntry {
-                    description: method.description().to_string(),
-                    conditions: BTreeMap::new(),
-                })
-                .conditions
-                .insert(cond.key.clone(), result);
+            results.insert_result(*method, &cond.key, result);
             per_seed_of.insert((c, *method), per_seed);
         }
-        tuning.insert(cond.key.clone(), tuned);
+        results.tuning.insert(cond.key.clone(), tuned);
     }
-    let mut comparisons: BTreeMap<String, BTreeMap<String, Comparison>> = BTreeMap::new();
     if config.methods.contains(&Method::Psm) {
         for (c, cond) in runs.conditions.iter().enumerate() {
             let psm = &per_seed_of[&(c, Method::Psm)];
@@ -294,10 +357,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                         &mut rng,
                     ),
                 };
-                comparisons
-                    .entry(baseline.name().to_string())
-                    .or_default()
-                    .insert(cond.key.clone(), comparison);
+                results.insert_comparison(baseline, &cond.key, comparison);
             }
         }
     }
@@ -318,42 +378,8 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                 per_seed: run.per_seed.clone(),
             });
     }
-    Results {
-        command: command.to_string(),
-        elapsed_seconds: elapsed,
-        config: ConfigRecord {
-            worlds: config.worlds.iter().map(|w| w.name.clone()).collect(),
-            slips: config.slips.clone(),
-            seeds: (0..config.seeds as u64).collect(),
-            tuning_seeds: (0..config.tuning_seeds as u64)
-                .map(|t| super::TUNING_SEED_BASE + t)
-                .collect(),
-            k: config.k,
-            codebook: config.codebook,
-            learner: config.learner,
-            encoding: config.encoding,
-            gamma: config.gamma,
-            dataset: config.dataset,
-            split: config.split,
-            resamples,
-            confidence: CONFIDENCE,
-            tuning_budget: crate::methods::TUNING_BUDGET,
-            ablation_seeds: config.ablations.seeds,
-        },
-        conditions,
-        methods,
-        comparisons,
-        tuning,
-        ablations,
-        order: Order {
-            conditions: runs.conditions.iter().map(|c| c.key.clone()).collect(),
-            methods: config
-                .methods
-                .iter()
-                .map(|m| m.name().to_string())
-                .collect(),
-        },
-    }
+    results.ablations = Some(ablations);
+    results
 }
 
 /// `results.csv`: one row per method, condition and metric, in report order.
@@ -563,7 +589,7 @@ pub fn not_won(results: &Results) -> Vec<String> {
 pub fn ablation_markdown(results: &Results) -> String {
     let mut out = String::new();
     for ablation in Ablation::ALL {
-        let Some(rows) = results.ablations.get(ablation.name()) else {
+        let Some(rows) = results.ablation(ablation.name()) else {
             continue;
         };
         if ablation == Ablation::Kind {
