@@ -122,7 +122,7 @@ pub const FIRST_ROWS: usize = 256;
 /// Slack at or below which a row of the last solve counts as active at its solution.
 pub const ACTIVE_SLACK: f64 = 1e-7;
 
-/// Most violated rows added per round (256 was the fastest of 128, 256, 512 and 1 024 on the
+/// Most violated rows added per round (256 was the fastest of 128, 256 and 512 on the
 /// codebook ablation's `fourrooms`, slip 0.2, k = 32 job).
 const ROWS_PER_ROUND: usize = 256;
 
