@@ -462,6 +462,21 @@ mod tests {
         (phi, b, c)
     }
 
+    /// [`instance`]'s rows (k = 8, seed 11) with offsets that put every row within 0.01 of one
+    /// point `w₀` drawn from `rng` (or through 0 where `w₀` is on its wrong side), like a
+    /// successor-measure basis with many rows nearly tight at the optimum.
+    fn degenerate(rows: usize, rng: &mut ChaCha8Rng) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
+        let (phi, _, c) = instance(rows, 8, 11);
+        let w0: Vec<f64> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b = (0..rows)
+            .map(|i| {
+                let at = (0..8).map(|j| phi[(i, j)] * w0[j]).sum::<f64>();
+                (-at).max(0.0) + 0.01 * rng.random_range(0.0..1.0)
+            })
+            .collect();
+        (phi, b, c)
+    }
+
     /// Every row four times (as successor measures repeat rows): constraint generation holds one
     /// copy of each and reaches the optimum of all rows.
     #[test]
@@ -530,17 +545,10 @@ mod tests {
     /// new rows, not every row added so far.
     #[test]
     fn each_round_solves_on_the_active_rows_and_the_new_ones() {
-        let (phi, _, c) = instance(20_000, 8, 11);
-        // Degenerate as in the warm-start test below: the first round's rows miss some of the
-        // many nearly tight rows, so further rounds are needed.
+        // Degenerate: the first round's rows miss some of the many nearly tight rows, so
+        // further rounds are needed.
         let mut rng = ChaCha8Rng::seed_from_u64(12);
-        let w0: Vec<f64> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let b: Vec<f64> = (0..20_000)
-            .map(|i| {
-                let at = (0..8).map(|j| phi[(i, j)] * w0[j]).sum::<f64>();
-                (-at).max(0.0) + 0.01 * rng.random_range(0.0..1.0)
-            })
-            .collect();
+        let (phi, b, c) = degenerate(20_000, &mut rng);
         let problem = WeightProblem {
             phi: &phi,
             b: &b,
@@ -569,15 +577,8 @@ mod tests {
     fn a_warm_start_reaches_each_optimum_in_fewer_iterations() {
         // Degenerate like a successor-measure basis: half the rows pass within 0.01 of one
         // point `w₀`, so the optimum has many rows nearly tight and cold starts take rounds.
-        let (phi, _, base) = instance(3000, 8, 11);
         let mut rng = ChaCha8Rng::seed_from_u64(12);
-        let w0: Vec<f64> = (0..8).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let b: Vec<f64> = (0..3000)
-            .map(|i| {
-                let at = (0..8).map(|j| phi[(i, j)] * w0[j]).sum::<f64>();
-                (-at).max(0.0) + 0.01 * rng.random_range(0.0..1.0)
-            })
-            .collect();
+        let (phi, b, base) = degenerate(3000, &mut rng);
         let start = WarmStart::default();
         let (mut cold_iterations, mut warm_iterations) = (0, 0);
         for task in 0..6 {
