@@ -126,6 +126,9 @@ pub const ACTIVE_SLACK: f64 = 1e-7;
 /// codebook ablation's `fourrooms`, slip 0.2, k = 32 job).
 const ROWS_PER_ROUND: usize = 256;
 
+/// The simplex's absolute feasibility tolerance on rows scaled to a largest coefficient of 1.
+const SIMPLEX_FEASIBILITY: f64 = 1e-10;
+
 /// Rounds before constraint generation falls back to solving on every row.
 const MAX_ROUNDS: usize = 40;
 
@@ -242,23 +245,106 @@ impl<'a> WeightProblem<'a> {
     /// [`WeightProblem::solve_exact`], with the first round also holding the rows `start`
     /// names: the same optimum, in fewer rounds when they are the ones that end up active.
     pub fn solve_exact_from(&self, start: Start<'_>) -> Result<ExactSolution, InferenceError> {
-        let hint = start.near;
         let rows = self.phi.nrows();
         let norm = self.c.iter().map(|c| c * c).sum::<f64>().sqrt();
         if rows <= FIRST_ROWS + ROWS_PER_ROUND || norm == 0.0 {
             return self.solve_exact_all_rows();
         }
-        let cv = Mat::from_fn(self.c.len(), 1, |j, _| self.c[j] / norm);
-        let along = self.phi * &cv;
         // Copies of a row are the same constraint: only the first of each is a candidate.
         let first = self.first_copies();
+        let set = self.first_round(start, &first, norm);
+        let t0 = std::time::Instant::now();
+        let by_simplex = self.generate(set.clone(), &first, |set| self.solve_rows_simplex(set));
+        let in_ball = |s: &ExactSolution| s.w.iter().map(|w| w * w).sum::<f64>().sqrt() <= self.radius;
+        if let Some(s) = &by_simplex {
+            if !in_ball(s) {
+                eprintln!("LPDBG ball {}", s.w.iter().map(|w| w * w).sum::<f64>().sqrt() / self.radius);
+            }
+        }
+        if let Some(solution) = by_simplex.filter(in_ball) {
+            if std::env::var_os("PSM_LP_DEBUG").is_some() {
+                eprintln!("LPDBG ok rounds {} rows {} its {} {:?}", solution.rounds, solution.rows_used, solution.iterations, t0.elapsed());
+            }
+            return Ok(solution);
+        }
+        if std::env::var_os("PSM_LP_DEBUG").is_some() {
+            eprintln!("LPDBG fallback {:?}", t0.elapsed());
+        }
+        match self.generate(set, &first, |set| self.solve_rows(set, &EXACT).ok()) {
+            Some(solution) => Ok(solution),
+            None => self.solve_exact_all_rows(),
+        }
+    }
+
+    /// Constraint generation from the rows `set` with `solve` (the problem on a set of rows, or
+    /// `None` when it fails): `None` when a round fails or [`MAX_ROUNDS`] pass.
+    fn generate(
+        &self,
+        mut set: Vec<usize>,
+        first: &[bool],
+        solve: impl Fn(&[usize]) -> Option<ExactSolution>,
+    ) -> Option<ExactSolution> {
+        let rows = self.phi.nrows();
+        let mut in_set = vec![false; rows];
+        for &i in &set {
+            in_set[i] = true;
+        }
+        // Rows active at some round's solution stay for good; the rest of a round's rows leave
+        // once they are slack, so that each solve stays near the size of the active set.
+        let mut kept = vec![false; rows];
+        let mut iterations = 0;
+        let rownorm: Vec<f64> = (0..rows).map(|i| (0..self.phi.ncols()).map(|j| self.phi[(i, j)] * self.phi[(i, j)]).sum::<f64>().sqrt().max(1e-300)).collect();
+        let keepall = std::env::var_os("PSM_LP_KEEPALL").is_some();
+        let max_rounds = std::env::var("PSM_LP_MAXR").ok().and_then(|v| v.parse().ok()).unwrap_or(MAX_ROUNDS);
+        for round in 1..=max_rounds {
+            let solution = solve(&set)?;
+            iterations += solution.iterations;
+            let slack = self.slacks(&solution.w);
+            let normviol = std::env::var_os("PSM_LP_NORMVIOL").is_some();
+            let mut violated: Vec<(f64, usize)> = (0..rows)
+                .filter(|&i| first[i] && !in_set[i] && slack[i] < -ROW_TOLERANCE)
+                .map(|i| (if normviol { slack[i] / rownorm[i] } else { slack[i] }, i))
+                .collect();
+            if violated.is_empty() {
+                return Some(ExactSolution {
+                    iterations,
+                    rounds: round as u32,
+                    ..solution
+                });
+            }
+            for &i in &solution.active {
+                kept[i] = true;
+            }
+            if !keepall {
+                set.retain(|&i| {
+                    in_set[i] = kept[i];
+                    kept[i]
+                });
+            }
+            violated.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let rpr = std::env::var("PSM_LP_RPR").ok().and_then(|v| v.parse().ok()).unwrap_or(ROWS_PER_ROUND);
+            for &(_, i) in violated.iter().take(rpr) {
+                in_set[i] = true;
+                set.push(i);
+            }
+        }
+        None
+    }
+
+    /// The first round's rows: the [`FIRST_ROWS`] rows hit first when moving from `w = 0` along
+    /// `c` (of norm `norm`), those closest to tight at `start.near`, and `start.rows`; only first
+    /// copies (`first`), sorted and distinct.
+    fn first_round(&self, start: Start<'_>, first: &[bool], norm: f64) -> Vec<usize> {
+        let hint = start.near;
+        let rows = self.phi.nrows();
+        let cv = Mat::from_fn(self.c.len(), 1, |j, _| self.c[j] / norm);
+        let along = self.phi * &cv;
         // Step to the boundary of row i along ĉ from w = 0 (b ≥ 0): b_i / −(φ_i·ĉ).
         let mut hit: Vec<(f64, usize)> = (0..rows)
             .filter(|&i| first[i] && along[(i, 0)] < 0.0)
             .map(|i| (self.b[i] / -along[(i, 0)], i))
             .collect();
         hit.sort_by(|x, y| x.0.total_cmp(&y.0));
-        let mut in_set = vec![false; rows];
         let mut set: Vec<usize> = hit.iter().take(FIRST_ROWS).map(|&(_, i)| i).collect();
         if let Some(hint) = hint {
             // Slack relative to the row's norm: the distance from `hint` to the row's plane.
@@ -279,44 +365,78 @@ impl<'a> WeightProblem<'a> {
         set.extend(start.rows.iter().filter(|&&i| i < rows && first[i]));
         set.sort_unstable();
         set.dedup();
-        for &i in &set {
-            in_set[i] = true;
-        }
-        // Rows active at some round's solution stay for good; the rest of a round's rows leave
-        // once they are slack, so that each solve stays near the size of the active set.
-        let mut kept = vec![false; rows];
-        let mut iterations = 0;
-        for round in 1..=MAX_ROUNDS {
-            let Ok(solution) = self.solve_rows(&set, &EXACT) else {
-                break;
-            };
-            iterations += solution.iterations;
-            let slack = self.slacks(&solution.w);
-            let mut violated: Vec<(f64, usize)> = (0..rows)
-                .filter(|&i| first[i] && !in_set[i] && slack[i] < -ROW_TOLERANCE)
-                .map(|i| (slack[i], i))
-                .collect();
-            if violated.is_empty() {
-                return Ok(ExactSolution {
-                    iterations,
-                    rounds: round as u32,
-                    ..solution
-                });
-            }
-            for &i in &solution.active {
-                kept[i] = true;
-            }
-            set.retain(|&i| {
-                in_set[i] = kept[i];
-                kept[i]
-            });
-            violated.sort_by(|x, y| x.0.total_cmp(&y.0));
-            for &(_, i) in violated.iter().take(ROWS_PER_ROUND) {
-                in_set[i] = true;
-                set.push(i);
+        set
+    }
+
+    /// The problem on the rows `set` with `microlp`'s simplex, on the box `|w_j| ≤ R` in place
+    /// of the ball. The box holds the ball, so a box optimum inside the ball is the ball's
+    /// optimum; `None` when it is not, when the simplex fails, or when it leaves a row of `set`
+    /// violated by more than [`ROW_TOLERANCE`].
+    fn solve_rows_simplex(&self, set: &[usize]) -> Option<ExactSolution> {
+        use microlp::{ComparisonOp, OptimizationDirection, Problem, SolveOptions, Variable};
+        let k = self.phi.ncols();
+        let mut problem = Problem::new(OptimizationDirection::Maximize);
+        let vars: Vec<Variable> = self
+            .c
+            .iter()
+            .map(|&c| problem.add_var(c, (-self.radius, self.radius)))
+            .collect();
+        for &i in set {
+            // Each row divided by its largest coefficient, for the simplex's absolute tolerances.
+            let scale = (0..k)
+                .map(|j| self.phi[(i, j)].abs())
+                .fold(0.0, f64::max);
+            if scale > 0.0 {
+                let terms: Vec<(Variable, f64)> = (0..k)
+                    .filter(|&j| self.phi[(i, j)] != 0.0)
+                    .map(|j| (vars[j], self.phi[(i, j)] / scale))
+                    .collect();
+                problem.add_constraint(terms, ComparisonOp::Ge, -self.b[i] / scale);
             }
         }
-        self.solve_exact_all_rows()
+        let mut options = SolveOptions::default();
+        options.tolerances.feasibility = SIMPLEX_FEASIBILITY;
+        if std::env::var_os("PSM_LP_NOPRESOLVE").is_some() {
+            options.presolve = false;
+        }
+        let solution = match problem.solve_with(options) {
+            Ok(o) => match o.into_solution() {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("LPDBG interrupted {e:?}");
+                    return None;
+                }
+            },
+            Err(e) => {
+                eprintln!("LPDBG error {e:?}");
+                return None;
+            }
+        };
+        let w: Vec<f64> = vars.iter().map(|&v| solution.var_value(v)).collect();
+        let slack: Vec<f64> = set
+            .iter()
+            .map(|&i| (0..k).map(|j| self.phi[(i, j)] * w[j]).sum::<f64>() + self.b[i])
+            .collect();
+        if slack.iter().any(|&s| s < -ROW_TOLERANCE) {
+            eprintln!("LPDBG violated {:?}", slack.iter().copied().fold(0.0, f64::min));
+            return None;
+        }
+        let active = set
+            .iter()
+            .zip(&slack)
+            .filter(|&(_, &s)| s <= ACTIVE_SLACK)
+            .map(|(&i, _)| i)
+            .collect::<Vec<_>>();
+        let mut active = active;
+        active.sort_unstable();
+        Some(ExactSolution {
+            objective: self.objective(&w),
+            w,
+            iterations: solution.stats().lp_iterations as u32,
+            rounds: 1,
+            rows_used: set.len(),
+            active,
+        })
     }
 
     /// For every row, whether no earlier row is identical to it (the same `φᵢ` and `bᵢ`, bit
