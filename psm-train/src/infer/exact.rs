@@ -1,5 +1,6 @@
-//! The reward-weight problem (`docs/DESIGN.md` §3) on the host, solved exactly with `clarabel`:
-//! maximize `cᵀw` subject to `Φw + b ≥ 0` (nonnegative cone) and `‖w‖₂ ≤ R` (second-order cone).
+//! The reward-weight problem (`docs/DESIGN.md` §3) on the host, solved exactly: maximize `cᵀw`
+//! subject to `Φw + b ≥ 0` and `‖w‖₂ ≤ R`, with `microlp`'s simplex on the box `|w_j| ≤ R` where
+//! its optimum lies in the ball, and with `clarabel` (nonnegative and second-order cones) where not.
 //!
 //! It is the reference the device's cutting-plane solver is measured against. Only a small share
 //! of the `nS·nA·nS` rows is active at the optimum (hundreds to a few thousand), so
@@ -43,11 +44,11 @@ pub struct ExactSolution {
     pub w: Vec<f64>,
     /// Optimal objective `cᵀw + c0`.
     pub objective: f64,
-    /// Interior-point iterations, summed over the constraint-generation rounds.
+    /// Simplex pivots or interior-point iterations, summed over the constraint-generation rounds.
     pub iterations: u32,
-    /// Interior-point solves: the constraint-generation rounds, or 1 on every row at once.
+    /// Solves: the constraint-generation rounds, or 1 on every row at once.
     pub rounds: u32,
-    /// Constraint rows in the last interior-point solve.
+    /// Constraint rows in the last solve.
     pub rows_used: usize,
     /// The rows of that solve that are active at `w` (slack at most [`ACTIVE_SLACK`]), in
     /// increasing order: a good start for another reward on the same basis.
@@ -125,6 +126,10 @@ pub const ACTIVE_SLACK: f64 = 1e-7;
 /// Most violated rows added per round (256 was the fastest of 128, 256, 512 and 1 024 on the
 /// codebook ablation's `fourrooms`, slip 0.2, k = 32 job).
 const ROWS_PER_ROUND: usize = 256;
+
+/// Rounds before constraint generation with the simplex hands the problem to clarabel (a cold
+/// start on the codebook ablation's `fourrooms`, slip 0.2, k = 64 job took 44).
+const MAX_SIMPLEX_ROUNDS: usize = 100;
 
 /// The simplex's absolute feasibility tolerance on rows scaled to a largest coefficient of 1.
 const SIMPLEX_FEASIBILITY: f64 = 1e-10;
@@ -219,15 +224,18 @@ impl<'a> WeightProblem<'a> {
         (0..self.b.len()).map(|i| m[(i, 0)] + self.b[i]).collect()
     }
 
-    /// Solves the problem exactly by constraint generation with clarabel.
+    /// Solves the problem exactly by constraint generation, with the simplex on the box
+    /// `|w_j| ≤ R`, or with clarabel on the ball where the box optimum lies outside the ball (the
+    /// box holds the ball, so a box optimum inside it is the ball's optimum).
     ///
     /// The first round takes the rows hit first when moving from `w = 0` along `c`; each next
     /// round keeps the rows active at some earlier round's solution, drops the others, and adds
     /// the most violated rows, until no row is violated by more than [`ROW_TOLERANCE`]. Dropping
     /// a row that is slack at a round's optimum leaves that optimum optimal, so each round's
     /// objective is no better than the last. A solution feasible for every row and optimal for a
-    /// subset of them is optimal for all of them. Should a round fail, or 40 rounds pass, it
-    /// solves on every row instead.
+    /// subset of them is optimal for all of them. Should a simplex round fail, or 100 rounds
+    /// pass, clarabel takes over; should a clarabel round fail, or 40 rounds pass, it solves on
+    /// every row instead.
     pub fn solve_exact(&self) -> Result<ExactSolution, InferenceError> {
         self.solve_exact_from(Start::default())
     }
@@ -253,35 +261,31 @@ impl<'a> WeightProblem<'a> {
         // Copies of a row are the same constraint: only the first of each is a candidate.
         let first = self.first_copies();
         let set = self.first_round(start, &first, norm);
-        let t0 = std::time::Instant::now();
-        let by_simplex = self.generate(set.clone(), &first, |set| self.solve_rows_simplex(set));
-        let in_ball = |s: &ExactSolution| s.w.iter().map(|w| w * w).sum::<f64>().sqrt() <= self.radius;
-        if let Some(s) = &by_simplex {
-            if !in_ball(s) {
-                eprintln!("LPDBG ball {}", s.w.iter().map(|w| w * w).sum::<f64>().sqrt() / self.radius);
-            }
-        }
+        // The simplex on the box first; clarabel on the ball where the box optimum leaves it.
+        let in_ball =
+            |s: &ExactSolution| s.w.iter().map(|w| w * w).sum::<f64>() <= self.radius.powi(2);
+        let by_simplex = self.generate(set.clone(), &first, MAX_SIMPLEX_ROUNDS, |set| {
+            self.solve_rows_simplex(set)
+        });
         if let Some(solution) = by_simplex.filter(in_ball) {
-            if std::env::var_os("PSM_LP_DEBUG").is_some() {
-                eprintln!("LPDBG ok rounds {} rows {} its {} {:?}", solution.rounds, solution.rows_used, solution.iterations, t0.elapsed());
-            }
             return Ok(solution);
         }
-        if std::env::var_os("PSM_LP_DEBUG").is_some() {
-            eprintln!("LPDBG fallback {:?}", t0.elapsed());
-        }
-        match self.generate(set, &first, |set| self.solve_rows(set, &EXACT).ok()) {
+        match self.generate(set, &first, MAX_ROUNDS, |set| {
+            self.solve_rows(set, &EXACT).ok()
+        }) {
             Some(solution) => Ok(solution),
             None => self.solve_exact_all_rows(),
         }
     }
 
     /// Constraint generation from the rows `set` with `solve` (the problem on a set of rows, or
-    /// `None` when it fails): `None` when a round fails or [`MAX_ROUNDS`] pass.
+    /// `None` when it fails), over the first copies `first`: `None` when a round fails or
+    /// `max_rounds` pass.
     fn generate(
         &self,
         mut set: Vec<usize>,
         first: &[bool],
+        max_rounds: usize,
         solve: impl Fn(&[usize]) -> Option<ExactSolution>,
     ) -> Option<ExactSolution> {
         let rows = self.phi.nrows();
@@ -293,17 +297,13 @@ impl<'a> WeightProblem<'a> {
         // once they are slack, so that each solve stays near the size of the active set.
         let mut kept = vec![false; rows];
         let mut iterations = 0;
-        let rownorm: Vec<f64> = (0..rows).map(|i| (0..self.phi.ncols()).map(|j| self.phi[(i, j)] * self.phi[(i, j)]).sum::<f64>().sqrt().max(1e-300)).collect();
-        let keepall = std::env::var_os("PSM_LP_KEEPALL").is_some();
-        let max_rounds = std::env::var("PSM_LP_MAXR").ok().and_then(|v| v.parse().ok()).unwrap_or(MAX_ROUNDS);
         for round in 1..=max_rounds {
             let solution = solve(&set)?;
             iterations += solution.iterations;
             let slack = self.slacks(&solution.w);
-            let normviol = std::env::var_os("PSM_LP_NORMVIOL").is_some();
             let mut violated: Vec<(f64, usize)> = (0..rows)
                 .filter(|&i| first[i] && !in_set[i] && slack[i] < -ROW_TOLERANCE)
-                .map(|i| (if normviol { slack[i] / rownorm[i] } else { slack[i] }, i))
+                .map(|i| (slack[i], i))
                 .collect();
             if violated.is_empty() {
                 return Some(ExactSolution {
@@ -315,15 +315,12 @@ impl<'a> WeightProblem<'a> {
             for &i in &solution.active {
                 kept[i] = true;
             }
-            if !keepall {
-                set.retain(|&i| {
-                    in_set[i] = kept[i];
-                    kept[i]
-                });
-            }
+            set.retain(|&i| {
+                in_set[i] = kept[i];
+                kept[i]
+            });
             violated.sort_by(|x, y| x.0.total_cmp(&y.0));
-            let rpr = std::env::var("PSM_LP_RPR").ok().and_then(|v| v.parse().ok()).unwrap_or(ROWS_PER_ROUND);
-            for &(_, i) in violated.iter().take(rpr) {
+            for &(_, i) in violated.iter().take(ROWS_PER_ROUND) {
                 in_set[i] = true;
                 set.push(i);
             }
@@ -369,9 +366,8 @@ impl<'a> WeightProblem<'a> {
     }
 
     /// The problem on the rows `set` with `microlp`'s simplex, on the box `|w_j| ≤ R` in place
-    /// of the ball. The box holds the ball, so a box optimum inside the ball is the ball's
-    /// optimum; `None` when it is not, when the simplex fails, or when it leaves a row of `set`
-    /// violated by more than [`ROW_TOLERANCE`].
+    /// of the ball: `None` when the simplex fails or leaves a row of `set` violated by more than
+    /// [`ROW_TOLERANCE`].
     fn solve_rows_simplex(&self, set: &[usize]) -> Option<ExactSolution> {
         use microlp::{ComparisonOp, OptimizationDirection, Problem, SolveOptions, Variable};
         let k = self.phi.ncols();
@@ -383,9 +379,7 @@ impl<'a> WeightProblem<'a> {
             .collect();
         for &i in set {
             // Each row divided by its largest coefficient, for the simplex's absolute tolerances.
-            let scale = (0..k)
-                .map(|j| self.phi[(i, j)].abs())
-                .fold(0.0, f64::max);
+            let scale = (0..k).map(|j| self.phi[(i, j)].abs()).fold(0.0, f64::max);
             if scale > 0.0 {
                 let terms: Vec<(Variable, f64)> = (0..k)
                     .filter(|&j| self.phi[(i, j)] != 0.0)
@@ -396,38 +390,21 @@ impl<'a> WeightProblem<'a> {
         }
         let mut options = SolveOptions::default();
         options.tolerances.feasibility = SIMPLEX_FEASIBILITY;
-        if std::env::var_os("PSM_LP_NOPRESOLVE").is_some() {
-            options.presolve = false;
-        }
-        let solution = match problem.solve_with(options) {
-            Ok(o) => match o.into_solution() {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("LPDBG interrupted {e:?}");
-                    return None;
-                }
-            },
-            Err(e) => {
-                eprintln!("LPDBG error {e:?}");
-                return None;
-            }
-        };
+        let solution = problem.solve_with(options).ok()?.into_solution().ok()?;
         let w: Vec<f64> = vars.iter().map(|&v| solution.var_value(v)).collect();
         let slack: Vec<f64> = set
             .iter()
             .map(|&i| (0..k).map(|j| self.phi[(i, j)] * w[j]).sum::<f64>() + self.b[i])
             .collect();
         if slack.iter().any(|&s| s < -ROW_TOLERANCE) {
-            eprintln!("LPDBG violated {:?}", slack.iter().copied().fold(0.0, f64::min));
             return None;
         }
-        let active = set
+        let mut active: Vec<usize> = set
             .iter()
             .zip(&slack)
             .filter(|&(_, &s)| s <= ACTIVE_SLACK)
             .map(|(&i, _)| i)
-            .collect::<Vec<_>>();
-        let mut active = active;
+            .collect();
         active.sort_unstable();
         Some(ExactSolution {
             objective: self.objective(&w),
@@ -580,6 +557,97 @@ mod tests {
         let b = (0..rows).map(|_| rng.random_range(0.05..1.0)).collect();
         let c = (0..k).map(|_| rng.random_range(-1.0..1.0)).collect();
         (phi, b, c)
+    }
+
+    /// The simplex on a set of rows reaches clarabel's optimum on them, and constraint
+    /// generation with the simplex alone (no clarabel) reaches the optimum of all rows.
+    #[test]
+    fn the_simplex_reaches_clarabels_optimum() {
+        let mut rounds = 0;
+        for seed in 0..4 {
+            let (phi, b, c) = instance(3000, 16, 20 + seed);
+            let problem = WeightProblem {
+                phi: &phi,
+                b: &b,
+                c,
+                c0: 0.0,
+                radius: 10.0,
+            };
+            let set: Vec<usize> = (0..3000).step_by(5).collect();
+            let clarabel = problem.solve_rows(&set, &EXACT).unwrap();
+            let simplex = problem.solve_rows_simplex(&set).unwrap();
+            let gap = problem.relative_gap(&clarabel, &simplex.w);
+            assert!(gap < 1e-7, "seed {seed}: gap {gap}");
+            let first = problem.first_copies();
+            let start = problem.first_round(Start::default(), &first, 1.0);
+            let generated = problem
+                .generate(start, &first, MAX_SIMPLEX_ROUNDS, |set| {
+                    problem.solve_rows_simplex(set)
+                })
+                .unwrap();
+            let full = problem.solve_exact_all_rows().unwrap();
+            let gap = problem.relative_gap(&full, &generated.w);
+            assert!(gap < 1e-7, "seed {seed}: gap {gap}");
+            assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
+            rounds += generated.rounds;
+        }
+        assert!(rounds > 4, "{rounds} rounds");
+    }
+
+    /// Where the ball binds, the box optimum lies outside it and clarabel solves on the ball.
+    #[test]
+    fn a_binding_ball_is_solved_on_the_ball() {
+        let (phi, b, c) = instance(3000, 8, 3);
+        let problem = WeightProblem {
+            phi: &phi,
+            b: &b,
+            c,
+            c0: 0.0,
+            radius: 0.05,
+        };
+        let all: Vec<usize> = (0..3000).collect();
+        let boxed = problem.solve_rows_simplex(&all).unwrap();
+        let norm = |w: &[f64]| w.iter().map(|w| w * w).sum::<f64>().sqrt();
+        assert!(norm(&boxed.w) > 0.05, "the box optimum is in the ball");
+        let generated = problem.solve_exact().unwrap();
+        let full = problem.solve_exact_all_rows().unwrap();
+        assert!(norm(&generated.w) <= 0.05 * (1.0 + 1e-7));
+        // On the cone's boundary clarabel's solves on some rows and on all rows agree to 3e-6.
+        let gap = problem.relative_gap(&full, &generated.w);
+        assert!(gap < 1e-5, "gap {gap}");
+    }
+
+    /// Rows whose scales and offsets span eight orders of magnitude, as successor-measure rows
+    /// do: the simplex's scaled rows still meet [`ROW_TOLERANCE`] on the rows as given.
+    #[test]
+    fn rows_of_many_magnitudes_meet_the_row_tolerance() {
+        let (phi, _, c) = instance(5000, 32, 5);
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let scale: Vec<f64> = (0..5000)
+            .map(|_| 10f64.powf(rng.random_range(-4.0..1.0)))
+            .collect();
+        let phi = Mat::from_fn(5000, 32, |i, j| phi[(i, j)] * scale[i]);
+        let b: Vec<f64> = (0..5000)
+            .map(|i| scale[i] * 10f64.powf(rng.random_range(-3.0..0.0)))
+            .collect();
+        let problem = WeightProblem {
+            phi: &phi,
+            b: &b,
+            c,
+            c0: 0.0,
+            radius: 1e3,
+        };
+        let first = problem.first_copies();
+        let start = problem.first_round(Start::default(), &first, 1.0);
+        let generated = problem
+            .generate(start, &first, MAX_SIMPLEX_ROUNDS, |set| {
+                problem.solve_rows_simplex(set)
+            })
+            .unwrap();
+        assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
+        let full = problem.solve_exact_all_rows().unwrap();
+        let gap = problem.relative_gap(&full, &generated.w);
+        assert!(gap < 1e-7, "gap {gap}");
     }
 
     /// Every row four times (as successor measures repeat rows): constraint generation holds one
