@@ -574,6 +574,18 @@ mod tests {
         (phi, b, c)
     }
 
+    /// Constraint generation with the simplex alone (no clarabel fallback), from the first round
+    /// [`WeightProblem::solve_exact`] would take.
+    fn by_simplex_alone(problem: &WeightProblem<'_>) -> ExactSolution {
+        let first = problem.first_copies();
+        let start = problem.first_round(Start::default(), &first, 1.0);
+        problem
+            .generate(start, &first, MAX_SIMPLEX_ROUNDS, |set| {
+                problem.solve_rows_simplex(set)
+            })
+            .unwrap()
+    }
+
     /// The simplex on a set of rows reaches clarabel's optimum on them, and constraint
     /// generation with the simplex alone (no clarabel) reaches the optimum of all rows.
     #[test]
@@ -593,13 +605,7 @@ mod tests {
             let simplex = problem.solve_rows_simplex(&set).unwrap();
             let gap = problem.relative_gap(&clarabel, &simplex.w);
             assert!(gap < 1e-7, "seed {seed}: gap {gap}");
-            let first = problem.first_copies();
-            let start = problem.first_round(Start::default(), &first, 1.0);
-            let generated = problem
-                .generate(start, &first, MAX_SIMPLEX_ROUNDS, |set| {
-                    problem.solve_rows_simplex(set)
-                })
-                .unwrap();
+            let generated = by_simplex_alone(&problem);
             let full = problem.solve_exact_all_rows().unwrap();
             let gap = problem.relative_gap(&full, &generated.w);
             assert!(gap < 1e-7, "seed {seed}: gap {gap}");
@@ -652,13 +658,7 @@ mod tests {
             c0: 0.0,
             radius: 1e3,
         };
-        let first = problem.first_copies();
-        let start = problem.first_round(Start::default(), &first, 1.0);
-        let generated = problem
-            .generate(start, &first, MAX_SIMPLEX_ROUNDS, |set| {
-                problem.solve_rows_simplex(set)
-            })
-            .unwrap();
+        let generated = by_simplex_alone(&problem);
         assert!(problem.max_violation(&generated.w) <= ROW_TOLERANCE);
         let full = problem.solve_exact_all_rows().unwrap();
         let gap = problem.relative_gap(&full, &generated.w);
