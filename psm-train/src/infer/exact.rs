@@ -399,13 +399,7 @@ impl<'a> WeightProblem<'a> {
         if slack.iter().any(|&s| s < -ROW_TOLERANCE) {
             return None;
         }
-        let mut active: Vec<usize> = set
-            .iter()
-            .zip(&slack)
-            .filter(|&(_, &s)| s <= ACTIVE_SLACK)
-            .map(|(&i, _)| i)
-            .collect();
-        active.sort_unstable();
+        let active = active_rows(set, &slack);
         Some(ExactSolution {
             objective: self.objective(&w),
             w,
@@ -494,13 +488,7 @@ impl<'a> WeightProblem<'a> {
         let sol = &solver.solution;
         match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let mut active: Vec<usize> = set
-                    .iter()
-                    .zip(&sol.s)
-                    .filter(|&(_, &s)| s <= ACTIVE_SLACK)
-                    .map(|(&i, _)| i)
-                    .collect();
-                active.sort_unstable();
+                let active = active_rows(set, &sol.s);
                 Ok(ExactSolution {
                     objective: self.objective(&sol.x),
                     w: sol.x.clone(),
@@ -513,6 +501,19 @@ impl<'a> WeightProblem<'a> {
             other => Err(InferenceError::NotSolved(format!("{other:?}"))),
         }
     }
+}
+
+/// The rows of `set` whose slack (`slack[r]` for the `r`-th row of `set`) is at most
+/// [`ACTIVE_SLACK`], in increasing order.
+fn active_rows(set: &[usize], slack: &[f64]) -> Vec<usize> {
+    let mut active: Vec<usize> = set
+        .iter()
+        .zip(slack)
+        .filter(|&(_, &s)| s <= ACTIVE_SLACK)
+        .map(|(&i, _)| i)
+        .collect();
+    active.sort_unstable();
+    active
 }
 
 /// The columns of `w` in clarabel's `A x + s = h` for the rows `set` of `phi` in a ball: `−φᵢ`
