@@ -137,12 +137,6 @@ mod le_f32 {
     }
 }
 
-#[derive(Serialize, Deserialize)]
-struct Prefix {
-    magic: [u8; 4],
-    version: u16,
-}
-
 /// The artifact on the wire: the header, then the arrays (postcard lays nested structs out
 /// inline, so the header is also a prefix of the bytes). [`write_artifact`] writes the same
 /// layout from typed arrays.
@@ -212,10 +206,11 @@ impl<'a> Header<'a> {
         if bytes.get(..4) != Some(&MAGIC[..]) {
             return Err(DecodeError::BadMagic);
         }
-        let (prefix, _): (Prefix, _) =
-            postcard::take_from_bytes(bytes).map_err(|_| DecodeError::TooShort)?;
-        if prefix.version != FORMAT_VERSION {
-            return Err(DecodeError::UnsupportedVersion(prefix.version));
+        let (version, _): (u16, _) =
+            postcard::take_from_bytes(bytes.get(MAGIC.len()..).unwrap_or(&[]))
+                .map_err(|_| DecodeError::TooShort)?;
+        if version != FORMAT_VERSION {
+            return Err(DecodeError::UnsupportedVersion(version));
         }
         let (header, _): (Header<'a>, _) =
             postcard::take_from_bytes(bytes).map_err(|_| DecodeError::TooShort)?;
@@ -536,12 +531,16 @@ fn check_len(
     }
 }
 
-fn check_finite(values: impl Iterator<Item = f32>, field: &'static str) -> Result<(), DecodeError> {
-    let mut values = values;
-    if values.all(f32::is_finite) {
-        Ok(())
+/// Whether every stored value of `bytes` is finite: `f32` words when `width` is 4, binary16
+/// halves otherwise (a finite half stays finite at every shift). One loop for every array.
+fn all_finite(bytes: &[u8], width: usize) -> bool {
+    if width == 4 {
+        Words(bytes).all(|word| f32::from_le_bytes(word).is_finite())
     } else {
-        Err(DecodeError::NonFinite(field))
+        let (halves, _) = bytes.as_chunks::<2>();
+        halves
+            .iter()
+            .all(|&h| half::is_finite(u16::from_le_bytes(h)))
     }
 }
 
@@ -631,25 +630,29 @@ impl<'a> ArtifactParts<'a> {
     /// Checks dimensions, ranges and finiteness: everything decoding checks after the CRC.
     pub fn validate(&self) -> Result<(), DecodeError> {
         self.validate_shape()?;
-        check_finite(self.scales(), "phi_scales")?;
-        check_finite(self.offsets(), "b")?;
-        check_finite(f32s(self.phibar), "phibar")?;
-        check_finite(f32s(self.w_feasible), "w_feasible")?;
-        let in_grid = Words(self.cells).all(|c| {
-            let (row, col) = cell_of(c);
-            row < self.height && col < self.width
-        });
-        if !in_grid {
-            return Err(DecodeError::OutOfRange("cells"));
+        let width = self.quant.value_bytes();
+        for (bytes, width, field) in [
+            (self.phi_scales, width, "phi_scales"),
+            (self.b, width, "b"),
+            (self.phibar, 4, "phibar"),
+            (self.w_feasible, 4, "w_feasible"),
+        ] {
+            if !all_finite(bytes, width) {
+                return Err(DecodeError::NonFinite(field));
+            }
         }
-        // Row-major order, which state numbering follows and `Artifact::state_at` searches by.
+        // In the grid and in row-major order, which state numbering follows and
+        // `Artifact::state_at` searches by.
         let mut previous = None;
         for c in Words(self.cells) {
-            let cell = Some(cell_of(c));
-            if previous >= cell {
+            let (row, col) = cell_of(c);
+            if row >= self.height || col >= self.width {
+                return Err(DecodeError::OutOfRange("cells"));
+            }
+            if previous >= Some((row, col)) {
                 return Err(DecodeError::UnsortedCells);
             }
-            previous = cell;
+            previous = Some((row, col));
         }
         Ok(())
     }
@@ -943,10 +946,11 @@ impl<'a> Artifact<'a> {
         if bytes.get(..4) != Some(&MAGIC[..]) {
             return Err(DecodeError::BadMagic);
         }
-        let (prefix, _): (Prefix, _) =
-            postcard::take_from_bytes(bytes).map_err(|_| DecodeError::Malformed)?;
-        if prefix.version != FORMAT_VERSION {
-            return Err(DecodeError::UnsupportedVersion(prefix.version));
+        let version = bytes.get(MAGIC.len()..).unwrap_or(&[]);
+        let (version, _): (u16, _) =
+            postcard::take_from_bytes(version).map_err(|_| DecodeError::Malformed)?;
+        if version != FORMAT_VERSION {
+            return Err(DecodeError::UnsupportedVersion(version));
         }
         let Some((body, crc_bytes)) = bytes.split_last_chunk::<4>() else {
             return Err(DecodeError::TooShort);

@@ -206,11 +206,13 @@ impl<const K: usize> PassWeights<K> {
     }
 
     /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
-    /// cannot. Rows with a negative `σ` or `b` are never decided here (the exported bases have
-    /// none); the artifact's validation keeps both finite. At `K = 32` on the DSP extension
-    /// with an FPU (`thumbv7em-none-eabihf`), for a filter [`Filter::for_nonnegative_rows`],
-    /// the whole run is one assembly loop without the sign check
-    /// ([`PassWeights::decided_run_portable`] otherwise).
+    /// cannot; the caller reads the rows it does not decide in `f32`. Rows with a negative `σ`
+    /// or `b` are never decided here (the exported bases have none); the artifact's validation
+    /// keeps both finite. At `K = 32` on the DSP extension with an FPU
+    /// (`thumbv7em-none-eabihf`) the run is one assembly loop without the sign check, for a
+    /// filter [`Filter::for_nonnegative_rows`], and no row is decided otherwise: the portable
+    /// loop would cost a kilobyte of flash for bases no exporter writes. Elsewhere it is
+    /// [`PassWeights::decided_run_portable`].
     #[inline(never)]
     pub fn decided_run(
         &self,
@@ -220,8 +222,12 @@ impl<const K: usize> PassWeights<K> {
         filter: &Filter,
     ) -> usize {
         #[cfg(all(psm_dsp, target_abi = "eabihf"))]
-        if K == 32 && filter.nonnegative {
-            return self.decided_run_dsp32(parts, start, limit, filter);
+        if K == 32 {
+            return if filter.nonnegative {
+                self.decided_run_dsp32(parts, start, limit, filter)
+            } else {
+                0
+            };
         }
         self.decided_run_portable(parts, start, limit, filter)
     }
@@ -470,8 +476,8 @@ pub struct Filter {
 
 impl Filter {
     /// The same test for rows known ([`rows_nonnegative`]) to have `σ ≥ 0` and `b ≥ 0`, when
-    /// `nonnegative`: the assembly loop of [`PassWeights::decided_run`] then skips its per-row
-    /// sign check.
+    /// `nonnegative`: only then does [`PassWeights::decided_run`] run its assembly loop, which
+    /// has no per-row sign check.
     pub fn for_nonnegative_rows(self, nonnegative: bool) -> Filter {
         Filter {
             nonnegative,

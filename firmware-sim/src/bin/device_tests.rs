@@ -2,7 +2,7 @@
 //! checked against the host's results in [`firmware_sim::reference`].
 //!
 //! On `thumbv7em-none-eabihf` this is a Cortex-M4 firmware image for QEMU's `mps2-an386`
-//! board (`cargo run --release -p firmware-sim --bin device-tests --target
+//! board (`cargo run --profile firmware -p firmware-sim --bin device-tests --target
 //! thumbv7em-none-eabihf`, runner in `.cargo/config.toml`), with `--features flash-1mib` in the
 //! 1 MiB-flash layout on its `k = 8` basis: it prints through semihosting,
 //! counts instructions with SysTick under `-icount`, measures the stack high-water mark by
@@ -234,6 +234,18 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
                 pass.filter(1.0e-3, 1.0e-4, 0.0),
                 pass.filter(0.0, 0.0, 1.0e-4),
             ] {
+                // Rows not known to be nonnegative: at `K = 32` on the DSP extension the
+                // assembly loop decides none (the solver reads them in `f32`); elsewhere the
+                // portable loop runs, with its sign check.
+                let unknown = filter.for_nonnegative_rows(false);
+                let run = pass.decided_run(artifact.parts(), 0, n, &unknown);
+                let expected = if psm_core::fixed::KERNEL == "SMLAD" && K == 32 {
+                    0
+                } else {
+                    pass.decided_run_portable(artifact.parts(), 0, n, &unknown)
+                };
+                runs += 1;
+                run_mismatches += u32::from(run != expected);
                 let filter = filter.for_nonnegative_rows(nonnegative);
                 let mut index = 0;
                 while index < n {

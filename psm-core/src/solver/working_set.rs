@@ -238,11 +238,8 @@ impl<const K: usize> WorkingSet<K> {
     #[inline(always)]
     fn replaceable(&mut self) -> impl Iterator<Item = &mut Entry> {
         let (kept, len) = (self.kept, self.len);
-        self.entries
-            .as_flattened_mut()
-            .iter_mut()
-            .take(len)
-            .skip(kept)
+        let entries = self.entries.as_flattened_mut().get_mut(kept..len);
+        entries.unwrap_or(&mut []).iter_mut()
     }
 
     /// Swaps entries `a` and `b` (through disjoint borrows: a copy through indices would be
