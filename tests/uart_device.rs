@@ -3,7 +3,7 @@
 //! status --json` that the robot reached each.
 //!
 //! It builds nothing: it runs only when `PSM_UART_IMAGE` names the `serial-device` image
-//! (`cargo build --release -p firmware-sim --bin serial-device --target thumbv7em-none-eabihf`)
+//! (`cargo build --profile firmware -p firmware-sim --bin serial-device --target thumbv7em-none-eabihf`)
 //! and otherwise says so and passes. `psm` is the binary beside this test's (as `cargo test`
 //! builds it), or the one `PSM_BIN` names.
 
@@ -87,7 +87,7 @@ fn status(addr: &str) -> Value {
 fn qemu_uart_device_takes_the_basis_and_reaches_two_goals() {
     let Some(image) = std::env::var_os("PSM_UART_IMAGE") else {
         eprintln!(
-            "uart_device: skipped; set PSM_UART_IMAGE to the serial-device image (cargo build --release -p firmware-sim --bin serial-device --target thumbv7em-none-eabihf)"
+            "uart_device: skipped; set PSM_UART_IMAGE to the serial-device image (cargo build --profile firmware -p firmware-sim --bin serial-device --target thumbv7em-none-eabihf)"
         );
         return;
     };

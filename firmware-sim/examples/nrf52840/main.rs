@@ -6,7 +6,7 @@
 //! Until you wire your own sensor and actuator, the robot is simulated on the chip: it stands
 //! in a cell of the active basis's map and moves one cell per tick, refused by walls (cells
 //! that are not states of the basis). Build with
-//! `cargo build --release -p firmware-sim --example nrf52840 --features board-nrf52840 --target thumbv7em-none-eabihf`;
+//! `cargo build --profile firmware -p firmware-sim --example nrf52840 --features board-nrf52840 --target thumbv7em-none-eabihf`;
 //! the README's "On your board" section says how to flash it and talk to it.
 #![cfg_attr(target_os = "none", no_std)]
 #![cfg_attr(target_os = "none", no_main)]

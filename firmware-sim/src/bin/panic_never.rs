@@ -1,10 +1,10 @@
 //! Link-time proof that the core's decode, solve and act paths cannot panic.
 //!
-//! The panic handler calls a function that exists nowhere, so the release link for
-//! `thumbv7em-none-eabihf` fails if any panicking branch survives optimization (the
-//! `panic-never` technique). Inputs come through `black_box` so that nothing is
+//! The panic handler calls a function that exists nowhere, so the link (`--profile
+//! firmware`) for `thumbv7em-none-eabihf` fails if any panicking branch survives optimization
+//! (the `panic-never` technique). Inputs come through `black_box` so that nothing is
 //! constant-folded away: the proof covers arbitrary artifact bytes and rewards.
-//! Build: `cargo build --release -p firmware-sim --bin panic-never --features panic-never
+//! Build: `cargo build --profile firmware -p firmware-sim --bin panic-never --features panic-never
 //! --target thumbv7em-none-eabihf`.
 #![cfg_attr(target_os = "none", no_std, no_main)]
 

@@ -1,14 +1,15 @@
 //! Link-time proof that the firmware's untrusted-input paths cannot panic: link bytes, flash.
 //!
 //! The same `panic-never` technique as `panic_never.rs` (a panic handler that calls an
-//! undefined symbol, so the release link for `thumbv7em-none-eabihf` fails if any panicking
-//! branch survives optimization), over the device application instead of the core alone:
+//! undefined symbol, so the link (`--profile firmware`) for `thumbv7em-none-eabihf` fails if
+//! any panicking branch survives optimization), over the device application instead of the
+//! core alone:
 //! [`App::boot`] runs [`firmware_sim::storage::Storage::boot`] on a flash image, and
 //! [`App::tick`] pushes the link's bytes through a `Deframer`, decodes every payload as a
 //! request, handles it (task, upload chunks into the other slot, commit and its verification,
 //! status) and encodes the reply. The image, its page size, the link bytes, the sensor
 //! reading and the clock all come through `black_box`, so the proof covers arbitrary values of
-//! each. Build: `cargo build --release -p firmware-sim --bin panic-never-link --features
+//! each. Build: `cargo build --profile firmware -p firmware-sim --bin panic-never-link --features
 //! panic-never --target thumbv7em-none-eabihf`.
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
