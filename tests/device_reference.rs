@@ -201,11 +201,10 @@ fn device_reference_cases_match_the_host() {
 fn device_reference_cases_of_the_1mib_profile_match_the_host() {
     check_profile(
         flash_1mib::ARTIFACT,
-        // k = 8 is the weakest basis the README's k ablation measures (0.857 return).
         Expect {
             env: flash_1mib::ENV,
             n_states: 68,
-            min_reached_percent: 90,
+            min_reached_percent: 95,
         },
         flash_1mib::CASES,
         "device/1mib",

@@ -40,11 +40,11 @@ pub struct Case<const N: usize = K> {
 include!("../device/expected.rs");
 
 /// The 1 MiB-flash profile (feature `flash-1mib`): the largest `fourrooms` basis whose two slots
-/// fit beside the application in 1 MiB, `k = 8` (372 456 bytes), written by
-/// `cargo run --release -p psm-train --bin psm -- export --env fourrooms --k 8 --codebook random --learner td --out firmware-sim/device/1mib`.
+/// fit beside the application in 1 MiB, `k = 16` (467 146 bytes), written by
+/// `cargo run --release -p psm-train --bin psm -- export --env fourrooms --k 16 --codebook random --learner td --out firmware-sim/device/1mib`.
 pub mod flash_1mib {
     /// Basis dimension of [`ARTIFACT`].
-    pub const K: usize = 8;
+    pub const K: usize = 16;
 
     /// The world [`ARTIFACT`] was trained on.
     pub const ENV: &str = "fourrooms";

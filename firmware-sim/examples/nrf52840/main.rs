@@ -36,8 +36,8 @@ mod board {
     use nrf52840_hal::uarte::{self, Baudrate, Parity, Uarte, UarteTx};
     use psm_core::SolverConfig;
 
-    /// The two basis slots: the 768 KiB region `SLOTS` of `memory.x`.
-    const SLOTS_BYTES: usize = 768 * 1024;
+    /// The two basis slots: the 928 KiB region `SLOTS` of `memory.x`.
+    const SLOTS_BYTES: usize = 928 * 1024;
     /// TIMER0 counts at 1 MHz: one control tick every 10 ms.
     const TICK_MICROS: u32 = 10_000;
     /// Bytes the link queues each way (a reply frame is at most a few hundred).

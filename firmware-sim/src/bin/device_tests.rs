@@ -4,7 +4,7 @@
 //! On `thumbv7em-none-eabihf` this is a Cortex-M4 firmware image for QEMU's `mps2-an386`
 //! board (`cargo run --profile firmware -p firmware-sim --bin device-tests --target
 //! thumbv7em-none-eabihf`, runner in `.cargo/config.toml`), with `--features flash-1mib` in the
-//! 1 MiB-flash layout on its `k = 8` basis: it prints through semihosting,
+//! 1 MiB-flash layout on its `k = 16` basis: it prints through semihosting,
 //! counts instructions with SysTick under `-icount`, measures the stack high-water mark by
 //! painting, and exits with status 0 only if every test passed. On the host it runs the same
 //! table (without instruction counts), which is how `cargo run -p firmware-sim --bin
@@ -46,10 +46,10 @@ const SLOT_PAGE_BYTES: usize = 1024;
 #[cfg(not(any(feature = "flash-1mib", feature = "microbit")))]
 const SLOTS_BYTES: usize = 2 << 20;
 
-/// Bytes of the device's basis flash: two 384 KiB slots (the `SLOTS` region of
+/// Bytes of the device's basis flash: two 464 KiB slots (the `SLOTS` region of
 /// `memory-1mib.x`).
 #[cfg(feature = "flash-1mib")]
-const SLOTS_BYTES: usize = 768 << 10;
+const SLOTS_BYTES: usize = 928 << 10;
 
 /// Bytes of the device's basis flash: two 40 KiB slots (the `SLOTS` region of
 /// `memory-microbit.x`).
