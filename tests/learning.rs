@@ -42,7 +42,9 @@ fn td_basis_is_within_1_5x_of_the_closed_form_fit_on_held_out_policies() {
     let train_codes = Codebook::sample(fx.config.n_codes, ns, N_ACTIONS, fx.config.seed);
     let held_out = Codebook::sample(64, ns, N_ACTIONS, 0xDEAD_BEEF);
     let measures = code_measures(&model, &held_out, td.basis.gamma);
-    let closed = closed_form_basis(&model, &train_codes, td.basis.k, td.basis.gamma).unwrap();
+    let (k, gamma) = (td.basis.k, td.basis.gamma);
+    // The Frobenius fit (weight 1): the best rank-k fit of the codes' measures.
+    let closed = closed_form_basis(&model, &train_codes, k, gamma, 1.0).unwrap();
     let td_err = held_out_error(&td.basis, &measures);
     let cf_err = held_out_error(&closed, &measures);
     // The offset alone (w = 0, the uniform policy's measure) is the floor any basis must beat.

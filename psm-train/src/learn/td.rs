@@ -527,7 +527,7 @@ mod tests {
             ..TdConfig::default()
         };
         let (learned, _) = train(&dataset, &book, &config, |_, _| {});
-        let reference = closed_form_basis(&model, &book, config.k, config.gamma).unwrap();
+        let reference = closed_form_basis(&model, &book, config.k, config.gamma, 1.0).unwrap();
         let held_m = code_measures(&model, &held, config.gamma);
         let error = |basis: &Basis| {
             let (mut e, mut n) = (0.0, 0.0);

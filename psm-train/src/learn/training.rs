@@ -11,7 +11,7 @@ use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::data::dataset::{Dataset, DatasetSource};
 use crate::learn::basis::Basis;
-use crate::learn::closed_form::{closed_form_basis, code_measures};
+use crate::learn::closed_form::{closed_form_basis, code_measures, ADVANTAGE_WEIGHT};
 use crate::learn::td::{self, TdConfig, TdReport};
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
@@ -27,8 +27,9 @@ const HELD_OUT_SEED: u64 = 0x4E1D_0C0D;
 pub enum Learner {
     /// Temporal differences on the measures of the transitions (the paper's algorithm).
     Td,
-    /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model
-    /// (tabular data only; the learned measures TD would reach with an exact, full-rank fit).
+    /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model, with
+    /// their action deviations weighted by [`ADVANTAGE_WEIGHT`] (tabular data only; at full rank
+    /// the measures TD would reach with an exact fit).
     ClosedForm,
 }
 
@@ -42,7 +43,8 @@ impl Learner {
         match self {
             Learner::Td => format!("learner=td, final TD loss {final_loss:.3e}"),
             Learner::ClosedForm => {
-                "learner=closed_form (best rank-k fit of the codes' measures on the data's model)"
+                "learner=closed_form (best advantage-weighted rank-k fit of the codes' measures \
+                 on the data's model)"
                     .to_string()
             }
         }
@@ -70,7 +72,8 @@ pub fn fit(
         Learner::Td => td::train(dataset, codebook, td_config, progress),
         Learner::ClosedForm => {
             let model = TabularModel::from_dataset(dataset);
-            let basis = closed_form_basis(&model, codebook, td_config.k, td_config.gamma)?;
+            let (k, gamma) = (td_config.k, td_config.gamma);
+            let basis = closed_form_basis(&model, codebook, k, gamma, ADVANTAGE_WEIGHT)?;
             (basis, TdReport::default())
         }
     };
