@@ -142,11 +142,14 @@ mod tests {
     /// Squared errors of the fitted code measures: in total, and of their action deviations.
     fn errors(basis: &Basis, exact: &Mat<f64>) -> (f64, f64) {
         let (ns, na) = (basis.n_states, basis.n_actions);
+        let fitted: Vec<Vec<f64>> = (0..exact.ncols())
+            .map(|z| {
+                let w: Vec<f64> = (0..basis.k).map(|j| basis.w_codes[(z, j)]).collect();
+                basis.measure(&w)
+            })
+            .collect();
         let residual = Mat::from_fn(exact.nrows(), exact.ncols(), |i, z| {
-            let fitted: f64 = (0..basis.k)
-                .map(|j| basis.phi[(i, j)] * basis.w_codes[(z, j)])
-                .sum();
-            exact[(i, z)] - fitted - basis.b[i]
+            exact[(i, z)] - fitted[z][i]
         });
         let mut means = residual.clone();
         scale_action_deviations(&mut means, ns, na, 0.0);
