@@ -567,11 +567,29 @@ fn train_with_the_closed_form_learner_reports_it_and_fits_the_codes() {
     assert_eq!(report["learner"], "closed_form");
     assert_eq!(report["codebook"]["size"], 64);
     assert_eq!(report["loss"], serde_json::json!([]));
+    assert_eq!(f(&report["advantage_weight"]), 30.0);
     let fit = &report["held_out"];
     assert!(
         f(&fit["relative_error"]) < f(&fit["b_only_relative_error"]),
         "{fit}"
     );
+    // The plain fit is another basis, and the weight must be positive.
+    let plain = dir.0.join("plain");
+    psm_ok(&argv(
+        &format!("{line} --advantage-weight 1"),
+        &[&data, &plain],
+    ));
+    assert_eq!(
+        f(&json_file(&plain.join("train.json"))["advantage_weight"]),
+        1.0
+    );
+    assert_ne!(std::fs::read(plain.join("basis.psm")).unwrap(), bytes);
+    let zero = psm(&argv(
+        &format!("{line} --advantage-weight 0"),
+        &[&data, &plain],
+    ));
+    assert_eq!(zero.status.code(), Some(1), "a usage error");
+    assert!(stderr(&zero).contains("positive and finite"));
 }
 
 #[test]

@@ -36,6 +36,7 @@
 use crate::data::codebook::Codebook;
 use crate::data::dataset::Dataset;
 use crate::learn::basis::Basis;
+use crate::learn::closed_form::ADVANTAGE_WEIGHT;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::DenseSolveCore;
 use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
@@ -62,6 +63,15 @@ pub struct TdConfig {
     pub seed: u64,
     /// Iterations of the expected TD update that learns `b`.
     pub b_iterations: usize,
+    /// Weight `β` of the action deviations in the closed-form fit (1 is the Frobenius fit);
+    /// the TD learner does not use it.
+    #[serde(default = "default_advantage_weight")]
+    pub advantage_weight: f64,
+}
+
+/// [`ADVANTAGE_WEIGHT`], for configurations written before the field existed.
+fn default_advantage_weight() -> f64 {
+    ADVANTAGE_WEIGHT
 }
 
 impl Default for TdConfig {
@@ -75,6 +85,7 @@ impl Default for TdConfig {
             polyak: 0.3,
             seed: 0,
             b_iterations: 800,
+            advantage_weight: ADVANTAGE_WEIGHT,
         }
     }
 }

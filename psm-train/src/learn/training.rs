@@ -11,7 +11,7 @@ use crate::data::adversarial::build_codebook;
 use crate::data::codebook::{Codebook, CodebookInfo, CodebookKind, CodebookSpec};
 use crate::data::dataset::{Dataset, DatasetSource};
 use crate::learn::basis::Basis;
-use crate::learn::closed_form::{closed_form_basis, code_measures, ADVANTAGE_WEIGHT};
+use crate::learn::closed_form::{closed_form_basis, code_measures};
 use crate::learn::td::{self, TdConfig, TdReport};
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
@@ -28,7 +28,7 @@ pub enum Learner {
     /// Temporal differences on the measures of the transitions (the paper's algorithm).
     Td,
     /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model, with
-    /// their action deviations weighted by [`ADVANTAGE_WEIGHT`] (tabular data only; at full rank
+    /// their action deviations weighted by [`TdConfig::advantage_weight`] (tabular data only; at full rank
     /// the measures TD would reach with an exact fit).
     ClosedForm,
 }
@@ -72,8 +72,8 @@ pub fn fit(
         Learner::Td => td::train(dataset, codebook, td_config, progress),
         Learner::ClosedForm => {
             let model = TabularModel::from_dataset(dataset);
-            let (k, gamma) = (td_config.k, td_config.gamma);
-            let basis = closed_form_basis(&model, codebook, k, gamma, ADVANTAGE_WEIGHT)?;
+            let (k, gamma, beta) = (td_config.k, td_config.gamma, td_config.advantage_weight);
+            let basis = closed_form_basis(&model, codebook, k, gamma, beta)?;
             (basis, TdReport::default())
         }
     };
@@ -157,6 +157,8 @@ pub struct TrainReport {
     pub learner: Learner,
     /// TD steps (unused by the closed form).
     pub steps: usize,
+    /// Weight of the action deviations in the closed-form fit (unused by TD).
+    pub advantage_weight: f64,
     /// Seed.
     pub seed: u64,
     /// Training codes.
@@ -240,6 +242,7 @@ pub fn train(
         n_codes: codebook.len(),
         codebook: codebook.info(config.seed),
         batch_codes: td_config.batch_codes,
+        advantage_weight: td_config.advantage_weight,
         gamma: td_config.gamma,
         final_loss: loss.last().map_or(f64::NAN, |p| p.loss),
         loss,

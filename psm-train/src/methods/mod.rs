@@ -135,36 +135,19 @@ impl Method {
     }
 
     /// The tuning grid with `codebook` and `learner` in every candidate of the methods that
-    /// have them (PSM and GPI), without candidates that became the same (the closed form has no
-    /// TD steps); the other methods' grids are unchanged.
+    /// have them (PSM and GPI, whose candidates are then those of `learner`); the other
+    /// methods' grids are unchanged.
     pub fn tuning_grid_with(self, codebook: CodebookKind, learner: Learner) -> Vec<MethodConfig> {
-        let with = |c: psm::Config| {
-            let c = psm::Config {
-                codebook,
-                learner,
-                ..c
-            };
-            match learner {
-                Learner::Td => c,
-                Learner::ClosedForm => psm::Config {
-                    steps: 0,
-                    lr: 0.0,
-                    ..c
-                },
-            }
+        let grid = || {
+            psm::tuning_grid_for(learner)
+                .into_iter()
+                .map(move |c| psm::Config { codebook, ..c })
         };
-        let mut grid: Vec<MethodConfig> = Vec::new();
-        for c in self.tuning_grid() {
-            let c = match c {
-                MethodConfig::Psm(c) => MethodConfig::Psm(with(c)),
-                MethodConfig::Gpi(c) => MethodConfig::Gpi(with(c)),
-                other => other,
-            };
-            if !grid.contains(&c) {
-                grid.push(c);
-            }
+        match self {
+            Method::Psm => grid().map(MethodConfig::Psm).collect(),
+            Method::Gpi => grid().map(MethodConfig::Gpi).collect(),
+            _ => self.tuning_grid(),
         }
-        grid
     }
 
     /// The candidate configurations of the tuning protocol, the default first.

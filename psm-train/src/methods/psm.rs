@@ -10,6 +10,7 @@ use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::infer::device;
 use crate::infer::exact::{WarmStart, WeightProblem};
 use crate::learn::basis::Basis;
+use crate::learn::closed_form::ADVANTAGE_WEIGHT;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{fit, Learner};
 use crate::world::maps::GridMap;
@@ -54,6 +55,9 @@ pub struct Config {
     pub lr: f64,
     /// How the basis is fitted.
     pub learner: Learner,
+    /// Weight `β` of the action deviations in the closed-form fit (TD does not use it).
+    #[serde(default = "default_advantage_weight")]
+    pub advantage_weight: f64,
     /// Precision of the basis at inference.
     pub quantization: Quantization,
     /// How the int8 artifact stores each row's scale and offset.
@@ -70,30 +74,55 @@ impl Default for Config {
             steps: td.steps,
             lr: td.lr,
             learner: Learner::DEFAULT,
+            advantage_weight: td.advantage_weight,
             quantization: Quantization::Int8,
             encoding: RowEncoding::default(),
         }
     }
 }
 
-/// The default, twice the codes, twice the steps, and a smaller step size.
+/// [`ADVANTAGE_WEIGHT`], for results written before the field existed.
+fn default_advantage_weight() -> f64 {
+    ADVANTAGE_WEIGHT
+}
+
+/// The candidates of the default learner: [`tuning_grid_for`] of [`Learner::DEFAULT`].
 pub fn tuning_grid() -> Vec<Config> {
-    let d = Config::default();
-    vec![
-        d.clone(),
-        Config {
-            codes: 2 * d.codes,
-            ..d.clone()
-        },
-        Config {
-            steps: 2 * d.steps,
-            ..d.clone()
-        },
-        Config {
-            lr: 0.4,
-            ..d.clone()
-        },
-    ]
+    tuning_grid_for(Learner::DEFAULT)
+}
+
+/// The default (with `learner`) first, then three variations of what `learner` has: for the
+/// closed form the advantage weight `β` at 1 (the Frobenius fit), 10 and 100; for TD twice the
+/// codes, twice the steps and a smaller step size.
+pub fn tuning_grid_for(learner: Learner) -> Vec<Config> {
+    let d = Config {
+        learner,
+        ..Config::default()
+    };
+    match learner {
+        Learner::ClosedForm => std::iter::once(d.advantage_weight)
+            .chain([1.0, 10.0, 100.0])
+            .map(|advantage_weight| Config {
+                advantage_weight,
+                ..d.clone()
+            })
+            .collect(),
+        Learner::Td => vec![
+            d.clone(),
+            Config {
+                codes: 2 * d.codes,
+                ..d.clone()
+            },
+            Config {
+                steps: 2 * d.steps,
+                ..d.clone()
+            },
+            Config {
+                lr: 0.4,
+                ..d.clone()
+            },
+        ],
+    }
 }
 
 /// A trained PSM basis, ready to answer rewards.
@@ -126,6 +155,7 @@ pub fn learn(setting: &Setting<'_>, config: &Config) -> Result<Basis, Box<dyn Er
         steps: config.steps,
         lr: config.lr,
         seed: setting.seed,
+        advantage_weight: config.advantage_weight,
         ..TdConfig::default()
     };
     let spec = CodebookSpec::new(config.codebook, config.codes);

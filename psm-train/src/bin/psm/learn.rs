@@ -205,6 +205,9 @@ fn demo_config(
     if let Some(steps) = learn.steps {
         config.td.steps = steps;
     }
+    if let Some(beta) = learn.advantage_weight {
+        config.td.advantage_weight = beta;
+    }
     Ok((world, config))
 }
 
@@ -239,6 +242,9 @@ fn continuous_demo<E: TaskSource>(env: &E, args: &DemoArgs) -> Result<ExitCode, 
     config.td.k = args.learn.k;
     if let Some(steps) = args.learn.steps {
         config.td.steps = steps;
+    }
+    if let Some(beta) = args.learn.advantage_weight {
+        config.td.advantage_weight = beta;
     }
     let report = continuous_demo::run(env, &config, |line| eprintln!("{line}"))?;
     print!("{}", continuous_demo::table(&report));
@@ -616,6 +622,9 @@ pub fn train(args: TrainArgs) -> Result<ExitCode, Failure> {
     config.td.k = args.learn.k;
     if let Some(steps) = args.learn.steps {
         config.td.steps = steps;
+    }
+    if let Some(beta) = args.learn.advantage_weight {
+        config.td.advantage_weight = beta;
     }
     if config.n_codes == 0 {
         return Err("--codes must be at least 1".into());

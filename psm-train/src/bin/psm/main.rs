@@ -132,6 +132,10 @@ struct LearnArgs {
     /// the data's empirical model).
     #[arg(long, value_enum, default_value_t = Learner::DEFAULT)]
     learner: Learner,
+    /// Weight of the action deviations in the closed-form fit: 1 is the plain (Frobenius) fit,
+    /// larger values fit the part that decides the greedy action more closely [default: 30].
+    #[arg(long, value_parser = parse_advantage_weight)]
+    advantage_weight: Option<f64>,
     /// How the artifact stores each row's scale and offset: f16 (binary16 with a shift per
     /// array, k + 4 bytes per row) or f32 (k + 8 bytes per row).
     #[arg(long, value_enum, default_value_t = RowEncoding::default())]
@@ -149,6 +153,18 @@ fn parse_k(text: &str) -> Result<usize, String> {
         Err(format!(
             "k = {k} is not supported; use one of {:?}",
             device::SUPPORTED_K
+        ))
+    }
+}
+
+/// `--advantage-weight`: a positive, finite weight.
+fn parse_advantage_weight(text: &str) -> Result<f64, String> {
+    let beta: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if beta.is_finite() && beta > 0.0 {
+        Ok(beta)
+    } else {
+        Err(format!(
+            "the advantage weight must be positive and finite, got {beta}"
         ))
     }
 }

@@ -545,8 +545,8 @@ mod tests {
             assert_eq!(kinds, ["reach", "reach_avoid"]);
             let compared = results.comparisons.get(name).map(|c| &c["pointmass"]);
             assert_eq!(compared.is_none(), name == "psm");
-            // PSM and GPI try their whole grid on the tuning seed and run the best of it: two
-            // candidates in closed form (the TD settings drop out), four for the others; a
+            // Every method with something to tune tries its four candidates on the tuning seed
+            // and runs the best of them (PSM and GPI in closed form: four advantage weights); a
             // method with one candidate is not tried.
             let t = &results.tuning["pointmass"][name];
             assert_eq!(t.chosen_config(), &r.config);
@@ -559,7 +559,6 @@ mod tests {
                 (t.candidates.len(), tried.len()),
                 match name.as_str() {
                     "uniform_sr_greedy" => (1, 0),
-                    "psm" | "gpi" => (2, 2),
                     _ => (4, 4),
                 }
             );
@@ -573,8 +572,8 @@ mod tests {
         assert!(psm["normalized_return"]["low"].is_f64() && psm.get("q_error").is_none());
         // No ablations on the plants: the field is left out.
         assert!(json.get("ablations").is_none());
-        // Tuning: PSM's and GPI's two candidates on one seed; then the two evaluation seeds.
-        assert_eq!(job_count(&config), 2 + 2 + 2);
+        // Tuning: PSM's and GPI's four candidates on one seed; then the two evaluation seeds.
+        assert_eq!(job_count(&config), 4 + 4 + 2);
         let table = markdown(&results);
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {
