@@ -59,8 +59,9 @@ impl Learner {
     }
 }
 
-/// Fits the orthonormalized basis of `codebook` to `dataset` with `learner`; TD reports its
-/// loss every few steps to `progress` (the closed form has no loss curve).
+/// Fits the basis of `codebook` to `dataset` with `learner`, orthonormalized and spread for int8
+/// ([`Basis::spread_rows`]); TD reports its loss every few steps to `progress` (the closed form
+/// has no loss curve).
 pub fn fit(
     dataset: &Dataset,
     codebook: &Codebook,
@@ -78,6 +79,7 @@ pub fn fit(
         }
     };
     basis.orthonormalize();
+    basis.spread_rows();
     Ok((basis, report))
 }
 
