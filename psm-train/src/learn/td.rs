@@ -69,8 +69,8 @@ pub struct TdConfig {
     pub advantage_weight: f64,
 }
 
-/// [`ADVANTAGE_WEIGHT`], for configurations written before the field existed.
-fn default_advantage_weight() -> f64 {
+/// [`ADVANTAGE_WEIGHT`], for configurations and results written before the field existed.
+pub(crate) fn default_advantage_weight() -> f64 {
     ADVANTAGE_WEIGHT
 }
 

@@ -28,8 +28,8 @@ pub enum Learner {
     /// Temporal differences on the measures of the transitions (the paper's algorithm).
     Td,
     /// The best rank-`k` fit of the codes' exact measures on the dataset's empirical model, with
-    /// their action deviations weighted by [`TdConfig::advantage_weight`] (tabular data only; at full rank
-    /// the measures TD would reach with an exact fit).
+    /// their action deviations weighted by [`TdConfig::advantage_weight`] (tabular data only;
+    /// at full rank the measures TD would reach with an exact fit).
     ClosedForm,
 }
 

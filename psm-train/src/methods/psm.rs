@@ -10,7 +10,6 @@ use crate::data::codebook::{CodebookKind, CodebookSpec};
 use crate::infer::device;
 use crate::infer::exact::{WarmStart, WeightProblem};
 use crate::learn::basis::Basis;
-use crate::learn::closed_form::ADVANTAGE_WEIGHT;
 use crate::learn::td::TdConfig;
 use crate::learn::training::{fit, Learner};
 use crate::world::maps::GridMap;
@@ -56,7 +55,7 @@ pub struct Config {
     /// How the basis is fitted.
     pub learner: Learner,
     /// Weight `β` of the action deviations in the closed-form fit (TD does not use it).
-    #[serde(default = "default_advantage_weight")]
+    #[serde(default = "crate::learn::td::default_advantage_weight")]
     pub advantage_weight: f64,
     /// Precision of the basis at inference.
     pub quantization: Quantization,
@@ -79,11 +78,6 @@ impl Default for Config {
             encoding: RowEncoding::default(),
         }
     }
-}
-
-/// [`ADVANTAGE_WEIGHT`], for results written before the field existed.
-fn default_advantage_weight() -> f64 {
-    ADVANTAGE_WEIGHT
 }
 
 /// The candidates of the default learner: [`tuning_grid_for`] of [`Learner::DEFAULT`].
