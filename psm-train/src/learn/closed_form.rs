@@ -7,8 +7,8 @@
 //! fit minimizes `Σ (mean error)² + β² Σ (deviation error)²` (summed over rows and codes): the
 //! SVD of the measures with their deviations scaled by `β`, scaled back by `1/β` afterwards.
 //! `β = 1` is the plain Frobenius fit, the yardstick the TD learner is tested against;
-//! [`ADVANTAGE_WEIGHT`] is what `--learner closed-form` uses (README, "Goal codes fitted in
-//! closed form").
+//! [`ADVANTAGE_WEIGHT`] is the default of `--learner closed-form` (`--advantage-weight`), and the
+//! study tunes `β` over 30, 1, 10 and 100 (README, "Goal codes fitted in closed form").
 
 use crate::data::codebook::Codebook;
 use crate::eval::oracle::successor_measure;
