@@ -319,15 +319,6 @@ pub struct Row<'a> {
 }
 
 impl Row<'_> {
-    /// Whether `other` is the same constraint: the same bytes, scale and offset. Successor
-    /// measures repeat rows (in a deterministic world every `(s, a)` that leads to the same
-    /// cell has the same row), and the solver keeps one copy of each in its working set.
-    pub fn same_as(&self, other: &Row<'_>) -> bool {
-        self.b.to_bits() == other.b.to_bits()
-            && self.scale.to_bits() == other.scale.to_bits()
-            && self.q == other.q
-    }
-
     /// Returns `φᵀw + b`, the row's successor-measure value at `w`.
     #[inline]
     pub fn value(&self, w: &[f32]) -> f32 {

@@ -49,6 +49,53 @@ pub(crate) unsafe extern "C" fn dot_lanes(q: *const u8, w: *const f32, blocks: u
     )
 }
 
+/// [`dot_lanes`] with `x` in `f32`: the lanes `a_l = Σᵢ x[4i + l] · y[4i + l]`, eight entries
+/// per step (two blocks), summed as `((a₀ + a₁) + a₂) + a₃`.
+///
+/// # Safety
+/// `x` and `y` must be valid for `4·blocks` `f32` each (4-byte aligned), and `blocks ≥ 1`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn dot_lanes_f32(x: *const f32, y: *const f32, blocks: usize) -> f32 {
+    // SAFETY (of the body): reads only what the caller's contract names; uses caller-saved
+    // registers only (`s0`–`s15`, `r0`–`r3`).
+    core::arch::naked_asm!(
+        ".fpu fpv4-sp-d16",
+        "movs r3, #0",
+        "vmov s0, s1, r3, r3",
+        "vmov s2, s3, r3, r3",
+        "lsrs r3, r2, #1",
+        "beq 3f",
+        "2:",
+        "vldmia r0!, {{s4-s11}}",
+        "vldmia r1!, {{s12-s15}}",
+        "vmla.f32 s0, s4, s12",
+        "vmla.f32 s1, s5, s13",
+        "vmla.f32 s2, s6, s14",
+        "vmla.f32 s3, s7, s15",
+        "vldmia r1!, {{s12-s15}}",
+        "vmla.f32 s0, s8, s12",
+        "vmla.f32 s1, s9, s13",
+        "vmla.f32 s2, s10, s14",
+        "vmla.f32 s3, s11, s15",
+        "subs r3, r3, #1",
+        "bne 2b",
+        "3:",
+        "lsls r2, r2, #31",
+        "beq 4f",
+        "vldmia r0!, {{s4-s7}}",
+        "vldmia r1!, {{s12-s15}}",
+        "vmla.f32 s0, s4, s12",
+        "vmla.f32 s1, s5, s13",
+        "vmla.f32 s2, s6, s14",
+        "vmla.f32 s3, s7, s15",
+        "4:",
+        "vadd.f32 s0, s0, s1",
+        "vadd.f32 s0, s0, s2",
+        "vadd.f32 s0, s0, s3",
+        "bx lr",
+    )
+}
+
 /// `s − a₀b₀ − a₁b₁ − … − a_{n−1}b_{n−1}`, one product at a time in order (four per step,
 /// then the remainder one by one).
 ///
@@ -162,6 +209,142 @@ pub(crate) unsafe extern "C" fn add_row(alpha: f32, acc: *mut f32, q: *const u8,
         "bne 2b",
         "pop {{r4, r5}}",
         "bx lr",
+    )
+}
+
+/// Adds `sign · x xᵀ` to the lower triangle of the row-major `k × k` matrix at `h`: row `i`,
+/// entries `j ≤ i`, gets `(sign · xᵢ) · xⱼ` added, four entries per step.
+///
+/// # Safety
+/// `h` must be valid for reads and writes of `k·k` `f32`, `x` for reads of `k` (both 4-byte
+/// aligned, not overlapping), and `k ≥ 1`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn add_outer_lower(sign: f32, h: *mut f32, x: *const f32, k: usize) {
+    // SAFETY (of the body): reads and writes only what the caller's contract names; r4-r6 are
+    // saved and restored, the rest are caller-saved.
+    core::arch::naked_asm!(
+        ".fpu fpv4-sp-d16",
+        "push {{r4, r5, r6, lr}}",
+        // r0: row i, r1: x, r2: k, r3: entries of row i (i + 1), r4: x[i].
+        "movs r3, #1",
+        "mov r4, r1",
+        "2:",
+        "vldmia r4!, {{s1}}",
+        "vmul.f32 s1, s0, s1",
+        "mov r12, r0",
+        "mov lr, r1",
+        "lsrs r5, r3, #2",
+        "beq 4f",
+        "3:",
+        "vldmia lr!, {{s2-s5}}",
+        "vldm r12, {{s6-s9}}",
+        "vmla.f32 s6, s1, s2",
+        "vmla.f32 s7, s1, s3",
+        "vmla.f32 s8, s1, s4",
+        "vmla.f32 s9, s1, s5",
+        "vstmia r12!, {{s6-s9}}",
+        "subs r5, r5, #1",
+        "bne 3b",
+        "4:",
+        "ands r6, r3, #3",
+        "beq 6f",
+        "5:",
+        "vldmia lr!, {{s2}}",
+        "vldr s6, [r12]",
+        "vmla.f32 s6, s1, s2",
+        "vstmia r12!, {{s6}}",
+        "subs r6, r6, #1",
+        "bne 5b",
+        "6:",
+        "add r0, r0, r2, lsl #2",
+        "adds r3, r3, #1",
+        "cmp r3, r2",
+        "bls 2b",
+        "pop {{r4, r5, r6, pc}}",
+    )
+}
+
+/// Factors the symmetric positive definite matrix in the lower triangle of the row-major
+/// `k × k` matrix at `h` in place, `H = LLᵀ`, as the portable `cholesky` does: entry `(i, j)`,
+/// `j ≤ i` in order, is `hᵢⱼ − Σ_{m<j} lᵢₘlⱼₘ` (subtracted one product at a time, four per
+/// step), divided by `lⱼⱼ`, or its square root on the diagonal. Returns 0 at the first pivot
+/// that is not positive and finite (the factor is then partial), else 1.
+///
+/// # Safety
+/// `h` must be valid for reads and writes of `k·k` `f32` (4-byte aligned), and `k ≥ 1`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn cholesky_lower(h: *mut f32, k: usize) -> u32 {
+    // SAFETY (of the body): reads and writes only what the caller's contract names; r4-r8 are
+    // saved and restored, the rest are caller-saved.
+    core::arch::naked_asm!(
+        ".fpu fpv4-sp-d16",
+        "push {{r4, r5, r6, r7, r8, lr}}",
+        // r0: h, r1: row stride in bytes, r2: row i, r3: i, r4: row j, r5: j.
+        "lsls r1, r1, #2",
+        "mov r2, r0",
+        "movs r3, #0",
+        "movw r8, #0",
+        "movt r8, #0x7f80",
+        "vmov s10, r8",
+        "2:",
+        "mov r4, r0",
+        "movs r5, #0",
+        "3:",
+        "add r8, r2, r5, lsl #2",
+        "vldr s0, [r8]",
+        // s0 -= Σ_{m<j} row_i[m]·row_j[m], in order.
+        "mov r6, r2",
+        "mov r7, r4",
+        "lsrs r12, r5, #2",
+        "beq 5f",
+        "4:",
+        "vldmia r6!, {{s2-s5}}",
+        "vldmia r7!, {{s6-s9}}",
+        "vmls.f32 s0, s2, s6",
+        "vmls.f32 s0, s3, s7",
+        "vmls.f32 s0, s4, s8",
+        "vmls.f32 s0, s5, s9",
+        "subs r12, r12, #1",
+        "bne 4b",
+        "5:",
+        "ands lr, r5, #3",
+        "beq 7f",
+        "6:",
+        "vldmia r6!, {{s2}}",
+        "vldmia r7!, {{s6}}",
+        "vmls.f32 s0, s2, s6",
+        "subs lr, lr, #1",
+        "bne 6b",
+        "7:",
+        "cmp r5, r3",
+        "beq 8f",
+        // Off the diagonal: divide by l_jj (r7 now points at it).
+        "vldr s1, [r7]",
+        "vdiv.f32 s0, s0, s1",
+        "vstr s0, [r8]",
+        "adds r5, r5, #1",
+        "add r4, r4, r1",
+        "b 3b",
+        "8:",
+        // The pivot: positive and below infinity (NaN fails the first test), then its root.
+        "vcmp.f32 s0, #0",
+        "vmrs APSR_nzcv, fpscr",
+        "ble 9f",
+        "vcmp.f32 s0, s10",
+        "vmrs APSR_nzcv, fpscr",
+        "bge 9f",
+        "vsqrt.f32 s0, s0",
+        "vstr s0, [r8]",
+        "add r2, r2, r1",
+        "adds r3, r3, #1",
+        "lsrs r12, r1, #2",
+        "cmp r3, r12",
+        "blo 2b",
+        "movs r0, #1",
+        "pop {{r4, r5, r6, r7, r8, pc}}",
+        "9:",
+        "movs r0, #0",
+        "pop {{r4, r5, r6, r7, r8, pc}}",
     )
 }
 

@@ -3,11 +3,10 @@
 //! dual bound of its multipliers.
 
 use super::linalg::{
-    add_outer, add_scaled, axpy, cholesky, distance2, dot, norm, restore_lower, save_upper,
-    solve_cholesky, sqrtf,
+    add_outer, axpy, cholesky, distance2, dot, norm, restore_lower, save_upper, solve_cholesky,
+    sqrtf,
 };
 use super::{Phase, SolveStatus, Solver};
-use crate::artifact::Artifact;
 
 /// Gradient norm, relative to the sum of the magnitudes of its terms, at which a subproblem
 /// counts as solved (`f32` rounding leaves about `1e-7` of that sum).
@@ -115,12 +114,7 @@ impl<const K: usize> Solver<K> {
     /// objective is the augmented Lagrangian `−ĉᵀx + Σ max(0, λᵢ − ρŝᵢ)²/2ρ` with
     /// `ŝᵢ = φ̂ᵢᵀx + b̂ᵢ`, the ball's term, the trust region's penalty
     /// `ρ Σ max(0, |xⱼ − oⱼ| − δ)²/2` and `‖x − z‖²/2τ`.
-    fn merit(
-        &mut self,
-        artifact: &Artifact<'_>,
-        x: &[f32; K],
-        mut grad: Option<&mut [f32; K]>,
-    ) -> (f32, u64, f32) {
+    fn merit(&mut self, x: &[f32; K], mut grad: Option<&mut [f32; K]>) -> (f32, u64, f32) {
         let rho = self.config.penalty;
         let prox = self.config.prox;
         let mut f = -dot(&self.it.c, x);
@@ -131,10 +125,7 @@ impl<const K: usize> Solver<K> {
                 *g = -c;
             }
         }
-        for e in self.set.held_mut() {
-            let Some(row) = artifact.row(e.row()) else {
-                continue;
-            };
+        for (e, row) in self.set.rows_mut() {
             let p = e.lambda - rho * row.value(x) * e.inv_norm;
             if let Some(g) = grad.as_deref_mut() {
                 e.set_active(p > 0.0);
@@ -170,10 +161,10 @@ impl<const K: usize> Solver<K> {
     }
 
     /// `F(y)` and `∇F(y)`; a Newton step on it unless the subproblem is solved.
-    pub(super) fn gradient(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn gradient(&mut self) {
         let mut g = [0.0; K];
         let y = self.it.y;
-        let (f, active, scale) = self.merit(artifact, &y, Some(&mut g));
+        let (f, active, scale) = self.merit(&y, Some(&mut g));
         self.row_ops += self.set.len as u64 + active + 4;
         self.inner.pen_ball =
             (self.inner.nu_ball - self.config.penalty * self.ball_slack(&self.it.y)).max(0.0);
@@ -206,7 +197,7 @@ impl<const K: usize> Solver<K> {
     /// `H = κI + ρ Σ_active φ̂ᵢφ̂ᵢᵀ + ρ·yyᵀ/R² (ball active) + ρ·Σ eⱼeⱼᵀ (box active at j)`,
     /// `κ = 1/τ (+ ball multiplier/R)`, formed in the lower triangle of `h` and solved by
     /// Cholesky (`H ⪰ κI` is positive definite). The step is capped at `2δ`.
-    pub(super) fn newton_direction(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn newton_direction(&mut self) {
         let rho = self.config.penalty;
         let mut curvature = self.config.prox;
         let mut ball = 0.0;
@@ -231,21 +222,21 @@ impl<const K: usize> Solver<K> {
         let root_rho = sqrtf(rho);
         let mut x = [0.0f32; K];
         let mut added = 0u64;
-        for (j, e) in self.set.held().iter().enumerate() {
+        for (j, (e, row)) in self.set.rows().enumerate() {
             let bit = 1u64.checked_shl(j as u32).unwrap_or(0);
             let wanted = if mask.is_some() {
                 changed & bit != 0
             } else {
                 e.active()
             };
-            let Some(row) = artifact.row(e.row()).filter(|_| wanted) else {
+            if !wanted {
                 continue;
-            };
+            }
             // A row kept in the matrix and no longer active is taken off.
             let sign = if kept & bit != 0 { -1.0 } else { 1.0 };
             let a = root_rho * row.scale * e.inv_norm;
-            for (x, &q) in x.iter_mut().zip(row.q) {
-                *x = a * f32::from(q as i8);
+            for (x, &q) in x.iter_mut().zip(&row.q) {
+                *x = a * q;
             }
             add_outer(&mut self.inner.h, &x, sign);
             added += 1;
@@ -255,6 +246,9 @@ impl<const K: usize> Solver<K> {
         }
         self.set.gram = mask;
         self.row_ops += added * (1 + K.div_ceil(2) as u64);
+        if ball != 0.0 {
+            add_outer(&mut self.inner.h, &self.it.y, ball);
+        }
         let delta = self.it.delta;
         for (i, (hi, (&yi, &oi))) in self
             .inner
@@ -263,7 +257,6 @@ impl<const K: usize> Solver<K> {
             .zip(self.it.y.iter().zip(&self.it.o))
             .enumerate()
         {
-            add_scaled(hi.get_mut(..=i).unwrap_or(&mut []), &self.it.y, ball * yi);
             if let Some(hii) = hi.get_mut(i) {
                 *hii += curvature;
                 if (yi - oi).abs() > delta {
@@ -290,10 +283,10 @@ impl<const K: usize> Solver<K> {
     }
 
     /// Backtracking (Armijo) along the Newton direction.
-    pub(super) fn line_search(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn line_search(&mut self) {
         let mut x = self.it.y;
         axpy(self.inner.alpha, &self.inner.d, &mut x);
-        let (f, _, _) = self.merit(artifact, &x, None);
+        let (f, _, _) = self.merit(&x, None);
         self.row_ops += self.set.len as u64 + 4;
         let slope = self.inner.alpha * self.inner.slope;
         // Allow for the rounding of F in f32, far above the decrease near the end.
@@ -311,16 +304,14 @@ impl<const K: usize> Solver<K> {
     }
 
     /// `λᵢ ← max(0, λᵢ − ρŝᵢ(y))`, the ball's too, and the proximal centre moves to `y`.
-    pub(super) fn update(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn update(&mut self) {
         let rho = self.config.penalty;
         let mut violation = 0.0f32;
         let (len, y) = (self.set.len, self.it.y);
-        for e in self.set.held_mut() {
-            if let Some(row) = artifact.row(e.row()) {
-                let s = row.value(&y) * e.inv_norm;
-                e.lambda = (e.lambda - rho * s).max(0.0);
-                violation = violation.max(-s);
-            }
+        for (e, row) in self.set.rows_mut() {
+            let s = row.value(&y) * e.inv_norm;
+            e.lambda = (e.lambda - rho * s).max(0.0);
+            violation = violation.max(-s);
         }
         let gb = self.ball_slack(&self.it.y);
         self.inner.nu_ball = (self.inner.nu_ball - rho * gb).max(0.0);
@@ -340,10 +331,10 @@ impl<const K: usize> Solver<K> {
     }
 
     /// The dual bound `R‖ĉ + Σλᵢφ̂ᵢ‖ + Σλᵢb̂ᵢ` of the working set's multipliers.
-    pub(super) fn bound(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn bound(&mut self) {
         let mut q = self.it.c;
         let mut lb = 0.0f32;
-        for (e, row) in self.set.rows(artifact) {
+        for (e, row) in self.set.rows() {
             if e.lambda > 0.0 {
                 row.add_scaled_to(e.lambda * e.inv_norm, &mut q);
                 lb += e.lambda * row.b * e.inv_norm;
@@ -363,7 +354,7 @@ impl<const K: usize> Solver<K> {
         } else if self.out_of_budget() {
             self.finish(SolveStatus::Repaired);
         } else {
-            self.begin_separation(artifact);
+            self.begin_separation();
         }
     }
 }

@@ -11,6 +11,35 @@ pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// `((a₀ + a₁) + a₂) + a₃ + t` of the four lanes `a_l = Σᵢ x[4i + l]·y[4i + l]` over the
+/// common blocks of four, each accumulated in order, and the remainder `t` summed in order:
+/// the rounding of [`crate::artifact::Row::dot`] before its scale. On the Cortex-M4F's FPU
+/// eight entries per step (`vfp.rs`).
+#[inline(always)]
+#[allow(unsafe_code)]
+pub(super) fn dot_lanes(x: &[f32], y: &[f32]) -> f32 {
+    let (x4, x_rest) = x.as_chunks::<4>();
+    let (y4, y_rest) = y.as_chunks::<4>();
+    let blocks = x4.len().min(y4.len());
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    let sum = if blocks == 0 {
+        0.0
+    } else {
+        // SAFETY: `x4` and `y4` hold at least `blocks ≥ 1` blocks of four entries each.
+        unsafe { crate::vfp::dot_lanes_f32(x4.as_ptr().cast(), y4.as_ptr().cast(), blocks) }
+    };
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    let sum = {
+        let mut acc = glam::Vec4::ZERO;
+        for (x, y) in x4.iter().zip(y4).take(blocks) {
+            acc += glam::Vec4::from_array(*x) * glam::Vec4::from_array(*y);
+        }
+        acc.element_sum()
+    };
+    let tail: f32 = x_rest.iter().zip(y_rest).map(|(x, y)| x * y).sum();
+    sum + tail
+}
+
 /// `‖a‖₂`.
 pub(super) fn norm(a: &[f32]) -> f32 {
     sqrtf(dot(a, a))
@@ -87,9 +116,17 @@ pub(super) fn restore_lower<const K: usize>(h: &mut [[f32; K]; K], diag: &[f32; 
     }
 }
 
-/// Adds `sign·xxᵀ` to the lower triangle of `h`.
+/// Adds `sign·xxᵀ` to the lower triangle of `h` (row `i` gets `(sign·xᵢ)·x` on its first
+/// `i + 1` entries): on the Cortex-M4F one FPU kernel for the whole triangle.
 #[inline]
+#[allow(unsafe_code)]
 pub(super) fn add_outer<const K: usize>(h: &mut [[f32; K]; K], x: &[f32; K], sign: f32) {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    if K > 0 {
+        // SAFETY: `h` holds `K·K` contiguous `f32`, `x` `K`, and they are distinct borrows.
+        unsafe { crate::vfp::add_outer_lower(sign, h.as_mut_ptr().cast(), x.as_ptr(), K) };
+        return;
+    }
     for (i, (hi, &xi)) in h.iter_mut().zip(x).enumerate() {
         let (Some(hi), Some(x)) = (hi.get_mut(..=i), x.get(..=i)) else {
             break;
@@ -160,9 +197,16 @@ pub(super) fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Factors the symmetric positive definite matrix in the lower triangle of `h` in place,
-/// `H = LLᵀ` (the upper triangle is left alone); `false` on a pivot that is not positive.
+/// `H = LLᵀ` (the upper triangle is left alone); `false` on a pivot that is not positive. On
+/// the Cortex-M4F one FPU kernel, the same operations in the same order.
 #[inline]
+#[allow(unsafe_code)]
 pub(super) fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    if K > 0 {
+        // SAFETY: `h` holds `K·K` contiguous `f32`.
+        return unsafe { crate::vfp::cholesky_lower(h.as_mut_ptr().cast(), K) } != 0;
+    }
     for i in 0..K {
         let (done, rest) = h.split_at_mut(i);
         let Some(hi) = rest.first_mut() else {
@@ -188,28 +232,26 @@ pub(super) fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
     true
 }
 
-/// `x = (LLᵀ)⁻¹r` for the factor `L` in the lower triangle of `l`.
+/// `x = (LLᵀ)⁻¹r` for the factor `L` in the lower triangle of `l`: forward substitution by
+/// rows (`xᵢ ← (xᵢ − Σ_{m<i} lᵢₘxₘ)/lᵢᵢ`, the sum in order, formed as `0 − lᵢ₀x₀ − …` whose
+/// rounding is the sum's negated), back substitution by columns, both on the FPU kernels.
 #[inline]
 pub(super) fn solve_cholesky<const K: usize>(l: &[[f32; K]; K], r: &[f32; K]) -> [f32; K] {
     let mut x = *r;
-    for i in 0..K {
-        let Some(li) = l.get(i) else { break };
-        let s: f32 = li.iter().zip(&x).take(i).map(|(a, b)| a * b).sum();
-        if let (Some(xi), Some(&d)) = (x.get_mut(i), li.get(i)) {
-            *xi = (*xi - s) / d;
-        }
-    }
-    for i in (0..K).rev() {
-        let (Some(li), Some(&xi)) = (l.get(i), x.get(i)) else {
+    for (i, li) in l.iter().enumerate() {
+        let (done, rest) = x.split_at_mut(i);
+        let (Some(xi), Some(&d)) = (rest.first_mut(), li.get(i)) else {
             break;
         };
-        let xi = xi / li.get(i).copied().unwrap_or(f32::NAN);
-        if let Some(slot) = x.get_mut(i) {
-            *slot = xi;
-        }
-        for (xk, a) in x.iter_mut().zip(li).take(i) {
-            *xk -= a * xi;
-        }
+        *xi = (*xi + sub_products(0.0, li, done)) / d;
+    }
+    for (i, li) in l.iter().enumerate().rev() {
+        let (done, rest) = x.split_at_mut(i);
+        let (Some(xi), Some(&d)) = (rest.first_mut(), li.get(i)) else {
+            break;
+        };
+        *xi /= d;
+        add_scaled(done, li, -*xi);
     }
     x
 }

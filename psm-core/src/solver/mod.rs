@@ -3,8 +3,9 @@
 //! For a reward `r`, the core maximizes `cᵀw` with `c = Σ_{s⁺} r(s⁺) φ̄(s⁺)` subject to
 //! `φᵢᵀw + bᵢ ≥ 0` for every row `i = (s,a,s⁺)` and `‖w‖₂ ≤ R`. Few rows bind at the optimum
 //! (on `fourrooms` with `k = 32`: 32 of 23 120), so the solver keeps a working set of at most
-//! `2K` ([`Solver::WORKING_SET`]) row indices with their multipliers, re-reads those rows from
-//! the artifact by index, and alternates two kinds of work:
+//! `2K` ([`Solver::WORKING_SET`]) row indices with their multipliers and a copy of each row in
+//! `f32` (8.5 KiB at `k = 32`, so that its sweeps neither decode the artifact nor convert bytes),
+//! and alternates two kinds of work:
 //!
 //! * **Restricted solve** (`inner.rs`). The problem restricted to the working set, the ball and
 //!   a box trust region `|wⱼ − oⱼ| ≤ δ` around the best feasible point `o` is solved by a few
@@ -374,7 +375,7 @@ impl<const K: usize> Solver<K> {
             axpy(self.it.delta / (c_max * inv), &self.it.c, &mut self.it.y);
             project_ball(&mut self.it.y, self.it.radius);
             self.it.bounded = true;
-            self.begin_separation(artifact);
+            self.begin_separation();
         } else {
             self.it.o = anchor(artifact);
             self.cert.status = SolveStatus::Trivial;
@@ -453,11 +454,11 @@ impl<const K: usize> Solver<K> {
         match self.phase {
             Phase::Idle | Phase::Done => {}
             Phase::Separate | Phase::Check => self.scan(artifact, left),
-            Phase::Gradient => self.gradient(artifact),
-            Phase::Newton => self.newton_direction(artifact),
-            Phase::LineSearch => self.line_search(artifact),
-            Phase::Update => self.update(artifact),
-            Phase::Bound => self.bound(artifact),
+            Phase::Gradient => self.gradient(),
+            Phase::Newton => self.newton_direction(),
+            Phase::LineSearch => self.line_search(),
+            Phase::Update => self.update(),
+            Phase::Bound => self.bound(),
         }
     }
 

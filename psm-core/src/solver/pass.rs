@@ -57,9 +57,9 @@ impl<const K: usize> Pass<K> {
 impl<const K: usize> Solver<K> {
     /// Starts a separation pass at `y`: the working set ordered for it
     /// (`WorkingSet::prepare`), nothing found yet.
-    pub(super) fn begin_separation(&mut self, artifact: &Artifact<'_>) {
+    pub(super) fn begin_separation(&mut self) {
         let y = self.it.y;
-        self.row_ops += self.set.prepare(artifact, &y);
+        self.row_ops += self.set.prepare(&y);
         self.pass.added = false;
         self.restart_pass();
         self.phase = Phase::Separate;
@@ -136,7 +136,7 @@ impl<const K: usize> Solver<K> {
                 };
                 if separating {
                     self.pass.t_min = self.pass.t_min.min(t);
-                    if self.set.offer(artifact, index, t, &row) == Offered::Added {
+                    if self.set.offer(index, t, &row) == Offered::Added {
                         self.pass.added = true;
                     }
                     spent += 1;

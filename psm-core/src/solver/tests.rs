@@ -5,19 +5,19 @@ use crate::artifact::tests::{box_artifact, Owned};
 use crate::policy::{greedy_action, q_value};
 use std::vec::Vec;
 
-const WORKSPACE_32: usize = 6032;
+const WORKSPACE_32: usize = 6032 + 64 * (32 * 4 + 8);
 
 #[test]
 fn workspace_is_a_few_vectors_of_k_and_the_working_set() {
     // Seven [f32; K] vectors, the K × K Newton matrix, the pass's [i16; K], 2K working-set
-    // entries of 12 bytes and a few scalars.
+    // entries of 12 bytes with their rows in f32 (4K + 8 bytes each) and a few scalars.
     assert_eq!(Solver::<32>::WORKSPACE_BYTES, WORKSPACE_32);
-    const { assert!(Solver::<32>::WORKSPACE_BYTES <= 6 * 1024) };
+    const { assert!(Solver::<32>::WORKSPACE_BYTES <= 15 * 1024) };
     assert_eq!(Solver::<32>::WORKING_SET, 64);
     // It grows with K only; nothing grows with the number of rows.
     assert_eq!(
         Solver::<64>::WORKSPACE_BYTES - Solver::<32>::WORKSPACE_BYTES,
-        32 * (7 * 4 + 2 + 2 * 12) + (64 * 64 - 32 * 32) * 4
+        32 * (7 * 4 + 2 + 2 * 12 + 2 * 8) + (64 * 64 - 32 * 32) * 4 * 3
     );
 }
 
@@ -111,6 +111,11 @@ fn tiny_offsets_buy_no_objective() {
 
 /// A random basis of `n` states, 2 actions and `k = 4` with `b > 0`: `w = 0` is feasible.
 fn random_artifact(n: u16, seed: u64) -> Owned {
+    random_artifact_k(n, 4, seed)
+}
+
+/// [`random_artifact`] with `k` coefficients a row.
+fn random_artifact_k(n: u16, k: usize, seed: u64) -> Owned {
     let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let mut next = move || {
         state ^= state << 13;
@@ -119,14 +124,39 @@ fn random_artifact(n: u16, seed: u64) -> Owned {
         state
     };
     let rows = n as usize * 2 * n as usize;
-    let q: Vec<i8> = (0..rows * 4).map(|_| (next() % 255) as i8).collect();
+    let q: Vec<i8> = (0..rows * k).map(|_| (next() % 255) as i8).collect();
     let b: Vec<f32> = (0..rows)
         .map(|_| 0.05 + (next() % 1000) as f32 / 1000.0)
         .collect();
-    let phibar: Vec<f32> = (0..n as usize * 4)
+    let phibar: Vec<f32> = (0..n as usize * k)
         .map(|_| (next() % 2001) as f32 / 1000.0 - 1.0)
         .collect();
-    Owned::new(n, 2, 4, &q, &b, &phibar)
+    Owned::new(n, 2, k as u16, &q, &b, &phibar)
+}
+
+/// The working set's `f32` copy of a row gives the artifact row's value and update bit for bit,
+/// so holding rows in `f32` leaves every solve unchanged.
+#[test]
+fn held_rows_round_as_the_artifact_rows() {
+    fn check<const K: usize>(bytes: &[u8], seed: u64) {
+        let art = Artifact::decode(bytes).unwrap();
+        let mut x = [0.0f32; K];
+        for (j, x) in x.iter_mut().enumerate() {
+            *x = (j as f32 * 0.37 + seed as f32).sin() * 3.1;
+        }
+        for row in art.rows() {
+            let held = working_set::HeldRow::<K>::of(&row);
+            assert_eq!(held.value(&x).to_bits(), row.value(&x).to_bits());
+            let (mut a, mut b) = (x, x);
+            held.add_scaled_to(-0.7, &mut a);
+            row.add_scaled_to(-0.7, &mut b);
+            assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
+        }
+    }
+    for seed in 0..4 {
+        check::<4>(&random_artifact(6, seed).encode(), seed);
+        check::<6>(&random_artifact_k(6, 6, seed).encode(), seed);
+    }
 }
 
 #[test]

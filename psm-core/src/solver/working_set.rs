@@ -1,4 +1,6 @@
-//! The working set: at most `2K` rows of the basis, held by index with their multipliers.
+//! The working set: at most `2K` rows of the basis, held by index with their multipliers and
+//! a copy of each row in `f32` ([`HeldRow`]), which the restricted solve's sweeps read without
+//! decoding the artifact or converting its bytes.
 //!
 //! Between passes the slots `..len` hold the rows of the restricted problem. A pass first
 //! orders them ([`WorkingSet::prepare`]): rows with a positive multiplier take the slots
@@ -8,8 +10,63 @@
 //! held row, so that violated rows crossed first replace the slackest held ones. The methods
 //! called from one place carry `#[inline]`, for the reason given in `linalg.rs`.
 
-use super::linalg::sqrtf;
-use crate::artifact::{Artifact, Row};
+use super::linalg::{add_scaled, dot_lanes, sqrtf};
+use crate::artifact::Row;
+
+/// A held row in `f32`: its coefficients (exact copies of its `i8`s), its scale and its offset.
+/// Its dot product rounds as [`Row::dot`] does, so the solve is the same as on the artifact's
+/// bytes, at half the instructions per multiply-add on the Cortex-M4F.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct HeldRow<const K: usize> {
+    /// The quantized coefficients as `f32`.
+    pub(super) q: [f32; K],
+    /// Dequantization scale.
+    pub(super) scale: f32,
+    /// Offset `bᵢ`.
+    pub(super) b: f32,
+}
+
+impl<const K: usize> HeldRow<K> {
+    const EMPTY: Self = HeldRow {
+        q: [0.0; K],
+        scale: 0.0,
+        b: 0.0,
+    };
+
+    /// The copy of `row`.
+    pub(super) fn of(row: &Row<'_>) -> Self {
+        let mut q = [0.0; K];
+        for (x, &byte) in q.iter_mut().zip(row.q) {
+            *x = f32::from(byte as i8);
+        }
+        HeldRow {
+            q,
+            scale: row.scale,
+            b: row.b,
+        }
+    }
+
+    /// Whether `other` is the same constraint: the same coefficients, scale and offset (bit
+    /// for bit). Successor measures repeat rows (in a deterministic world every `(s, a)` that
+    /// leads to the same cell has the same row), and the set keeps one copy of each.
+    fn same_as(&self, other: &Self) -> bool {
+        self.b.to_bits() == other.b.to_bits()
+            && self.scale.to_bits() == other.scale.to_bits()
+            && self.q == other.q
+    }
+
+    /// `φᵀx + b`, rounded as [`Row::value`].
+    #[inline(never)]
+    pub(super) fn value(&self, x: &[f32; K]) -> f32 {
+        self.scale * dot_lanes(&self.q, x) + self.b
+    }
+
+    /// Adds `alpha · φ` to `acc`, rounded as [`Row::add_scaled_to`].
+    #[inline(never)]
+    pub(super) fn add_scaled_to(&self, alpha: f32, acc: &mut [f32; K]) {
+        add_scaled(acc, &self.q, alpha * self.scale);
+    }
+}
 
 /// One row of the working set: its index, its multiplier and `1/‖φᵢ‖` (in this order: the
 /// key search of [`find_key`] reads the first word of each entry).
@@ -41,11 +98,6 @@ impl Entry {
         lambda: 0.0,
         inv_norm: 0.0,
     };
-
-    /// The row's index in the basis.
-    pub(super) fn row(&self) -> usize {
-        (self.key & !ACTIVE) as usize
-    }
 
     /// Whether the row's penalty term is positive at `y`.
     pub(super) fn active(&self) -> bool {
@@ -101,11 +153,23 @@ fn find_key(held: &[Entry], key: u32) -> Option<usize> {
     held.iter().position(|e| (e.key ^ key) << 1 == 0)
 }
 
+/// Swaps `slots[a]` and `slots[b]` for `a ≤ b` (through disjoint borrows: a copy through
+/// indices would be compiled to `memmove`, a kilobyte and a half of flash).
+fn swap_in<T>(slots: &mut [T], a: usize, b: usize) {
+    if let Some((low, high)) = slots.split_at_mut_checked(b) {
+        if let (Some(x), Some(y)) = (low.get_mut(a), high.first_mut()) {
+            core::mem::swap(x, y);
+        }
+    }
+}
+
 /// The working set's `2K` slots and where a pass stands in them.
 #[derive(Clone, Debug)]
 pub(super) struct WorkingSet<const K: usize> {
     /// The slots, of which the first `len` are in use.
     entries: [[Entry; K]; 2],
+    /// The rows of the slots, in the same order.
+    copies: [[HeldRow<K>; K]; 2],
     /// Slots in use.
     pub(super) len: usize,
     /// During a pass: the slots `..kept` hold rows with a positive multiplier.
@@ -133,6 +197,7 @@ impl<const K: usize> WorkingSet<K> {
     /// The empty set.
     pub(super) const EMPTY: Self = WorkingSet {
         entries: [[Entry::EMPTY; K]; 2],
+        copies: [[HeldRow::EMPTY; K]; 2],
         len: 0,
         kept: 0,
         worst: 0,
@@ -150,23 +215,19 @@ impl<const K: usize> WorkingSet<K> {
         self.entries.as_flattened().get(..self.len).unwrap_or(&[])
     }
 
-    /// The entries in use, mutably.
-    pub(super) fn held_mut(&mut self) -> &mut [Entry] {
-        let len = self.len;
-        self.entries
-            .as_flattened_mut()
-            .get_mut(..len)
-            .unwrap_or(&mut [])
+    /// The entries in use with their rows.
+    pub(super) fn rows(&self) -> impl Iterator<Item = (&Entry, &HeldRow<K>)> {
+        self.held().iter().zip(self.copies.as_flattened())
     }
 
-    /// The entries in use with their rows.
-    pub(super) fn rows<'s, 'a>(
-        &'s self,
-        artifact: &'s Artifact<'a>,
-    ) -> impl Iterator<Item = (Entry, Row<'a>)> + 's {
-        self.held()
-            .iter()
-            .filter_map(|e| artifact.row(e.row()).map(|row| (*e, row)))
+    /// The entries in use, mutably, with their rows.
+    pub(super) fn rows_mut(&mut self) -> impl Iterator<Item = (&mut Entry, &HeldRow<K>)> {
+        let len = self.len;
+        let entries = self.entries.as_flattened_mut().get_mut(..len);
+        entries
+            .unwrap_or(&mut [])
+            .iter_mut()
+            .zip(self.copies.as_flattened())
     }
 
     /// The slots whose rows are active at `y`, as a bit mask (`None` beyond 64 slots, where
@@ -185,7 +246,7 @@ impl<const K: usize> WorkingSet<K> {
     /// three quarters of the capacity, the largest multipliers), then the others, keyed by
     /// [`HELD_KEY`] plus their normalized slack at `y`. Returns the row operations used.
     #[inline]
-    pub(super) fn prepare(&mut self, artifact: &Artifact<'_>, y: &[f32; K]) -> u64 {
+    pub(super) fn prepare(&mut self, y: &[f32; K]) -> u64 {
         let capacity = Self::CAPACITY;
         let mut kept = 0;
         for j in 0..self.len {
@@ -218,10 +279,8 @@ impl<const K: usize> WorkingSet<K> {
             self.swap(smallest, kept);
         }
         self.kept = kept;
-        for e in self.replaceable() {
-            let s = artifact
-                .row(e.row())
-                .map_or(0.0, |row| row.value(y) * e.inv_norm);
+        for (e, row) in self.rows_mut().skip(kept) {
+            let s = row.value(y) * e.inv_norm;
             e.lambda = HELD_KEY + s.max(0.0);
         }
         self.find_worst();
@@ -242,16 +301,12 @@ impl<const K: usize> WorkingSet<K> {
         entries.unwrap_or(&mut []).iter_mut()
     }
 
-    /// Swaps entries `a` and `b` (through disjoint borrows: a copy through indices would be
-    /// compiled to `memmove`, a kilobyte and a half of flash).
+    /// Swaps slots `a` and `b`.
     fn swap(&mut self, a: usize, b: usize) {
         self.gram = None;
         let (a, b) = (a.min(b), a.max(b));
-        if let Some((low, high)) = self.entries.as_flattened_mut().split_at_mut_checked(b) {
-            if let (Some(x), Some(y)) = (low.get_mut(a), high.first_mut()) {
-                core::mem::swap(x, y);
-            }
-        }
+        swap_in(self.entries.as_flattened_mut(), a, b);
+        swap_in(self.copies.as_flattened_mut(), a, b);
     }
 
     /// Finds the replaceable row with the largest key.
@@ -270,13 +325,7 @@ impl<const K: usize> WorkingSet<K> {
     /// Offers violated row `index`, which the segment from `o` to `y` crosses at `t`: it
     /// replaces the row with the largest key if its key `t` is smaller.
     #[inline]
-    pub(super) fn offer(
-        &mut self,
-        artifact: &Artifact<'_>,
-        index: usize,
-        t: f32,
-        row: &Row<'_>,
-    ) -> Offered {
+    pub(super) fn offer(&mut self, index: usize, t: f32, row: &Row<'_>) -> Offered {
         let Some(key) = u32::try_from(index).ok().filter(|k| k & ACTIVE == 0) else {
             return Offered::Unchanged;
         };
@@ -316,21 +365,23 @@ impl<const K: usize> WorkingSet<K> {
             inv_norm: 1.0 / sqrtf(norm2),
         };
         // A copy of a row already held adds no constraint. Only rows of the same norm are
-        // compared byte for byte.
-        let same = |e: &Entry| {
-            e.inv_norm.to_bits() == entry.inv_norm.to_bits()
-                && artifact
-                    .row(e.row())
-                    .is_some_and(|other| other.same_as(row))
+        // compared entry for entry.
+        let copy = HeldRow::of(row);
+        let same = |(e, held): (&Entry, &HeldRow<K>)| {
+            e.inv_norm.to_bits() == entry.inv_norm.to_bits() && held.same_as(&copy)
         };
-        if self.entries.as_flattened().iter().take(len).any(same) {
+        if self.rows().any(same) {
             return Offered::Unchanged;
         }
         if slot == len {
             self.len += 1;
         }
-        if let Some(e) = self.entries.as_flattened_mut().get_mut(slot) {
+        if let (Some(e), Some(held)) = (
+            self.entries.as_flattened_mut().get_mut(slot),
+            self.copies.as_flattened_mut().get_mut(slot),
+        ) {
             *e = entry;
+            *held = copy;
         }
         self.gram = None;
         if self.len == capacity {
