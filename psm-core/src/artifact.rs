@@ -342,6 +342,28 @@ impl Row<'_> {
         self.scale * (sum + tail)
     }
 
+    /// Returns `(φᵀx + b, φᵀy + b)`, each rounded as [`Row::value`], in one pass over the row
+    /// (never inlined, as [`Row::dot`]): the streaming pass values a violated row at both ends
+    /// of its segment.
+    #[inline(never)]
+    pub fn values(&self, x: &[f32], y: &[f32]) -> (f32, f32) {
+        let (q4, q_rest) = self.q.as_chunks::<4>();
+        let (x4, x_rest) = x.as_chunks::<4>();
+        let (y4, y_rest) = y.as_chunks::<4>();
+        let (sx, sy) = lane_sums(q4, x4, y4);
+        let tail = |w_rest: &[f32]| -> f32 {
+            q_rest
+                .iter()
+                .zip(w_rest)
+                .map(|(&q, &w)| q as i8 as f32 * w)
+                .sum()
+        };
+        (
+            self.scale * (sx + tail(x_rest)) + self.b,
+            self.scale * (sy + tail(y_rest)) + self.b,
+        )
+    }
+
     /// Returns `‖φ‖²`.
     pub fn norm_squared(&self) -> f32 {
         let sum: i32 = self
@@ -408,6 +430,46 @@ fn lane_sum(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> f32 {
             acc += qv * glam::Vec4::new(w0, w1, w2, w3);
         }
         acc.element_sum()
+    }
+}
+
+/// [`lane_sum`] of `q` against `x` and against `y` at once, over the blocks the three share.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn lane_sums(q4: &[[u8; 4]], x4: &[[f32; 4]], y4: &[[f32; 4]]) -> (f32, f32) {
+    #[cfg(all(psm_dsp, target_abi = "eabihf"))]
+    {
+        let blocks = q4.len().min(x4.len()).min(y4.len());
+        if blocks == 0 {
+            let zero = glam::Vec4::ZERO.element_sum();
+            return (zero, zero);
+        }
+        // SAFETY: `q4`, `x4` and `y4` hold at least `blocks ≥ 1` blocks of four entries each.
+        let pair = unsafe {
+            crate::vfp::dot_lanes2(
+                q4.as_ptr().cast(),
+                x4.as_ptr().cast(),
+                y4.as_ptr().cast(),
+                blocks,
+            )
+        };
+        (pair.x, pair.y)
+    }
+    #[cfg(not(all(psm_dsp, target_abi = "eabihf")))]
+    {
+        // Each byte converted once (on the Cortex-M0 a library call).
+        let (mut ax, mut ay) = (glam::Vec4::ZERO, glam::Vec4::ZERO);
+        for ((&[q0, q1, q2, q3], &x), &y) in q4.iter().zip(x4).zip(y4) {
+            let qv = glam::Vec4::new(
+                q0 as i8 as f32,
+                q1 as i8 as f32,
+                q2 as i8 as f32,
+                q3 as i8 as f32,
+            );
+            ax += qv * glam::Vec4::from_array(x);
+            ay += qv * glam::Vec4::from_array(y);
+        }
+        (ax.element_sum(), ay.element_sum())
     }
 }
 

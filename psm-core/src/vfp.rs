@@ -6,6 +6,52 @@
 //! operations do), so results are bit for bit those of the host. The `.fpu` directive names the
 //! FPU to the assembler, which does not see the target's features in a naked function.
 
+/// The next four `i8` at `[$ptr]` (which advances by 4) as `f32` in `$a`..`$d`, through `r12`,
+/// `r4` and `r5` (which the kernel saves).
+macro_rules! load_i8x4 {
+    ($ptr:literal, $a:literal, $b:literal, $c:literal, $d:literal) => {
+        concat!(
+            "ldr r12, [",
+            $ptr,
+            "], #4\n",
+            "sxtb r4, r12\n",
+            "sxtb r5, r12, ror #8\n",
+            "vmov ",
+            $a,
+            ", ",
+            $b,
+            ", r4, r5\n",
+            "sxtb r4, r12, ror #16\n",
+            "asr r5, r12, #24\n",
+            "vmov ",
+            $c,
+            ", ",
+            $d,
+            ", r4, r5\n",
+            "vcvt.f32.s32 ",
+            $a,
+            ", ",
+            $a,
+            "\n",
+            "vcvt.f32.s32 ",
+            $b,
+            ", ",
+            $b,
+            "\n",
+            "vcvt.f32.s32 ",
+            $c,
+            ", ",
+            $c,
+            "\n",
+            "vcvt.f32.s32 ",
+            $d,
+            ", ",
+            $d,
+            "\n",
+        )
+    };
+}
+
 /// `((a₀ + a₁) + a₂) + a₃` of the four lanes `a_l = Σᵢ q[4i + l] · w[4i + l]` (`i < blocks`,
 /// each accumulated from `0.0` in order), `q` as `i8`.
 ///
@@ -23,17 +69,7 @@ pub(crate) unsafe extern "C" fn dot_lanes(q: *const u8, w: *const f32, blocks: u
         "vmov s0, s1, r4, r4",
         "vmov s2, s3, r4, r4",
         "2:",
-        "ldr r12, [r0], #4",
-        "sxtb r4, r12",
-        "sxtb r5, r12, ror #8",
-        "vmov s4, s5, r4, r5",
-        "sxtb r4, r12, ror #16",
-        "asr r5, r12, #24",
-        "vmov s6, s7, r4, r5",
-        "vcvt.f32.s32 s4, s4",
-        "vcvt.f32.s32 s5, s5",
-        "vcvt.f32.s32 s6, s6",
-        "vcvt.f32.s32 s7, s7",
+        load_i8x4!("r0", "s4", "s5", "s6", "s7"),
         "vldmia r1!, {{s8-s11}}",
         "vmla.f32 s0, s4, s8",
         "vmla.f32 s1, s5, s9",
@@ -92,6 +128,63 @@ pub(crate) unsafe extern "C" fn dot_lanes_f32(x: *const f32, y: *const f32, bloc
         "vadd.f32 s0, s0, s1",
         "vadd.f32 s0, s0, s2",
         "vadd.f32 s0, s0, s3",
+        "bx lr",
+    )
+}
+
+/// Two `f32` results returned in `s0` and `s1`.
+#[repr(C)]
+pub(crate) struct Pair {
+    /// The first result.
+    pub(crate) x: f32,
+    /// The second result.
+    pub(crate) y: f32,
+}
+
+/// [`dot_lanes`] of `q` against `x` and against `y` in one pass over `q` (each byte converted
+/// once), the lanes of each accumulated and summed as there.
+///
+/// # Safety
+/// `q` must be valid for `4·blocks` bytes, `x` and `y` for `4·blocks` `f32` each (4-byte
+/// aligned), and `blocks ≥ 1`.
+#[unsafe(naked)]
+pub(crate) unsafe extern "C" fn dot_lanes2(
+    q: *const u8,
+    x: *const f32,
+    y: *const f32,
+    blocks: usize,
+) -> Pair {
+    // SAFETY (of the body): reads only what the caller's contract names; r4, r5 are saved and
+    // restored, the rest are caller-saved (`s0`–`s15`).
+    core::arch::naked_asm!(
+        ".fpu fpv4-sp-d16",
+        "push {{r4, r5}}",
+        "movs r4, #0",
+        "vmov s0, s1, r4, r4",
+        "vmov s2, s3, r4, r4",
+        "vmov s4, s5, r4, r4",
+        "vmov s6, s7, r4, r4",
+        "2:",
+        load_i8x4!("r0", "s8", "s9", "s10", "s11"),
+        "vldmia r1!, {{s12-s15}}",
+        "vmla.f32 s0, s8, s12",
+        "vmla.f32 s1, s9, s13",
+        "vmla.f32 s2, s10, s14",
+        "vmla.f32 s3, s11, s15",
+        "vldmia r2!, {{s12-s15}}",
+        "vmla.f32 s4, s8, s12",
+        "vmla.f32 s5, s9, s13",
+        "vmla.f32 s6, s10, s14",
+        "vmla.f32 s7, s11, s15",
+        "subs r3, r3, #1",
+        "bne 2b",
+        "vadd.f32 s0, s0, s1",
+        "vadd.f32 s0, s0, s2",
+        "vadd.f32 s0, s0, s3",
+        "vadd.f32 s4, s4, s5",
+        "vadd.f32 s4, s4, s6",
+        "vadd.f32 s1, s4, s7",
+        "pop {{r4, r5}}",
         "bx lr",
     )
 }
@@ -188,17 +281,7 @@ pub(crate) unsafe extern "C" fn add_row(alpha: f32, acc: *mut f32, q: *const u8,
         ".fpu fpv4-sp-d16",
         "push {{r4, r5}}",
         "2:",
-        "ldr r12, [r1], #4",
-        "sxtb r4, r12",
-        "sxtb r5, r12, ror #8",
-        "vmov s2, s3, r4, r5",
-        "sxtb r4, r12, ror #16",
-        "asr r5, r12, #24",
-        "vmov s4, s5, r4, r5",
-        "vcvt.f32.s32 s2, s2",
-        "vcvt.f32.s32 s3, s3",
-        "vcvt.f32.s32 s4, s4",
-        "vcvt.f32.s32 s5, s5",
+        load_i8x4!("r1", "s2", "s3", "s4", "s5"),
         "vldm r0, {{s6-s9}}",
         "vmla.f32 s6, s0, s2",
         "vmla.f32 s7, s0, s3",

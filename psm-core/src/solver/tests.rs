@@ -135,16 +135,22 @@ fn random_artifact_k(n: u16, k: usize, seed: u64) -> Owned {
 }
 
 /// The working set's `f32` copy of a row gives the artifact row's value and update bit for bit,
-/// so holding rows in `f32` leaves every solve unchanged.
+/// and so does the pass's valuation of a row at two points, so neither changes any solve.
 #[test]
-fn held_rows_round_as_the_artifact_rows() {
+fn held_rows_and_paired_values_round_as_the_artifact_rows() {
     fn check<const K: usize>(bytes: &[u8], seed: u64) {
         let art = Artifact::decode(bytes).unwrap();
         let mut x = [0.0f32; K];
         for (j, x) in x.iter_mut().enumerate() {
             *x = (j as f32 * 0.37 + seed as f32).sin() * 3.1;
         }
+        let y = x.map(|v| 0.5 - v * v);
         for row in art.rows() {
+            let (vx, vy) = row.values(&x, &y);
+            assert_eq!(
+                (vx.to_bits(), vy.to_bits()),
+                (row.value(&x).to_bits(), row.value(&y).to_bits())
+            );
             let held = working_set::HeldRow::<K>::of(&row);
             assert_eq!(held.value(&x).to_bits(), row.value(&x).to_bits());
             let (mut a, mut b) = (x, x);
