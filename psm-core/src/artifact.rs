@@ -333,13 +333,7 @@ impl Row<'_> {
     pub fn dot(&self, w: &[f32]) -> f32 {
         let (q4, q_rest) = self.q.as_chunks::<4>();
         let (w4, w_rest) = w.as_chunks::<4>();
-        let sum = lane_sum(q4, w4);
-        let tail: f32 = q_rest
-            .iter()
-            .zip(w_rest)
-            .map(|(&q, &w)| q as i8 as f32 * w)
-            .sum();
-        self.scale * (sum + tail)
+        self.scale * (lane_sum(q4, w4) + tail_sum(q_rest, w_rest))
     }
 
     /// Returns `(φᵀx + b, φᵀy + b)`, each rounded as [`Row::value`], in one pass over the row
@@ -351,16 +345,9 @@ impl Row<'_> {
         let (x4, x_rest) = x.as_chunks::<4>();
         let (y4, y_rest) = y.as_chunks::<4>();
         let (sx, sy) = lane_sums(q4, x4, y4);
-        let tail = |w_rest: &[f32]| -> f32 {
-            q_rest
-                .iter()
-                .zip(w_rest)
-                .map(|(&q, &w)| q as i8 as f32 * w)
-                .sum()
-        };
         (
-            self.scale * (sx + tail(x_rest)) + self.b,
-            self.scale * (sy + tail(y_rest)) + self.b,
+            self.scale * (sx + tail_sum(q_rest, x_rest)) + self.b,
+            self.scale * (sy + tail_sum(q_rest, y_rest)) + self.b,
         )
     }
 
@@ -431,6 +418,16 @@ fn lane_sum(q4: &[[u8; 4]], w4: &[[f32; 4]]) -> f32 {
         }
         acc.element_sum()
     }
+}
+
+/// `Σ q[j]·w[j]` over the entries after the last whole block of four, summed in order.
+#[inline(always)]
+fn tail_sum(q_rest: &[u8], w_rest: &[f32]) -> f32 {
+    q_rest
+        .iter()
+        .zip(w_rest)
+        .map(|(&q, &w)| q as i8 as f32 * w)
+        .sum()
 }
 
 /// [`lane_sum`] of `q` against `x` and against `y` at once, over the blocks the three share.
