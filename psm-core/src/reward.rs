@@ -58,23 +58,48 @@ impl Reward<'_> {
 
     /// Calls `f(cell, reward)` for every cell with a nonzero reward.
     pub fn for_each_nonzero(&self, mut f: impl FnMut(usize, f32)) {
-        self.visit_nonzero(&mut f);
+        self.visit(false, &mut f);
     }
 
-    /// [`Reward::for_each_nonzero`] through one non-generic body, so the device's flash holds a
-    /// single copy of the loop whatever the callers (a call per entry; rewards are short).
-    #[inline(never)]
-    fn visit_nonzero(&self, f: &mut dyn FnMut(usize, f32)) {
+    /// Calls `f(cell, weight)` for every cell the greedy policy weighs, and returns the constant
+    /// `r̄` taken off the reward for them: a sparse reward's nonzero entries as they are
+    /// (`r̄ = 0`), and every cell of a dense reward less its mean `r̄` (but cells at the mean).
+    ///
+    /// A constant reward is worth the same to every policy (every successor measure has mass 1),
+    /// but not to the stored rows, whose masses are off by their rounding: centred, a dense
+    /// reward's mean no longer reaches `Q` through those errors. A sparse reward is not centred:
+    /// that would weigh every cell, a row read per cell instead of per entry, for rewards whose
+    /// few cells carry little constant part.
+    pub fn for_each_centred(&self, mut f: impl FnMut(usize, f32)) -> f32 {
+        self.visit(true, &mut f)
+    }
+
+    /// Calls `f` for the cells with a nonzero weight (a dense reward's less its mean when
+    /// `centred`) and returns the constant taken off. Generic: each of the two callers inlines
+    /// its own copy, which on the device is smaller than one body behind `dyn FnMut`.
+    fn visit(&self, centred: bool, f: &mut impl FnMut(usize, f32)) -> f32 {
         match self {
-            Reward::Sparse(entries) => entries
-                .iter()
-                .filter(|(_, r)| *r != 0.0)
-                .for_each(|&(c, r)| f(c as usize, r)),
-            Reward::Dense(values) => values
-                .iter()
-                .enumerate()
-                .filter(|(_, r)| **r != 0.0)
-                .for_each(|(c, &r)| f(c, r)),
+            Reward::Sparse(entries) => {
+                entries
+                    .iter()
+                    .filter(|(_, r)| *r != 0.0)
+                    .for_each(|&(c, r)| f(c as usize, r));
+                0.0
+            }
+            Reward::Dense(values) => {
+                let centre = if centred {
+                    values.iter().sum::<f32>() / values.len().max(1) as f32
+                } else {
+                    0.0
+                };
+                values
+                    .iter()
+                    .map(|r| r - centre)
+                    .enumerate()
+                    .filter(|(_, r)| *r != 0.0)
+                    .for_each(|(c, r)| f(c, r));
+                centre
+            }
         }
     }
 }
@@ -90,6 +115,23 @@ mod tests {
         let mut seen = 0.0;
         Reward::Sparse(&r).for_each_nonzero(|c, v| seen += c as f32 * v);
         assert_eq!(seen, 3.0 - 5.0 + 3.5);
+    }
+
+    #[test]
+    fn a_dense_reward_is_weighed_less_its_mean_and_a_sparse_one_as_it_is() {
+        let dense = [0.5f32, 1.0, 0.0, 2.5];
+        // Cell 1 is at the mean: it has no weight and is not visited.
+        let mut seen = [9.0f32; 4];
+        let centre = Reward::Dense(&dense).for_each_centred(|c, v| seen[c] = v);
+        assert_eq!((centre, seen), (1.0, [-0.5, 9.0, -1.0, 1.5]));
+        let sparse = [(3u16, 1.0f32), (5, -1.0)];
+        let mut terms = [(0u16, 0.0f32); 2];
+        let mut n = 0;
+        let centre = Reward::Sparse(&sparse).for_each_centred(|c, v| {
+            terms[n] = (c as u16, v);
+            n += 1;
+        });
+        assert_eq!((centre, n, terms), (0.0, 2, sparse));
     }
 
     #[test]
