@@ -1,6 +1,7 @@
 //! Acting: `Q(s,a) = Σ_{s⁺} r(s⁺)(φ(s,a,s⁺)ᵀw + b(s,a,s⁺))` and the greedy action. A dense
 //! reward is weighed less its mean `r̄`, which is added back: `Q = r̄ + Σ (r − r̄)·m`, the same
-//! for measures of mass 1, and free of the rows' mass errors times `r̄` ([`Reward::for_each_centred`]).
+//! for measures of mass 1, and free of the rows' mass errors times `r̄`
+//! ([`Reward::for_each_centred`]).
 
 use crate::artifact::Artifact;
 use crate::reward::Reward;
