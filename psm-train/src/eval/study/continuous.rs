@@ -51,7 +51,8 @@ pub struct ContinuousStudyConfig {
     /// the plant's cells (30 and 180): at `k ≥ 30` on the point mass Laplacian + SF's basis is
     /// complete and it is uniform-SR greedy exactly.
     pub k: (usize, usize),
-    /// Tuning seeds (`TUNING_SEED_BASE + i`), each with its own data and tasks.
+    /// Tuning seeds (`TUNING_SEED_BASE + i`), each with its own data and tasks: 2 by default, as
+    /// in the grid study (one did not tell the pendulum's candidates apart).
     pub tuning_seeds: usize,
     /// The codebook of PSM and GPI.
     pub codebook: CodebookKind,
@@ -81,7 +82,7 @@ impl Default for ContinuousStudyConfig {
             worlds: CONTINUOUS_WORLDS.iter().map(|w| w.to_string()).collect(),
             seeds: 10,
             k: (16, 32),
-            tuning_seeds: 1,
+            tuning_seeds: 2,
             codebook: CodebookKind::DEFAULT,
             learner: Learner::DEFAULT,
             gamma: 0.95,
@@ -545,9 +546,9 @@ mod tests {
             assert_eq!(kinds, ["reach", "reach_avoid"]);
             let compared = results.comparisons.get(name).map(|c| &c["pointmass"]);
             assert_eq!(compared.is_none(), name == "psm");
-            // Every method with something to tune tries its four candidates on the tuning seed
-            // and runs the best of them (PSM and GPI in closed form: four advantage weights); a
-            // method with one candidate is not tried.
+            // Every method with something to tune tries its four candidates on the two tuning
+            // seeds and runs the best of them on average (PSM and GPI in closed form: four
+            // advantage weights); a method with one candidate is not tried.
             let t = &results.tuning["pointmass"][name];
             assert_eq!(t.chosen_config(), &r.config);
             let tried: Vec<f64> = t
@@ -559,12 +560,17 @@ mod tests {
                 (t.candidates.len(), tried.len()),
                 match name.as_str() {
                     "uniform_sr_greedy" => (1, 0),
-                    _ => (4, 4),
+                    _ => (4, 8),
                 }
             );
-            if !tried.is_empty() {
-                let best = tried.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                assert_eq!(t.candidates[t.chosen].validation_normalized_return[0], best);
+            let means: Vec<f64> = t
+                .candidates
+                .iter()
+                .map(|c| c.validation_normalized_return.iter().sum::<f64>() / 2.0)
+                .collect();
+            if means.len() > 1 {
+                let best = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                assert_eq!(means[t.chosen], best);
             }
         }
         let json = serde_json::to_value(&results).unwrap();
@@ -572,8 +578,8 @@ mod tests {
         assert!(psm["normalized_return"]["low"].is_f64() && psm.get("q_error").is_none());
         // No ablations on the plants: the field is left out.
         assert!(json.get("ablations").is_none());
-        // Tuning: PSM's and GPI's four candidates on one seed; then the two evaluation seeds.
-        assert_eq!(job_count(&config), 4 + 4 + 2);
+        // Tuning: PSM's and GPI's four candidates on two seeds; then the two evaluation seeds.
+        assert_eq!(job_count(&config), 2 * 4 + 2 * 4 + 2);
         let table = markdown(&results);
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {
