@@ -566,7 +566,9 @@ mod tests {
             let means: Vec<f64> = t
                 .candidates
                 .iter()
-                .map(|c| c.validation_normalized_return.iter().sum::<f64>() / 2.0)
+                .map(|c| {
+                    c.validation_normalized_return.iter().sum::<f64>() / config.tuning_seeds as f64
+                })
                 .collect();
             if means.len() > 1 {
                 let best = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
