@@ -121,9 +121,9 @@ fn check_profile<const K: usize>(bytes: &[u8], expect: Expect, cases: &[Case<K>]
     );
     let world = GridWorld::new(map_of(&artifact).unwrap(), 0.0).unwrap();
     let size = SuiteSize {
-        goals: 1,
-        weighted: 1,
-        hazards: 1,
+        goals: 8,
+        weighted: 6,
+        hazards: 6,
     };
     let tasks = generate(&world, size, TASK_SEED);
     let computed: Vec<Computed> = tasks

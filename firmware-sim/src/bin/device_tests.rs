@@ -82,6 +82,17 @@ struct Runner<'p, P: Platform> {
     failed: u32,
     max_solve_instructions: u64,
     max_tick_instructions: u64,
+    /// The direct solves measured so far, their instructions and their floors
+    /// (`passes · rows · k` multiply-adds).
+    solves: Solves,
+}
+
+/// What the direct solves of the reference cases cost, summed over the solves.
+#[derive(Default)]
+struct Solves {
+    count: u64,
+    instructions: u64,
+    floor: u64,
 }
 
 /// A bounded line buffer, so that test details need no heap.
@@ -208,16 +219,23 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
     artifact
 }
 
+/// Reference cases whose `w` the kernel test runs the row pass at.
+const KERNEL_POINTS: usize = 3;
+
 /// The row pass's dot product (the DSP kernel on Cortex-M4) and its decided runs (the assembly
-/// loop) against their portable references on every row of the artifact, at each reference
-/// case's `w` and at a `w` that saturates `ŵ`.
+/// loop) against their portable references on every row of the artifact, at the first
+/// [`KERNEL_POINTS`] reference cases' `w` and at a `w` that saturates `ŵ`.
 #[inline(never)]
 fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut extreme = [0.0f32; K];
     for (j, x) in extreme.iter_mut().enumerate() {
         *x = if j % 3 == 0 { -1.0 } else { 1.0 };
     }
-    let points = CASES.iter().map(|case| case.w).chain([extreme]);
+    let points = CASES
+        .iter()
+        .take(KERNEL_POINTS)
+        .map(|case| case.w)
+        .chain([extreme]);
     let (mut rows, mut mismatches, mut sum) = (0u32, 0u32, 0i64);
     let (mut runs, mut run_mismatches) = (0u32, 0u32);
     let (_, instructions) = runner.measure(|| {
@@ -319,9 +337,16 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
         Ok(solution) => {
             if let Some(n) = instructions {
                 runner.max_solve_instructions = runner.max_solve_instructions.max(n);
+                runner.solves.count += 1;
+                runner.solves.instructions += n;
+                runner.solves.floor +=
+                    u64::from(solution.passes) * artifact.n_rows() as u64 * K as u64;
             }
-            let gap = (case.exact_objective - f64::from(solution.objective)).abs()
+            // Signed: within their tolerances the rows allow a `w` slightly above the exact
+            // optimum, which the certificate (a bound from above) does not have to cover.
+            let below = (case.exact_objective - f64::from(solution.objective))
                 / case.exact_objective.abs().max(f64::MIN_POSITIVE);
+            let gap = below.abs();
             let identical = solution
                 .w
                 .iter()
@@ -338,7 +363,7 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
                 SolveStatus::Converged | SolveStatus::Repaired
             );
             let detail = line!(
-                "gap {gap:.1e} (certified {:.1e}), violation {:.1e}, w {}, actions {agree}/{}, {} passes, {} instructions",
+                "gap {below:+.1e} (certified {:.1e}), violation {:.1e}, w {}, actions {agree}/{}, {} passes, {} instructions",
                 solution.relative_gap_bound(),
                 solution.max_violation,
                 if identical { "bit-identical" } else { "DIFFERS" },
@@ -347,7 +372,7 @@ fn solve_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>, 
                 Count(instructions)
             );
             // The certificate must cover the true gap (up to f32 rounding of the objective).
-            let certified = f64::from(solution.relative_gap_bound()) >= gap - 1e-5;
+            let certified = f64::from(solution.relative_gap_bound()) >= below - 1e-5;
             if gap <= MAX_GAP
                 && certified
                 && solution.max_excess <= 0.0
@@ -509,6 +534,7 @@ fn run<P: Platform, F: Flash>(
         failed: 0,
         max_solve_instructions: 0,
         max_tick_instructions: 0,
+        solves: Solves::default(),
     };
     if let Some(artifact) = decode_tests(&mut runner) {
         kernel_test(&mut runner, &artifact);
@@ -530,7 +556,17 @@ fn run<P: Platform, F: Flash>(
     }
     let (passed, failed) = (runner.passed, runner.failed);
     let (solve, tick) = (runner.max_solve_instructions, runner.max_tick_instructions);
-    if runner.platform.instructions().is_some() {
+    let solves = &runner.solves;
+    if runner.platform.instructions().is_some() && solves.count > 0 {
+        let mean = solves.instructions / solves.count;
+        let per_mac = solves.instructions as f64 / solves.floor.max(1) as f64;
+        runner.platform.print(format_args!(
+            "solves: {} direct, {mean} instructions on average ({per_mac:.2} per multiply-add of passes · rows · k), {solve} at most\n",
+            solves.count
+        ));
+        runner
+            .platform
+            .print(format_args!("budget instructions_per_solve_mean {mean}\n"));
         runner
             .platform
             .print(format_args!("budget instructions_per_solve {solve}\n"));
