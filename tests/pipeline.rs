@@ -22,7 +22,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
     let tasks = generate(&fx.world, size, 12345);
     let allowed = device::allowed_violations(&artifact, &SolverConfig::DEFAULT);
     let (mut max_gap, mut max_excess, mut max_bound_gap) = (0.0f64, f64::NEG_INFINITY, 0.0f64);
-    let mut max_passes = 0;
+    let (mut max_passes, mut total_passes) = (0, 0);
     for (i, task) in tasks.iter().enumerate() {
         let problem = WeightProblem::new(
             &basis,
@@ -51,11 +51,12 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         // Recomputed in f64 on the dequantized rows, not taken from the device's report.
         max_excess = max_excess.max(problem.max_excess(&w, &allowed));
         assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
-        // The default goal basis is degenerate (repeated rows): 75 passes on task 0, where the
-        // random TD basis stayed within the earlier bound of 60; the budget is 199. With its
-        // binary16 offsets task 17 takes 169 (at most 150 with f32 ones).
+        // The default goal basis is degenerate (repeated rows): up to 94 passes here (107
+        // before the longer restricted solves), where the random TD basis stayed within the
+        // earlier bound of 60; the budget is 199.
         assert!(solved.passes <= 180, "task {i}: {} passes", solved.passes);
         max_passes = max_passes.max(solved.passes);
+        total_passes += solved.passes;
         // The device's dual bound is a valid upper bound on the exact optimum (up to f32
         // rounding), and the solve stops once it is within the gap tolerance.
         let optimum = problem.linear_objective(&exact.w);
@@ -66,8 +67,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         );
         max_bound_gap = max_bound_gap.max((bound - solved.objective as f64) / optimum);
     }
+    let mean_passes = f64::from(total_passes) / tasks.len() as f64;
     eprintln!(
-        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), violation beyond tolerance {max_excess:.2e}, at most {max_passes} passes"
+        "fourrooms k=32, 20 tasks: max relative gap {max_gap:.3e} (certified bound {max_bound_gap:.3e}), violation beyond tolerance {max_excess:.2e}, {mean_passes:.1} passes on average, at most {max_passes}"
     );
     let tol = SolverConfig::DEFAULT.gap_tol as f64;
     assert!(
@@ -75,6 +77,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         "certified gap bound {max_bound_gap}"
     );
     assert!(max_gap <= tol, "max gap {max_gap}");
+    // A restricted solve after a pass that found only held rows runs longer (69.8 passes on
+    // average; 81.5 when it did so only once nothing was cut).
+    assert!(mean_passes <= 75.0, "{mean_passes} passes on average");
     assert!(max_excess <= 0.0, "violation beyond tolerance {max_excess}");
 }
 

@@ -14,8 +14,8 @@ const GRAD_TOL: f32 = 1.0e-5;
 /// Largest normalized violation of a working-set row, and largest proximal step, at which a
 /// restricted solve counts as solved.
 const SOLVED_TOL: f32 = 1.0e-5;
-/// Multiplier updates of a restricted solve after a pass that found nothing to cut, as a
-/// multiple of [`crate::SolverConfig::updates`].
+/// Multiplier updates of a restricted solve after a pass that added no row (and whose trust
+/// region did not bind), as a multiple of [`crate::SolverConfig::updates`].
 const SETTLE: u32 = 8;
 /// Share of the gap tolerance that the residual of a settling subproblem may cost the bound.
 const SETTLE_GAP_SHARE: f32 = 0.25;
@@ -62,7 +62,8 @@ pub(super) struct Inner<const K: usize> {
     pub(super) newton: u32,
     /// Multiplier updates of the current restricted solve.
     pub(super) updates: u32,
-    /// Whether the last pass cut nothing: the next restricted solve runs longer.
+    /// Whether the last pass added no row and the trust region did not bind: the next
+    /// restricted solve runs longer.
     pub(super) settle: bool,
     /// Whether the last restricted solve met its tolerances.
     pub(super) solved: bool,

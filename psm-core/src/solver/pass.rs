@@ -190,7 +190,10 @@ impl<const K: usize> Solver<K> {
             self.it.delta = (TRUST_GROWTH * self.it.delta).min(TRUST_MAX * self.it.radius);
         }
         self.row_ops += 4;
-        let stuck = !self.pass.added && t >= 1.0 && !self.it.bounded;
+        // No row the working set lacks and no binding trust region: what keeps `y` infeasible
+        // (or the bound loose) is the restricted solve's accuracy, so the next one runs longer.
+        let settle = !self.pass.added && !self.it.bounded;
+        let stuck = settle && t >= 1.0;
         if self.certified() {
             self.finish(SolveStatus::Converged);
         } else if stuck && self.inner.settle && self.inner.solved {
@@ -198,7 +201,7 @@ impl<const K: usize> Solver<K> {
             // solved: another round would change nothing.
             self.finish(SolveStatus::Repaired);
         } else {
-            self.inner.settle = stuck;
+            self.inner.settle = settle;
             let delta = self.it.delta;
             for (y, o) in self.it.y.iter_mut().zip(&self.it.o) {
                 // Not `clamp`, which panics when a bound is NaN.
