@@ -242,6 +242,7 @@ pub struct Solver<const K: usize> {
 }
 
 /// `⌈row_ops / rows⌉` in 32-bit arithmetic, the device's (saturating beyond it).
+#[inline(never)]
 fn passes(row_ops: u64, rows: u64) -> u32 {
     match (u32::try_from(row_ops), u32::try_from(rows)) {
         (Ok(ops), Ok(rows)) if rows > 0 => ops.div_ceil(rows),
@@ -462,11 +463,15 @@ impl<const K: usize> Solver<K> {
         }
     }
 
+    /// Whether the gap is within the tolerance (never inlined, for the device's flash).
+    #[inline(never)]
     fn certified(&self) -> bool {
         self.cert.upper - self.cert.lower <= self.config.gap_tol * self.cert.lower.max(0.0)
     }
 
-    /// Whether the budget left is only the final check's.
+    /// Whether the budget left is only the final check's. Never inlined: its 64-bit product
+    /// would be repeated at each of its callers in the device's flash.
+    #[inline(never)]
     fn out_of_budget(&self) -> bool {
         let limit = self.config.max_passes.saturating_sub(CHECK_RESERVE);
         self.row_ops >= u64::from(limit).saturating_mul(self.rows)

@@ -279,7 +279,14 @@ impl<const K: usize> WorkingSet<K> {
             self.swap(smallest, kept);
         }
         self.kept = kept;
-        for (e, row) in self.rows_mut().skip(kept) {
+        let len = self.len;
+        let entries = self.entries.as_flattened_mut().get_mut(kept..len);
+        let rows = self.copies.as_flattened().get(kept..len);
+        for (e, row) in entries
+            .unwrap_or(&mut [])
+            .iter_mut()
+            .zip(rows.unwrap_or(&[]))
+        {
             let s = row.value(y) * e.inv_norm;
             e.lambda = HELD_KEY + s.max(0.0);
         }
