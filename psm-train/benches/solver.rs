@@ -2,14 +2,16 @@
 //!
 //! Cases: `open8`, `fourrooms` and `maze` at `k = 32`, and `fourrooms` at `k = 16` and `64`.
 //! Setup of each, untimed: the world's enumerated dataset, the device tests' training (random codes,
-//! TD, seed 0) at that `k`, its int8 artifact, 20 tasks (seed 0) and the exact optimum of each on the
+//! TD, seed 0) at that `k` (or, for the `default` cases, `psm train`'s: goal codes in closed form),
+//! its int8 artifact, 20 tasks (seed 0) and the exact optimum of each on the
 //! dequantized artifact (clarabel by constraint generation, tolerances 1e-9). It prints
 //! psm-core's relative gap to the optimum, its certified gap, its passes and multiply-adds per
 //! solve over the 20 tasks. Timed by criterion: three of the tasks (a goal, weighted goals, a
 //! goal with hazards), solved by psm-core (certified relative gap 1e-3) and by clarabel with
 //! every row (relative duality gap 1e-3, feasibility 1e-3, absolute gap 1e-6 so that the
 //! relative one decides). It ends with a table of the ratio of their median times, each
-//! measured in the same run. `fourrooms` at `k = 128` is reported untimed (gap and passes).
+//! measured in the same run. `fourrooms` at `k = 128` and the default bases of `fourrooms` and
+//! `maze` at `k = 32` are reported untimed (gap and passes).
 //!
 //! `cargo bench -p psm-train --bench solver`
 
@@ -53,16 +55,22 @@ fn median(mut values: Vec<f64>) -> f64 {
     values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// Which training a case's basis comes from.
+#[derive(Clone, Copy, PartialEq)]
+enum Fit {
+    /// The device tests' reference: random codes fitted by TD.
+    Reference,
+    /// What `psm train` ships: goal codes fitted in closed form.
+    Default,
+}
+
 /// Trains the world's basis at `K`, checks psm-core against the exact optimum on 20 tasks and,
 /// when `timed`, times both solvers on the three timed tasks.
-fn case<const K: usize>(c: &mut Criterion, world_name: &str, timed: bool) -> Row {
+fn case<const K: usize>(c: &mut Criterion, world_name: &str, fit: Fit, timed: bool) -> Row {
     let world = GridWorld::new(GridMap::builtin(world_name).unwrap(), 0.0).unwrap();
     let dataset = Dataset::enumerate(&world);
     let defaults = TrainConfig::default();
-    // The device tests' basis: random codes fitted by TD (the Footprint's reference).
-    let config = TrainConfig {
-        codebook: CodebookKind::Random,
-        learner: Learner::Td,
+    let at_k = TrainConfig {
         held_out_codes: 0,
         td: TdConfig {
             k: K,
@@ -70,11 +78,23 @@ fn case<const K: usize>(c: &mut Criterion, world_name: &str, timed: bool) -> Row
         },
         ..defaults
     };
+    let config = match fit {
+        // The device tests' basis: random codes fitted by TD (the Footprint's reference).
+        Fit::Reference => TrainConfig {
+            codebook: CodebookKind::Random,
+            learner: Learner::Td,
+            ..at_k
+        },
+        Fit::Default => at_k,
+    };
     let trained = training::train(&dataset, &world.map, &config, |_, _| {}).unwrap();
     let artifact = Artifact::decode(&trained.artifact).unwrap();
     let basis = dequantize(&artifact);
     let rows = artifact.n_rows();
-    let name = format!("{world_name} k={K}");
+    let name = match fit {
+        Fit::Reference => format!("{world_name} k={K}"),
+        Fit::Default => format!("{world_name} k={K}, default basis"),
+    };
     let same = trained.artifact == firmware_sim::reference::ARTIFACT;
     println!(
         "{name}: {rows} rows, artifact {} bytes{}",
@@ -196,12 +216,14 @@ fn main() {
         .measurement_time(Duration::from_secs(1))
         .configure_from_args();
     let rows = [
-        case::<32>(&mut c, "open8", true),
-        case::<32>(&mut c, "fourrooms", true),
-        case::<32>(&mut c, "maze", true),
-        case::<16>(&mut c, "fourrooms", true),
-        case::<64>(&mut c, "fourrooms", true),
-        case::<128>(&mut c, "fourrooms", false),
+        case::<32>(&mut c, "open8", Fit::Reference, true),
+        case::<32>(&mut c, "fourrooms", Fit::Reference, true),
+        case::<32>(&mut c, "maze", Fit::Reference, true),
+        case::<16>(&mut c, "fourrooms", Fit::Reference, true),
+        case::<64>(&mut c, "fourrooms", Fit::Reference, true),
+        case::<128>(&mut c, "fourrooms", Fit::Reference, false),
+        case::<32>(&mut c, "fourrooms", Fit::Default, false),
+        case::<32>(&mut c, "maze", Fit::Default, false),
     ];
     c.final_summary();
     println!("\n| case | rows | passes per solve | max gap to the optimum | psm-core, 3 tasks | clarabel, 3 tasks | ratio |");
