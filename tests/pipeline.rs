@@ -51,9 +51,9 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         // Recomputed in f64 on the dequantized rows, not taken from the device's report.
         max_excess = max_excess.max(problem.max_excess(&w, &allowed));
         assert_eq!(solved.status, SolveStatus::Converged, "task {i}");
-        // The default goal basis is degenerate (repeated rows): up to 94 passes here (107
-        // before the longer restricted solves), where the random TD basis stayed within the
-        // earlier bound of 60; the budget is 199.
+        // The default goal basis is degenerate (repeated rows): up to 80 passes here (94
+        // before the passes' moving point, 107 before the longer restricted solves), where the
+        // random TD basis stayed within the earlier bound of 60; the budget is 199.
         assert!(solved.passes <= 180, "task {i}: {} passes", solved.passes);
         max_passes = max_passes.max(solved.passes);
         total_passes += solved.passes;
@@ -77,9 +77,10 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
         "certified gap bound {max_bound_gap}"
     );
     assert!(max_gap <= tol, "max gap {max_gap}");
-    // A restricted solve after a pass that found only held rows runs longer (69.8 passes on
-    // average; 81.5 when it did so only once nothing was cut).
-    assert!(mean_passes <= 75.0, "{mean_passes} passes on average");
+    // Separation passes move their point back along the segment once the working set is
+    // full, which spares the f32 reading of most violated rows (50.8 passes on average; 69.8
+    // before, 81.5 when a restricted solve ran longer only after a pass that cut nothing).
+    assert!(mean_passes <= 55.0, "{mean_passes} passes on average");
     assert!(max_excess <= 0.0, "violation beyond tolerance {max_excess}");
 }
 

@@ -22,7 +22,10 @@
 //!   again in `f32`, which decides exactly as an all-`f32` pass would. The segment from `o` to
 //!   `y` is cut back at the first row it crosses, which gives the next `o` (feasible and
 //!   better); the violated rows crossed first join the working set (`working_set.rs`) in place
-//!   of rows whose multiplier is zero.
+//!   of rows whose multiplier is zero. Once the set is full, a row crossing beyond both the
+//!   first crossing so far and the set's worst key changes nothing, so the pass moves its point
+//!   back to `o + t(y − o)` at the larger of the two: the rows still satisfied there (most of
+//!   the violated ones on degenerate bases) are passed over in fixed point too.
 //!
 //! Any multipliers `λ ≥ 0` of working-set rows give the Lagrangian dual bound
 //! `R‖ĉ + Φ̂ᵀλ‖ + λᵀb̂ ≥ ĉᵀw*`, so each restricted solve certifies an upper bound. The solve stops
@@ -445,7 +448,7 @@ impl<const K: usize> Solver<K> {
     /// Upper bound on the row operations of the next unit of work.
     fn unit_cost(&self) -> u64 {
         match self.phase {
-            Phase::Separate | Phase::Check => 3,
+            Phase::Separate | Phase::Check => pass::ROW_COST,
             Phase::Newton => inner::newton_cost(K, self.set.len as u64),
             _ => 2 * (self.set.len as u64 + 8),
         }

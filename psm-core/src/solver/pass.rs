@@ -9,8 +9,8 @@ use crate::artifact::Artifact;
 use crate::fixed::PassWeights;
 
 /// Most row operations one row read in `f32` costs: its value at the pass's point, at the
-/// segment's other end, and the offer to the working set.
-pub(super) const ROW_COST: u64 = 3;
+/// segment's other end, the offer to the working set, and moving the pass's point (two).
+pub(super) const ROW_COST: u64 = 5;
 /// Separation looks for rows violated by more than this share of their tolerance, and cuts the
 /// segment where it crosses the same share; the check's repair keeps every row within it.
 const HALF: f32 = 0.5;
@@ -18,6 +18,22 @@ const HALF: f32 = 0.5;
 const TRUST_GROWTH: f32 = 2.0;
 /// Largest half-width of the trust region, in units of `R`.
 const TRUST_MAX: f32 = 2.0;
+
+/// Largest magnitude of an `i8` coefficient.
+const Q_MAX: f32 = 128.0;
+
+/// The share `c` of `128·σ·(‖y‖₁ + ‖o‖₁) + 4b` plus the half tolerance that a row must clear at
+/// a point `p = o + t(y − o)` short of `y`, beyond half its tolerance, for its `f32` cut to lie
+/// at or beyond `t`. The row's `f32` values at `y` and `o` are each within
+/// `γ·(128·σ·‖x‖₁ + b)` of the exact ones, `γ = (K + 8)u/(1 − (K + 8)u)` (as in `fixed`), `p`
+/// rounds within `3u·(|oⱼ| + |yⱼ|)` per entry, and the cut `(v_o + τ)/(v_o − v_y)` and the
+/// tolerance `τ` round within `9u` and `4u` of their terms; twice their sum is
+/// `2·(γ + 12u)`.
+fn cut_rounding<const K: usize>() -> f32 {
+    const UNIT_ROUNDOFF: f32 = f32::EPSILON / 2.0;
+    let n = (K + 8) as f32 * UNIT_ROUNDOFF;
+    2.0 * (n / (1.0 - n) + 12.0 * UNIT_ROUNDOFF)
+}
 
 /// State of the streaming pass in progress.
 #[derive(Clone, Debug)]
@@ -28,6 +44,11 @@ pub(super) struct Pass<const K: usize> {
     cursor: usize,
     /// Smallest cut position on the segment found so far.
     t_min: f32,
+    /// Where on the segment the pass's point lies (separating; `1` is `y`).
+    at: f32,
+    /// What a row must clear beyond half its tolerance at a point short of `y`, per unit of
+    /// its scale and of its offset ([`cut_rounding`]; zero at `y`).
+    margin: (f32, f32),
     /// Largest violation `−(φᵢᵀx + bᵢ)` found so far.
     pub(super) max_violation: f32,
     /// Largest violation less the row's tolerance found so far.
@@ -46,6 +67,8 @@ impl<const K: usize> Pass<K> {
         weights: PassWeights::ZERO,
         cursor: 0,
         t_min: 1.0,
+        at: 1.0,
+        margin: (0.0, 0.0),
         max_violation: 0.0,
         max_excess: 0.0,
         added: false,
@@ -82,8 +105,10 @@ impl<const K: usize> Solver<K> {
         };
         if self.pass.cursor == 0 {
             self.pass.weights.set(&at);
+            self.pass.at = 1.0;
+            self.pass.margin = (0.0, 0.0);
         }
-        let pass = self.pass.weights;
+        let mut pass = self.pass.weights;
         let n_rows = artifact.n_rows();
         let mut spent = 0u64;
         let mut index = self.pass.cursor;
@@ -92,12 +117,9 @@ impl<const K: usize> Solver<K> {
             // row is decided when it is not violated by half its tolerance; checking, when it
             // can change neither the largest violation nor the largest excess (nor the repair).
             let filter = if separating {
-                let half = HALF * reach;
-                pass.filter(
-                    half * self.pass.floor,
-                    half * self.config.relative_violation_tol,
-                    0.0,
-                )
+                let (alpha, beta) = self.half_tolerance();
+                let (per_scale, per_offset) = self.pass.margin;
+                pass.filter(alpha - per_scale, beta - per_offset, 0.0)
             } else {
                 let least = larger(larger(0.0, -self.pass.max_violation), -self.pass.max_excess);
                 pass.filter(0.0, 0.0, least)
@@ -109,7 +131,7 @@ impl<const K: usize> Solver<K> {
                 pass.filter(0.0, 0.0, f32::INFINITY)
             };
             let filter = filter.for_nonnegative_rows(self.pass.nonnegative);
-            let limit = (left - spent - 2).min((n_rows - index) as u64) as usize;
+            let limit = (left - spent - (ROW_COST - 1)).min((n_rows - index) as u64) as usize;
             let run = pass.decided_run(artifact.parts(), index, limit, &filter);
             spent += run as u64;
             index += run;
@@ -145,6 +167,14 @@ impl<const K: usize> Solver<K> {
                     self.pass.t_min = self.pass.t_min.min(t);
                 }
             }
+            if let Some(bar) = self.set.bar().filter(|_| separating) {
+                let t = larger(self.pass.t_min, bar);
+                if t < self.pass.at {
+                    self.narrow(t);
+                    pass = self.pass.weights;
+                    spent += 2;
+                }
+            }
             index += 1;
         }
         self.row_ops += spent;
@@ -156,6 +186,35 @@ impl<const K: usize> Solver<K> {
                 self.end_check(artifact);
             }
         }
+    }
+
+    /// Moves the separation pass's point from `y` back to `o + t(y − o)`, once no row crossing
+    /// the segment beyond `t` can change the pass: the working set is full and its worst key,
+    /// like the smallest cut so far, is at most `t`. A row satisfied there within half its
+    /// tolerance (and the rounding margin of [`cut_rounding`]) crosses at or beyond `t`, so the
+    /// `f32` reading it is spared would have changed neither the cut nor the set.
+    #[inline(never)]
+    fn narrow(&mut self, t: f32) {
+        let mut p = self.it.o;
+        let mut spread = 0.0f32;
+        for ((p, y), o) in p.iter_mut().zip(&self.it.y).zip(&self.it.o) {
+            *p = o + t * (y - o);
+            spread += y.abs() + o.abs();
+        }
+        self.pass.weights.set(&p);
+        self.pass.at = t;
+        let (alpha, beta) = self.half_tolerance();
+        let c = cut_rounding::<K>();
+        self.pass.margin = (c * (Q_MAX * spread + alpha), c * (4.0 + beta));
+    }
+
+    /// Half a row's tolerance per unit of its scale and of its offset: the violation
+    /// separation looks for.
+    fn half_tolerance(&self) -> (f32, f32) {
+        (
+            HALF * self.pass.floor,
+            HALF * self.config.relative_violation_tol,
+        )
     }
 
     /// The cut-back step, the trust region, and the next restricted solve or the check.

@@ -5,7 +5,7 @@ use crate::artifact::tests::{box_artifact, Owned};
 use crate::policy::{greedy_action, q_value};
 use std::vec::Vec;
 
-const WORKSPACE_32: usize = 6032 + 64 * (32 * 4 + 8);
+const WORKSPACE_32: usize = 6048 + 64 * (32 * 4 + 8);
 
 #[test]
 fn workspace_is_a_few_vectors_of_k_and_the_working_set() {
@@ -202,7 +202,16 @@ fn the_fixed_point_pass_decides_as_the_f32_pass() {
         float.fixed_point = false;
         let a = fixed.solve(&art, &reward, &SolverConfig::DEFAULT).unwrap();
         let b = float.solve(&art, &reward, &SolverConfig::DEFAULT).unwrap();
-        assert_eq!(a, b, "seed {seed}");
+        // The same solve. The f32 pass reads every row in f32; the fixed-point one passes over
+        // the rows satisfied at its point, which once the set is full moves back along the
+        // segment (`narrow`) and spares violated rows too: fewer row operations on every seed.
+        let work = |s: Solution<4>| Solution {
+            passes: 0,
+            row_ops: 0,
+            ..s
+        };
+        assert_eq!(work(a), work(b), "seed {seed}");
+        assert!(a.row_ops < b.row_ops, "seed {seed}: {a:?} {b:?}");
         assert!(a.passes > 2, "seed {seed}: {a:?}");
     }
 }

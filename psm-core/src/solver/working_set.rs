@@ -329,6 +329,16 @@ impl<const K: usize> WorkingSet<K> {
         self.worst = worst.0;
     }
 
+    /// The key a row's crossing must be below to change the set during a pass: the worst
+    /// replaceable key once the set is full, `None` while it has room for any violated row.
+    #[inline]
+    pub(super) fn bar(&self) -> Option<f32> {
+        let full = self.len >= Self::CAPACITY;
+        full.then(|| self.entries.as_flattened().get(self.worst))
+            .flatten()
+            .map(|e| e.lambda)
+    }
+
     /// Offers violated row `index`, which the segment from `o` to `y` crosses at `t`: it
     /// replaces the row with the largest key if its key `t` is smaller.
     #[inline]
