@@ -78,7 +78,7 @@ fn device_solver_matches_the_exact_reference_on_20_random_tasks() {
     );
     assert!(max_gap <= tol, "max gap {max_gap}");
     // Separation passes move their point back along the segment once the working set is
-    // full, which spares the f32 reading of most violated rows (50.8 passes on average; 69.8
+    // full, which spares the f32 reading of most violated rows (50.6 passes on average; 69.8
     // before, 81.5 when a restricted solve ran longer only after a pass that cut nothing).
     assert!(mean_passes <= 55.0, "{mean_passes} passes on average");
     assert!(max_excess <= 0.0, "violation beyond tolerance {max_excess}");

@@ -34,7 +34,7 @@ pub struct SolverConfig {
 
 impl SolverConfig {
     /// The shipped configuration, tuned on 40 `fourrooms` tasks (`k = 32`). On 20 tasks of
-    /// `fourrooms` (`maze`) it takes 14.1 (22.2) passes per solve on average, 19.0 (36.8) at
+    /// `fourrooms` (`maze`) it takes 14.0 (22.2) passes per solve on average, 19.0 (36.8) at
     /// most, and reaches a relative gap to the optimum of at most 4.0e-4 (1.0e-4), measured by
     /// the solver bench (`psm-train/benches/solver.rs`).
     pub const DEFAULT: SolverConfig = SolverConfig {

@@ -13,11 +13,15 @@ use crate::fixed::PassWeights;
 pub(super) const ROW_COST: u64 = 5;
 /// Separation looks for rows violated by more than this share of their tolerance, and cuts the
 /// segment where it crosses the same share; the check's repair keeps every row within it.
-const HALF: f32 = 0.5;
+pub(super) const HALF: f32 = 0.5;
 /// Factor by which the trust region grows after a round whose step it bounded and no row cut.
 const TRUST_GROWTH: f32 = 2.0;
 /// Largest half-width of the trust region, in units of `R`.
 const TRUST_MAX: f32 = 2.0;
+/// A separation pass moves its point back once what a row's crossing must beat has fallen
+/// this share below the point's position: each move re-quantizes the point, and a point a
+/// little beyond the threshold passes over nearly as many rows.
+const NARROW_STEP: f32 = 1.0 / 16.0;
 
 /// Largest magnitude of an `i8` coefficient.
 const Q_MAX: f32 = 128.0;
@@ -33,6 +37,13 @@ fn cut_rounding<const K: usize>() -> f32 {
     const UNIT_ROUNDOFF: f32 = f32::EPSILON / 2.0;
     let n = (K + 8) as f32 * UNIT_ROUNDOFF;
     2.0 * (n / (1.0 - n) + 12.0 * UNIT_ROUNDOFF)
+}
+
+/// The margin per unit of a row's scale and of its offset at a point short of `y`, for half
+/// tolerances `(alpha, beta)` per unit of each and `spread = ‖y‖₁ + ‖o‖₁`.
+pub(super) fn narrow_margin<const K: usize>(spread: f32, (alpha, beta): (f32, f32)) -> (f32, f32) {
+    let c = cut_rounding::<K>();
+    (c * (Q_MAX * spread + alpha), c * (4.0 + beta))
 }
 
 /// State of the streaming pass in progress.
@@ -169,7 +180,7 @@ impl<const K: usize> Solver<K> {
             }
             if let Some(bar) = self.set.bar().filter(|_| separating) {
                 let t = larger(self.pass.t_min, bar);
-                if t < self.pass.at {
+                if t < self.pass.at * (1.0 - NARROW_STEP) {
                     self.narrow(t);
                     pass = self.pass.weights;
                     spent += 2;
@@ -188,11 +199,13 @@ impl<const K: usize> Solver<K> {
         }
     }
 
-    /// Moves the separation pass's point from `y` back to `o + t(y − o)`, once no row crossing
-    /// the segment beyond `t` can change the pass: the working set is full and its worst key,
-    /// like the smallest cut so far, is at most `t`. A row satisfied there within half its
-    /// tolerance (and the rounding margin of [`cut_rounding`]) crosses at or beyond `t`, so the
-    /// `f32` reading it is spared would have changed neither the cut nor the set.
+    /// Moves the separation pass's point from `y` back to `o + t(y − o)`. Once the working set
+    /// is full, a row crossing the segment beyond both the smallest cut so far and the set's
+    /// worst key changes nothing, and `t` is the larger of the two; between moves the point
+    /// lies at or beyond it (it moves once `t` falls [`NARROW_STEP`] below it). A row satisfied
+    /// at the point within half its tolerance (and the rounding margin of [`cut_rounding`])
+    /// crosses at or beyond it, so the `f32` reading it is spared would have changed neither
+    /// the cut nor the set.
     #[inline(never)]
     fn narrow(&mut self, t: f32) {
         let mut p = self.it.o;
@@ -203,9 +216,7 @@ impl<const K: usize> Solver<K> {
         }
         self.pass.weights.set(&p);
         self.pass.at = t;
-        let (alpha, beta) = self.half_tolerance();
-        let c = cut_rounding::<K>();
-        self.pass.margin = (c * (Q_MAX * spread + alpha), c * (4.0 + beta));
+        self.pass.margin = narrow_margin::<K>(spread, self.half_tolerance());
     }
 
     /// Half a row's tolerance per unit of its scale and of its offset: the violation

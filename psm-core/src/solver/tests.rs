@@ -347,3 +347,58 @@ fn rejects_bad_input_with_typed_errors() {
     assert_eq!(zero.status, SolveStatus::Trivial);
     assert_eq!(zero.w, [0.0, 0.0]);
 }
+
+proptest::proptest! {
+    /// The rounding margin of a separation point moved back to `p = o + t(y − o)` (`narrow`):
+    /// a row whose exact value at `p` clears minus half its tolerance by the margin crosses the
+    /// segment at or beyond `t` as the scan computes the crossing in `f32`, so passing over it
+    /// changes neither the cut nor the working set. The offsets put each row's value at `p`
+    /// just above that bar (without the margin, a crossing lands before `t` on some draws).
+    #[test]
+    fn a_row_clearing_the_margin_at_the_moved_point_crosses_beyond_it(
+        q in proptest::collection::vec(proptest::num::u8::ANY, 32 * 8),
+        o in proptest::collection::vec(-2.0f32..2.0, 8),
+        y in proptest::collection::vec(-2.0f32..2.0, 8),
+        t in 0.05f32..0.95,
+        scale_exp in proptest::collection::vec(-6.0f32..-1.0, 32),
+        above in proptest::collection::vec(0.0f64..1.0e-3, 32),
+    ) {
+        let (o, y): ([f32; 8], [f32; 8]) = (o.try_into().unwrap(), y.try_into().unwrap());
+        let mut p = o;
+        for ((p, y), o) in p.iter_mut().zip(&y).zip(&o) {
+            *p = o + t * (y - o);
+        }
+        let (floor, rel) = (0.01f32, 1.0e-4f32);
+        let spread: f32 = y.iter().chain(&o).map(|x| x.abs()).sum();
+        let (per_scale, per_offset) =
+            pass::narrow_margin::<8>(spread, (pass::HALF * floor, pass::HALF * rel));
+        for (i, (&e, &above)) in scale_exp.iter().zip(&above).enumerate() {
+            let q = &q[i * 8..(i + 1) * 8];
+            let scale = libm::powf(10.0, e);
+            let exact = |x: &[f32; 8], b: f32| -> f64 {
+                let products = q.iter().zip(x).map(|(&q, &x)| f64::from(q as i8) * f64::from(x));
+                f64::from(scale) * products.sum::<f64>() + f64::from(b)
+            };
+            // As the scan computes half the row's tolerance.
+            let half_tol = |b: f32| pass::HALF * (rel * b.max(0.0) + floor * scale);
+            let margin = |b: f32| f64::from(per_scale * scale + per_offset * b);
+            let bar = |b: f32| margin(b) - f64::from(half_tol(b));
+            // The offset that puts the value at p at the bar, plus a little.
+            let mut b = 0.0f32;
+            for _ in 0..3 {
+                b = (f64::from(b) - exact(&p, b) + bar(b) + above * f64::from(scale)) as f32;
+            }
+            if b <= 0.0 || b.is_nan() || exact(&p, b) < bar(b) {
+                continue;
+            }
+            let row = crate::artifact::Row { q, scale, b };
+            let (v, vf) = row.values(&y, &o);
+            let tol = half_tol(b);
+            if v < -tol {
+                let den = vf - v;
+                let cut = if den > 0.0 { ((vf + tol) / den).clamp(0.0, 1.0) } else { 0.0 };
+                proptest::prop_assert!(cut >= t, "row {i}: cut {cut} before {t}");
+            }
+        }
+    }
+}
