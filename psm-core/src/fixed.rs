@@ -251,24 +251,28 @@ impl<const K: usize> PassWeights<K> {
                     .iter()
                     .zip(offsets)
                     .map(|(&s, &b)| (f32::from_le_bytes(s), f32::from_le_bytes(b)));
-                self.run_portable(phi, values, limit, filter)
+                self.run_portable(phi, values, limit, filter, self.step)
             }
             Some((scale_shift, b_shift)) => {
+                // The stored binary16 values without their shifts, which go into the
+                // constants instead: powers of two, so every product rounds as before.
                 let (scales, _) = tail(parts.phi_scales, start, 2).as_chunks::<2>();
                 let (offsets, _) = tail(parts.b, start, 2).as_chunks::<2>();
-                let (scale, offset) = (Decoder::new(scale_shift), Decoder::new(b_shift));
+                let stored = Decoder::new(0);
                 let values = scales.iter().zip(offsets).map(|(&s, &b)| {
                     (
-                        scale.get(u16::from_le_bytes(s)),
-                        offset.get(u16::from_le_bytes(b)),
+                        stored.get(u16::from_le_bytes(s)),
+                        stored.get(u16::from_le_bytes(b)),
                     )
                 });
-                self.run_portable(phi, values, limit, filter)
+                let (folded, step) = filter.folded(scale_shift, b_shift, self.step);
+                self.run_portable(phi, values, limit, &folded, step)
             }
         }
     }
 
-    /// The loop of [`PassWeights::decided_run_portable`] over rows and their `(σ, b)`.
+    /// The loop of [`PassWeights::decided_run_portable`] over rows and their `(σ, b)`, with the
+    /// pass's `step`.
     #[inline(always)]
     fn run_portable(
         &self,
@@ -276,6 +280,7 @@ impl<const K: usize> PassWeights<K> {
         values: impl Iterator<Item = (f32, f32)>,
         limit: usize,
         filter: &Filter,
+        step: f32,
     ) -> usize {
         let mut n = 0;
         for (q, (scale, b)) in phi.iter().zip(values).take(limit) {
@@ -283,7 +288,7 @@ impl<const K: usize> PassWeights<K> {
                 break;
             }
             let margin =
-                scale * (self.step * self.dot(q) as f32 + filter.per_scale) + b * filter.per_offset;
+                scale * (step * self.dot(q) as f32 + filter.per_scale) + b * filter.per_offset;
             // NaN is not decided.
             let decided = margin >= filter.least;
             if !decided {
@@ -297,9 +302,9 @@ impl<const K: usize> PassWeights<K> {
     /// [`PassWeights::decided_run`] at `K = 32` on rows known to be nonnegative, in one
     /// assembly loop: per row two `SXTB16` and two `SMLAD` for each row word, `ŵ` reloaded four
     /// words at a time, and the same `f32` decision as the portable loop (the same operations
-    /// in the same order). Binary16 scales and offsets are read as halfwords, converted by
-    /// `VCVTB.F32.F16` and multiplied by their `2⁻ˢʰⁱᶠᵗ`: the exact values the portable loop
-    /// computes.
+    /// in the same order). Binary16 scales and offsets are read as halfwords and converted by
+    /// `VCVTB.F32.F16`, their `2⁻ˢʰⁱᶠᵗ` folded into the constants ([`Filter::folded`]) as in
+    /// the portable loop.
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     #[allow(unsafe_code)]
     fn decided_run_dsp32(
@@ -354,29 +359,23 @@ impl<const K: usize> PassWeights<K> {
         let mut pw = self.q.as_ptr();
         let shifts = parts.quant.half_shifts();
         let (scale_shift, b_shift) = shifts.unwrap_or((0, 0));
-        let consts = [
-            self.step,
-            filter.per_scale,
-            filter.per_offset,
-            filter.least,
-            crate::half::unit(scale_shift),
-            crate::half::unit(b_shift),
-        ];
+        let (folded, step) = filter.folded(scale_shift, b_shift, self.step);
+        let consts = [step, folded.per_scale, folded.per_offset, folded.least];
         // SAFETY (each use): each pass of the loop reads one row: 32 bytes at `pq` and one
         // value (4 or 2 bytes, by the scheme) at each of `ps` and `pb`, which advance by that
         // amount, and the loop runs at most `n ≥ 1` times, `n` no more than the rows each slice
         // holds; unaligned LDR and LDRH are allowed on ARMv7-M. It reads the 64 bytes of
         // `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first field) and steps
-        // `pw` back to their start, and the six constants at `consts` through `x0` before the
-        // loop. The only memory it writes is the stack below `sp` (`s0`–`s9`, which it uses,
+        // `pw` back to their start, and the four constants at `consts` through `x0` before the
+        // loop. The only memory it writes is the stack below `sp` (`s0`–`s7`, which it uses,
         // pushed and popped: they cannot be declared clobbered on a single-precision FPU); the
         // flags and the named scratch registers are declared clobbered.
         macro_rules! row_loop {
             ($($head:literal),+) => {
                 unsafe {
                     core::arch::asm!(
-                        "vpush {{s0-s9}}",
-                        "vldm {x0}, {{s4-s9}}",
+                        "vpush {{s0-s7}}",
+                        "vldm {x0}, {{s4-s7}}",
                         "2:",
                         $($head),+,
                         "ldm {pw}!, {{r2, r3, r4, r5}}",
@@ -400,7 +399,7 @@ impl<const K: usize> PassWeights<K> {
                         "subs {left}, {left}, #1",
                         "bne 2b",
                         "3:",
-                        "vpop {{s0-s9}}",
+                        "vpop {{s0-s7}}",
                         pq = inout(reg) pq,
                         ps = inout(reg) ps,
                         pb = inout(reg) pb,
@@ -429,9 +428,7 @@ impl<const K: usize> PassWeights<K> {
                 "ldrh {x1}, [{pb}], #2",
                 "vmov s0, s1, {x0}, {x1}",
                 "vcvtb.f32.f16 s0, s0",
-                "vcvtb.f32.f16 s1, s1",
-                "vmul.f32 s0, s0, s8",
-                "vmul.f32 s1, s1, s9"
+                "vcvtb.f32.f16 s1, s1"
             );
         }
         let _ = (pq, ps, pb, pw);
@@ -475,6 +472,20 @@ pub struct Filter {
 }
 
 impl Filter {
+    /// The same test on binary16 values read without their shifts, and the pass's step for it:
+    /// the scale's `2⁻ˢʰⁱᶠᵗ` moves into the step and `per_scale`, the offset's into
+    /// `per_offset`. Both are powers of two, so every product and sum rounds as on the shifted
+    /// values (short of `f32`'s subnormal range).
+    fn folded(&self, scale_shift: u8, b_shift: u8, step: f32) -> (Filter, f32) {
+        let (scale_unit, b_unit) = (crate::half::unit(scale_shift), crate::half::unit(b_shift));
+        let folded = Filter {
+            per_scale: self.per_scale * scale_unit,
+            per_offset: self.per_offset * b_unit,
+            ..*self
+        };
+        (folded, step * scale_unit)
+    }
+
     /// The same test for rows known ([`rows_nonnegative`]) to have `σ ≥ 0` and `b ≥ 0`, when
     /// `nonnegative`: only then does [`PassWeights::decided_run`] run its assembly loop, which
     /// has no per-row sign check.
