@@ -24,6 +24,12 @@ use crate::half::Decoder;
 /// The kernel [`PassWeights::dot`] runs on this target.
 pub const KERNEL: &str = if cfg!(psm_dsp) { "SMLAD" } else { "portable" };
 
+/// Whether [`PassWeights::decided_run`] is one assembly loop at this `k` on this target: at
+/// `k = 16` and `k = 32` on the DSP extension with an FPU (`thumbv7em-none-eabihf`).
+pub const fn assembly_run(k: usize) -> bool {
+    cfg!(all(psm_dsp, target_abi = "eabihf")) && (k == 16 || k == 32)
+}
+
 /// Unit roundoff of `f32`, `2⁻²⁴`.
 const UNIT_ROUNDOFF: f32 = 1.0 / 16_777_216.0;
 
@@ -208,10 +214,10 @@ impl<const K: usize> PassWeights<K> {
     /// How many rows from `start` on (at most `limit`) `filter` decides, before the first it
     /// cannot; the caller reads the rows it does not decide in `f32`. Rows with a negative `σ`
     /// or `b` are never decided here (the exported bases have none); the artifact's validation
-    /// keeps both finite. At `K = 32` on the DSP extension with an FPU
-    /// (`thumbv7em-none-eabihf`) the run is one assembly loop without the sign check, for a
-    /// filter [`Filter::for_nonnegative_rows`], and no row is decided otherwise: the portable
-    /// loop would cost a kilobyte of flash for bases no exporter writes. Elsewhere it is
+    /// keeps both finite. Where [`assembly_run`] holds (`K` of 16 or 32 on the DSP extension
+    /// with an FPU) the run is one assembly loop without the sign check, for a filter
+    /// [`Filter::for_nonnegative_rows`], and no row is decided otherwise: the portable loop
+    /// would cost a kilobyte of flash for bases no exporter writes. Elsewhere it is
     /// [`PassWeights::decided_run_portable`].
     #[inline(never)]
     pub fn decided_run(
@@ -222,9 +228,9 @@ impl<const K: usize> PassWeights<K> {
         filter: &Filter,
     ) -> usize {
         #[cfg(all(psm_dsp, target_abi = "eabihf"))]
-        if K == 32 {
+        if assembly_run(K) {
             return if filter.nonnegative {
-                self.decided_run_dsp32(parts, start, limit, filter)
+                self.decided_run_dsp(parts, start, limit, filter)
             } else {
                 0
             };
@@ -299,7 +305,7 @@ impl<const K: usize> PassWeights<K> {
         n
     }
 
-    /// [`PassWeights::decided_run`] at `K = 32` on rows known to be nonnegative, in one
+    /// [`PassWeights::decided_run`] at `K` of 16 or 32 on rows known to be nonnegative, in one
     /// assembly loop: per row two `SXTB16` and two `SMLAD` for each row word, `ŵ` reloaded four
     /// words at a time, and the same `f32` decision as the portable loop (the same operations
     /// in the same order). Binary16 scales and offsets are read as halfwords and converted by
@@ -307,7 +313,7 @@ impl<const K: usize> PassWeights<K> {
     /// the portable loop.
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
     #[allow(unsafe_code)]
-    fn decided_run_dsp32(
+    fn decided_run_dsp(
         &self,
         parts: &ArtifactParts<'_>,
         start: usize,
@@ -361,32 +367,52 @@ impl<const K: usize> PassWeights<K> {
         let (scale_shift, b_shift) = shifts.unwrap_or((0, 0));
         let (folded, step) = filter.folded(scale_shift, b_shift, self.step);
         let consts = [step, folded.per_scale, folded.per_offset, folded.least];
-        // SAFETY (each use): each pass of the loop reads one row: 32 bytes at `pq` and one
+        // Sixteen multiply-adds of the row against `ŵ`: `$first` starts the sum (`smuad`) or
+        // adds to it (`smlad`, with `$acc` its accumulator operand).
+        macro_rules! sixteen {
+            ($first:literal, $acc:literal) => {
+                concat!(
+                    "ldm {pw}!, {{r2, r3, r4, r5}}\n",
+                    words2!($first, $acc, "r3", "r4", "r5"),
+                    "ldm {pw}!, {{r2, r3, r4, r5}}\n",
+                    words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
+                )
+            };
+        }
+        // The whole row, 32 or 16 multiply-adds, then `pw` back to the start of `ŵ`.
+        macro_rules! rows32 {
+            () => {
+                concat!(
+                    sixteen!("smuad", "r2"),
+                    sixteen!("smlad", "r2, {acc}"),
+                    "sub {pw}, {pw}, #64\n",
+                )
+            };
+        }
+        macro_rules! rows16 {
+            () => {
+                concat!(sixteen!("smuad", "r2"), "sub {pw}, {pw}, #32\n")
+            };
+        }
+        // SAFETY (each use): each pass of the loop reads one row: `K` bytes at `pq` and one
         // value (4 or 2 bytes, by the scheme) at each of `ps` and `pb`, which advance by that
         // amount, and the loop runs at most `n ≥ 1` times, `n` no more than the rows each slice
-        // holds; unaligned LDR and LDRH are allowed on ARMv7-M. It reads the 64 bytes of
+        // holds; unaligned LDR and LDRH are allowed on ARMv7-M. It reads the `2K` bytes of
         // `self.q` from `pw` with LDM (4-byte aligned: `repr(align(4))`, first field) and steps
         // `pw` back to their start, and the four constants at `consts` through `x0` before the
-        // loop. The only memory it writes is the stack below `sp` (`s0`–`s7`, which it uses,
-        // pushed and popped: they cannot be declared clobbered on a single-precision FPU); the
-        // flags and the named scratch registers are declared clobbered.
+        // loop; only `K` of 32 and 16 reach it ([`assembly_run`]), each with its row macro. The
+        // only memory it writes is the stack below `sp` (`s0`–`s7`, which it uses, pushed and
+        // popped: they cannot be declared clobbered on a single-precision FPU); the flags and
+        // the named scratch registers are declared clobbered.
         macro_rules! row_loop {
-            ($($head:literal),+) => {
+            ($row:ident; $($head:literal),+) => {
                 unsafe {
                     core::arch::asm!(
                         "vpush {{s0-s7}}",
                         "vldm {x0}, {{s4-s7}}",
                         "2:",
                         $($head),+,
-                        "ldm {pw}!, {{r2, r3, r4, r5}}",
-                        words2!("smuad", "r2", "r3", "r4", "r5"),
-                        "ldm {pw}!, {{r2, r3, r4, r5}}",
-                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                        "ldm {pw}!, {{r2, r3, r4, r5}}",
-                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                        "ldm {pw}!, {{r2, r3, r4, r5}}",
-                        words2!("smlad", "r2, {acc}", "r3", "r4", "r5"),
-                        "sub {pw}, {pw}, #64",
+                        $row!(),
                         "vmov s2, {acc}",
                         "vcvt.f32.s32 s2, s2",
                         "vmul.f32 s2, s2, s4",
@@ -416,20 +442,32 @@ impl<const K: usize> PassWeights<K> {
                 }
             };
         }
-        if shifts.is_none() {
-            row_loop!(
-                "ldr {x0}, [{ps}], #4",
-                "ldr {x1}, [{pb}], #4",
-                "vmov s0, s1, {x0}, {x1}"
-            );
+        // The row's scale and offset: `f32` words, or binary16 halfwords converted.
+        macro_rules! scheme_loop {
+            ($row:ident) => {
+                if shifts.is_none() {
+                    row_loop!(
+                        $row;
+                        "ldr {x0}, [{ps}], #4",
+                        "ldr {x1}, [{pb}], #4",
+                        "vmov s0, s1, {x0}, {x1}"
+                    );
+                } else {
+                    row_loop!(
+                        $row;
+                        "ldrh {x0}, [{ps}], #2",
+                        "ldrh {x1}, [{pb}], #2",
+                        "vmov s0, s1, {x0}, {x1}",
+                        "vcvtb.f32.f16 s0, s0",
+                        "vcvtb.f32.f16 s1, s1"
+                    );
+                }
+            };
+        }
+        if K == 32 {
+            scheme_loop!(rows32);
         } else {
-            row_loop!(
-                "ldrh {x0}, [{ps}], #2",
-                "ldrh {x1}, [{pb}], #2",
-                "vmov s0, s1, {x0}, {x1}",
-                "vcvtb.f32.f16 s0, s0",
-                "vcvtb.f32.f16 s1, s1"
-            );
+            scheme_loop!(rows16);
         }
         let _ = (pq, ps, pb, pw);
         n - left

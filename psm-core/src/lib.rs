@@ -12,7 +12,7 @@
 #![no_std]
 #![deny(missing_docs)]
 // `unsafe` is denied everywhere but in the Cortex-M kernels, the documented exception: the
-// naked FPU loops of `vfp`, the DSP row pass of `fixed` (`dot_dsp`, `decided_run_dsp32`),
+// naked FPU loops of `vfp`, the DSP row pass of `fixed` (`dot_dsp`, `decided_run_dsp`),
 // `VCVTB` in `half`, the key search of the solver's working set and the calls into `vfp`. Each
 // is allowed on its function with a SAFETY comment, and each has a portable twin it is checked
 // against bit for bit on the device.

@@ -252,12 +252,13 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
                 pass.filter(1.0e-3, 1.0e-4, 0.0),
                 pass.filter(0.0, 0.0, 1.0e-4),
             ] {
-                // Rows not known to be nonnegative: at `K = 32` on the DSP extension the
-                // assembly loop decides none (the solver reads them in `f32`); elsewhere the
-                // portable loop runs, with its sign check.
+                // Rows not known to be nonnegative: where the assembly loop runs
+                // (`assembly_run`: `K` of 16 or 32 on the DSP extension) it decides none (the
+                // solver reads them in `f32`); elsewhere the portable loop runs, with its sign
+                // check.
                 let unknown = filter.for_nonnegative_rows(false);
                 let run = pass.decided_run(artifact.parts(), 0, n, &unknown);
-                let expected = if psm_core::fixed::KERNEL == "SMLAD" && K == 32 {
+                let expected = if psm_core::fixed::assembly_run(K) {
                     0
                 } else {
                     pass.decided_run_portable(artifact.parts(), 0, n, &unknown)
