@@ -289,12 +289,25 @@ impl<const K: usize> PassWeights<K> {
         step: f32,
     ) -> usize {
         let mut n = 0;
+        // On the Cortex-M4F (the hard-float ABI) the filter's five operations cost less than
+        // the test; elsewhere it runs: on the Cortex-M0's software floating point, and on the
+        // host, whose tests so check it on every solve (the same `w` bit for bit).
+        let fpu = cfg!(target_abi = "eabihf");
+        let test = if fpu {
+            None
+        } else {
+            IntegerTest::new(filter, step)
+        };
         for (q, (scale, b)) in phi.iter().zip(values).take(limit) {
             if (scale.to_bits() | b.to_bits()) >> 31 != 0 {
                 break;
             }
-            let margin =
-                scale * (step * self.dot(q) as f32 + filter.per_scale) + b * filter.per_offset;
+            let dot = self.dot(q);
+            if test.is_some_and(|t| t.decides(dot, scale, b)) {
+                n += 1;
+                continue;
+            }
+            let margin = scale * (step * dot as f32 + filter.per_scale) + b * filter.per_offset;
             // NaN is not decided.
             let decided = margin >= filter.least;
             if !decided {
@@ -532,6 +545,114 @@ impl Filter {
             nonnegative,
             ..self
         }
+    }
+}
+
+/// A test in integers alone that decides a nonnegative row only when its [`Filter`] (with the
+/// pass's `step`) decides it, so that the portable loop spends no `f32` operation on most rows:
+/// five of them a row, each a library call of about 60–90 instructions where the target has no
+/// FPU (Cortex-M0).
+///
+/// With `s` the step, `α`, `β` and `ℓ` the filter's per-scale and per-offset terms and its
+/// least margin, the filter's five roundings (`u = 2⁻²⁴`) keep its margin at least `ℓ` whenever
+/// `(d − D) + R ≥ 3u·(|d| + |d − D| + R) + 3ℓ/(σs)` for the row's dot `d`, `D = −α/s` and
+/// `R = (b/σ)·β/s` (short of under- and overflow, which the bounds on the inputs rule out).
+/// The test evaluates the left side from below and the right side from above in `i64`: `D`
+/// rounded up, `3u` by `2⁻²²`, and `R` from below through `log₂(1 + f) ∈ [f, f + 0.087)` on the
+/// mantissas: `b/σ ≥ 2^((16·(e_b − e_σ) + f_b − f_σ − 3)/16)` for the top four fraction bits
+/// `f_b`, `f_σ` and the exponents `e_b`, `e_σ`, times `β/s` rounded down to 24 bits and a power
+/// of two (a table of its sixteenths). It asks `σ ≥ 3ℓ/s`, so that `3ℓ/(σs) ≤ 1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct IntegerTest {
+    /// At least `−α/s`.
+    d_high: i64,
+    /// At most `2^(i/16 + g_shift)·β/s` at `i`, below 2²⁵.
+    g_low: [i64; 16],
+    /// The power of two of `g_low`.
+    g_shift: i64,
+    /// The bits of the least scale the test takes, at least `3ℓ/s`.
+    scale_min: u32,
+}
+
+impl IntegerTest {
+    /// Largest `R` the test works with: a lower bound stays one when cut to it.
+    const CAP: i64 = 1 << 30;
+    /// Bits of `2⁴⁰`: scales and offsets the test takes are below it, so nothing overflows.
+    const VALUE_MAX: u32 = (127 + 40) << 23;
+    /// `⌊2^(i/16)·2¹⁶⌋` for `i < 16`.
+    const SIXTEENTHS: [i64; 16] = [
+        65536, 68437, 71467, 74631, 77935, 81386, 84989, 88752, 92681, 96785, 101070, 105545,
+        110217, 115097, 120193, 125514,
+    ];
+
+    /// The test for `filter` at `step`, or `None` when its terms are out of the ranges its
+    /// bounds need (then every row takes the filter's `f32` operations).
+    fn new(filter: &Filter, step: f32) -> Option<IntegerTest> {
+        const BIG: f32 = 1_099_511_627_776.0; // 2⁴⁰
+        const TINY: f32 = 1.0 / (BIG * 1_048_576.0); // 2⁻⁶⁰
+        const D_MAX: f32 = 268_435_456.0; // 2²⁸
+        let (alpha, beta, least) = (filter.per_scale, filter.per_offset, filter.least);
+        // Also false for NaN. A step from 2⁻⁶⁰ keeps `s·d` normal for every nonzero `d`.
+        let in_range = (TINY..BIG).contains(&step)
+            && beta > 0.0
+            && beta < BIG
+            && (f32::MIN_POSITIVE..BIG).contains(&least)
+            && alpha.abs() < BIG * BIG;
+        let d = -alpha / step;
+        if !in_range || d.is_nan() || d.abs() > D_MAX {
+            return None;
+        }
+        // `as` truncates toward zero: `D ≤ d + u|D| ≤ i + 1 + u(|i| + 2)`, and `|D| ≤ |i| + 2 ≤
+        // 2|d_high| + 8`.
+        let i = i64::from(d as i32);
+        let d_high = i + (i.abs() >> 21) + 3;
+        // `β/s ≥ g(1 − u)` for `g = m·2^(e − 150)`, its 24-bit mantissa `m` and biased
+        // exponent `e`: at least `(m − 1)·2^(e − 150)`.
+        let g = (beta / step).to_bits();
+        let e = i64::from(g >> 23);
+        if e == 0 || e == 255 {
+            return None;
+        }
+        let m = i64::from(g & 0x7f_ffff | 0x80_0000) - 1;
+        let g_low = Self::SIXTEENTHS.map(|p| (m * p) >> 16);
+        let scale_min = (3.0 * least / step * (1.0 + 1.0 / 1_048_576.0)).max(f32::MIN_POSITIVE);
+        (scale_min < BIG).then_some(IntegerTest {
+            d_high,
+            g_low,
+            g_shift: e - 150,
+            scale_min: scale_min.to_bits(),
+        })
+    }
+
+    /// Whether the row with dot `dot`, scale `scale` and offset `b` is decided: if so, its
+    /// filter decides it too (otherwise the filter has to be asked).
+    fn decides(&self, dot: i32, scale: f32, b: f32) -> bool {
+        let (scale, b) = (scale.to_bits(), b.to_bits());
+        // Positive normal scales from `scale_min` on, nonnegative offsets, both below 2⁴⁰.
+        if scale < self.scale_min || scale >= Self::VALUE_MAX || b >= Self::VALUE_MAX {
+            return false;
+        }
+        let (e_scale, e_b) = (i64::from(scale >> 23), i64::from(b >> 23));
+        // A subnormal or zero `b` has `R ≥ 0`.
+        let r_low = if e_b == 0 {
+            0
+        } else {
+            let (f_scale, f_b) = (i64::from(scale >> 19 & 15), i64::from(b >> 19 & 15));
+            let sixteenths = 16 * (e_b - e_scale) + f_b - f_scale - 3;
+            let g = self.g_low.get((sixteenths & 15) as usize);
+            let (shift, g) = ((sixteenths >> 4) + self.g_shift, g.copied().unwrap_or(0));
+            if shift >= 0 {
+                // At least `R` however far it is cut: `g ≥ 1` and `shift > 36` give `R > CAP`.
+                (g << shift.min(36)).min(Self::CAP)
+            } else {
+                g >> (-shift).min(62)
+            }
+        };
+        let dot = i64::from(dot);
+        // `(d − D) + (1 − 2⁻²²)R` from below against `2⁻²²(|d| + |d − D|) + 1` from above.
+        let low = dot - self.d_high + r_low - (r_low >> 22) - 1;
+        let high = ((2 * dot.abs() + 2 * self.d_high.abs() + 8) >> 22) + 3;
+        low >= high
     }
 }
 
@@ -834,5 +955,117 @@ mod tests {
             let l1: f32 = w.iter().map(|x| x.abs()).sum();
             prop_assert!(bound <= 1.0e-3 * 128.0 * scale * l1 + 1.0e-5 * row.b.abs() + 1.0e-30);
         }
+
+        /// The integer test decides a row only when the filter's `f32` margin decides it, on
+        /// rows drawn around the filter's boundary: at the dot where the exact margin is
+        /// `least`, offset by a few units or by a few parts in 2²² of the terms, where the
+        /// `f32` roundings decide.
+        #[test]
+        fn the_integer_test_decides_only_rows_the_filter_decides(
+            step_exp in -30i32..10,
+            alpha_exp in -30i32..24,
+            alpha_sign in prop_oneof![Just(-1.0f64), Just(0.0), Just(1.0)],
+            beta_exp in -10i32..20,
+            least_exp in prop_oneof![Just(None), (-40i32..4).prop_map(Some)],
+            scale_exp in -40i32..30,
+            b_exp in prop_oneof![Just(None), (-150i32..30).prop_map(Some)],
+            mantissas in proptest::array::uniform5(1.0f64..2.0),
+            offset in prop_oneof![-8i64..9, (-8i64..9).prop_map(|k| k << 40)],
+        ) {
+            let [m_step, m_alpha, m_beta, m_scale, m_b] = mantissas;
+            let step = (m_step * 2f64.powi(step_exp)) as f32;
+            let alpha = (alpha_sign * m_alpha * 2f64.powi(alpha_exp)) as f32;
+            let beta = (m_beta * 2f64.powi(beta_exp)) as f32;
+            let least = least_exp.map_or(f32::MIN_POSITIVE, |e| 2f64.powi(e) as f32);
+            let scale = (m_scale * 2f64.powi(scale_exp)) as f32;
+            let b = b_exp.map_or(0.0, |e| (m_b * 2f64.powi(e)) as f32);
+            let filter = Filter { per_scale: alpha, per_offset: beta, least, nonnegative: true };
+            let Some(test) = IntegerTest::new(&filter, step) else {
+                return Ok(());
+            };
+            // The exact boundary, and the offset as units or as parts in 2⁴⁰·2⁻²² of its size.
+            let (s, a, bb) = (f64::from(step), f64::from(alpha), f64::from(b) * f64::from(beta));
+            let boundary = ((f64::from(least) - bb) / f64::from(scale) - a) / s;
+            let unit = if offset.abs() >= 1 << 40 { boundary.abs() * 2f64.powi(-62) } else { 1.0 };
+            let dot = (boundary.round() + offset as f64 * unit).clamp(-2.0e9, 2.0e9) as i32;
+            let margin = scale * (step * dot as f32 + alpha) + b * beta;
+            if test.decides(dot, scale, b) {
+                prop_assert!(margin >= least, "{test:?} decided {dot}, {scale}, {b}: {margin}");
+            }
+        }
+
+        /// The same where the `f32` roundings matter most: a dot of up to 2²⁸ cancelling
+        /// `α/s` within a few units, and a small `R`, so that the margin is a few units of `σs`
+        /// against roundings of up to `3u·2²⁹` of them.
+        #[test]
+        fn the_integer_test_decides_only_rows_the_filter_decides_at_cancellation(
+            step_exp in -20i32..10,
+            d_exp in 16.0f64..28.0,
+            d_sign in prop_oneof![Just(-1.0f64), Just(1.0)],
+            r in 0.0f64..64.0,
+            scale_exp in -30i32..10,
+            mantissas in proptest::array::uniform3(1.0f64..2.0),
+            offset in -24i64..25,
+        ) {
+            let [m_step, m_beta, m_scale] = mantissas;
+            let step = (m_step * 2f64.powi(step_exp)) as f32;
+            let d = d_sign * 2f64.powf(d_exp);
+            let alpha = (-d * f64::from(step)) as f32;
+            let beta = m_beta as f32;
+            let scale = (m_scale * 2f64.powi(scale_exp)) as f32;
+            let b = (r * f64::from(scale) * f64::from(step) / f64::from(beta)) as f32;
+            let least = f32::MIN_POSITIVE;
+            let filter = Filter { per_scale: alpha, per_offset: beta, least, nonnegative: true };
+            let Some(test) = IntegerTest::new(&filter, step) else {
+                return Ok(());
+            };
+            let dot = ((d - r).round() as i64 + offset) as i32;
+            let margin = scale * (step * dot as f32 + alpha) + b * beta;
+            if test.decides(dot, scale, b) {
+                prop_assert!(margin >= least, "{test:?} decided {dot}, {scale}, {b}: {margin}");
+            }
+        }
+    }
+
+    /// Rows whose exact margin is at least half of its terms and 64 units of `σ·s` are all
+    /// decided by the integer test, on 20 000 rows of a fixed draw.
+    #[test]
+    fn the_integer_test_decides_rows_with_room() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut roomy, mut decided) = (0, 0);
+        while roomy < 20_000 {
+            let step = (2f64.powf(-20.0 + 24.0 * uniform())) as f32;
+            let alpha = ((uniform() - 0.5) * 2f64.powf(-10.0 + 20.0 * uniform())) as f32;
+            let beta = (2f64.powf(-4.0 + 8.0 * uniform())) as f32;
+            let scale = (2f64.powf(-20.0 + 20.0 * uniform())) as f32;
+            let b = (2f64.powf(-30.0 + 30.0 * uniform())) as f32;
+            let dot = ((uniform() - 0.5) * 2f64.powf(27.0 * uniform())) as i32;
+            let filter = Filter {
+                per_scale: alpha,
+                per_offset: beta,
+                least: f32::MIN_POSITIVE,
+                nonnegative: true,
+            };
+            let (s, a) = (f64::from(step), f64::from(alpha));
+            let (sigma, offset) = (f64::from(scale), f64::from(b) * f64::from(beta));
+            let exact = sigma * (s * f64::from(dot) + a) + offset;
+            let terms = sigma * (s * f64::from(dot).abs() + a.abs()) + offset;
+            if exact < terms / 2.0 || exact < 64.0 * sigma * s {
+                continue;
+            }
+            // Beyond `|α/s| ≤ 2²⁸` the test stands aside.
+            let Some(test) = IntegerTest::new(&filter, step) else {
+                continue;
+            };
+            roomy += 1;
+            decided += usize::from(test.decides(dot, scale, b));
+        }
+        assert_eq!(decided, roomy);
     }
 }
