@@ -557,30 +557,32 @@ impl Filter {
 /// least margin, the filter's five roundings (`u = 2⁻²⁴`) keep its margin at least `ℓ` whenever
 /// `(d − D) + R ≥ 3u·(|d| + |d − D| + R) + 3ℓ/(σs)` for the row's dot `d`, `D = −α/s` and
 /// `R = (b/σ)·β/s` (short of under- and overflow, which the bounds on the inputs rule out).
-/// The test evaluates the left side from below and the right side from above in `i64`: `D`
+/// The test evaluates the left side from below and the right side from above in `i32`: `D`
 /// rounded up, `3u` by `2⁻²²`, and `R` from below through `log₂(1 + f) ∈ [f, f + 0.087)` on the
 /// mantissas: `b/σ ≥ 2^((16·(e_b − e_σ) + f_b − f_σ − 3)/16)` for the top four fraction bits
 /// `f_b`, `f_σ` and the exponents `e_b`, `e_σ`, times `β/s` rounded down to 24 bits and a power
 /// of two (a table of its sixteenths). It asks `σ ≥ 3ℓ/s`, so that `3ℓ/(σs) ≤ 1`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct IntegerTest {
-    /// At least `−α/s`.
-    d_high: i64,
-    /// At most `2^(i/16 + g_shift)·β/s` at `i`, below 2²⁵.
-    g_low: [i64; 16],
+    /// At least `−α/s`, and at most `2²⁸ + 2⁸` in magnitude.
+    d_high: i32,
+    /// At most `2^(i/16 + g_shift)·β/s` at `i`, from `2²²` to below `2²⁵`.
+    g_low: [i32; 16],
     /// The power of two of `g_low`.
-    g_shift: i64,
+    g_shift: i32,
     /// The bits of the least scale the test takes, at least `3ℓ/s`.
     scale_min: u32,
 }
 
 impl IntegerTest {
     /// Largest `R` the test works with: a lower bound stays one when cut to it.
-    const CAP: i64 = 1 << 30;
+    const CAP: i32 = 1 << 29;
+    /// Largest `|d|` the test takes: with `CAP` and `d_high`, no sum leaves `i32`.
+    const DOT_MAX: u32 = 1 << 28;
     /// Bits of `2⁴⁰`: scales and offsets the test takes are below it, so nothing overflows.
     const VALUE_MAX: u32 = (127 + 40) << 23;
     /// `⌊2^(i/16)·2¹⁶⌋` for `i < 16`.
-    const SIXTEENTHS: [i64; 16] = [
+    const SIXTEENTHS: [u32; 16] = [
         65536, 68437, 71467, 74631, 77935, 81386, 84989, 88752, 92681, 96785, 101070, 105545,
         110217, 115097, 120193, 125514,
     ];
@@ -604,17 +606,18 @@ impl IntegerTest {
         }
         // `as` truncates toward zero: `D ≤ d + u|D| ≤ i + 1 + u(|i| + 2)`, and `|D| ≤ |i| + 2 ≤
         // 2|d_high| + 8`.
-        let i = i64::from(d as i32);
+        let i = d as i32;
         let d_high = i + (i.abs() >> 21) + 3;
         // `β/s ≥ g(1 − u)` for `g = m·2^(e − 150)`, its 24-bit mantissa `m` and biased
         // exponent `e`: at least `(m − 1)·2^(e − 150)`.
         let g = (beta / step).to_bits();
-        let e = i64::from(g >> 23);
+        let e = (g >> 23) as i32;
         if e == 0 || e == 255 {
             return None;
         }
-        let m = i64::from(g & 0x7f_ffff | 0x80_0000) - 1;
-        let g_low = Self::SIXTEENTHS.map(|p| (m * p) >> 16);
+        // `⌊⌊(m − 1)/2⁹⌋·p/2⁷⌋ ≤ (m − 1)·p/2¹⁶`, in `u32` (a single multiplication on a Cortex-M0).
+        let m = ((g & 0x7f_ffff | 0x80_0000) - 1) >> 9;
+        let g_low = Self::SIXTEENTHS.map(|p| ((m * p) >> 7) as i32);
         let scale_min = (3.0 * least / step * (1.0 + 1.0 / 1_048_576.0)).max(f32::MIN_POSITIVE);
         (scale_min < BIG).then_some(IntegerTest {
             d_high,
@@ -629,30 +632,32 @@ impl IntegerTest {
     fn decides(&self, dot: i32, scale: f32, b: f32) -> bool {
         let (scale, b) = (scale.to_bits(), b.to_bits());
         // Positive normal scales from `scale_min` on, nonnegative offsets, both below 2⁴⁰.
-        if scale < self.scale_min || scale >= Self::VALUE_MAX || b >= Self::VALUE_MAX {
+        let taken = scale >= self.scale_min && scale < Self::VALUE_MAX && b < Self::VALUE_MAX;
+        if !taken || dot.unsigned_abs() >= Self::DOT_MAX {
             return false;
         }
-        let (e_scale, e_b) = (i64::from(scale >> 23), i64::from(b >> 23));
+        let (e_scale, e_b) = ((scale >> 23) as i32, (b >> 23) as i32);
         // A subnormal or zero `b` has `R ≥ 0`.
         let r_low = if e_b == 0 {
             0
         } else {
-            let (f_scale, f_b) = (i64::from(scale >> 19 & 15), i64::from(b >> 19 & 15));
+            let (f_scale, f_b) = ((scale >> 19 & 15) as i32, (b >> 19 & 15) as i32);
             let sixteenths = 16 * (e_b - e_scale) + f_b - f_scale - 3;
             let g = self.g_low.get((sixteenths & 15) as usize);
             let (shift, g) = ((sixteenths >> 4) + self.g_shift, g.copied().unwrap_or(0));
-            if shift >= 0 {
-                // At least `R` however far it is cut: `g ≥ 1` and `shift > 36` give `R > CAP`.
-                (g << shift.min(36)).min(Self::CAP)
+            if shift >= 7 && g >= 1 << 22 {
+                // `R ≥ 2²²·2⁷ = 2²⁹`.
+                Self::CAP
+            } else if shift >= 0 {
+                (g << shift.min(6)).min(Self::CAP)
             } else {
-                g >> (-shift).min(62)
+                g >> (-shift).min(31)
             }
         };
-        let dot = i64::from(dot);
         // `(d − D) + (1 − 2⁻²²)R` from below against `2⁻²²(|d| + |d − D|) + 1` from above.
         let low = dot - self.d_high + r_low - (r_low >> 22) - 1;
-        let high = ((2 * dot.abs() + 2 * self.d_high.abs() + 8) >> 22) + 3;
-        low >= high
+        let high = (2 * dot.unsigned_abs() + 2 * self.d_high.unsigned_abs() + 8) >> 22;
+        low >= high as i32 + 3
     }
 }
 
