@@ -558,16 +558,16 @@ impl Filter {
 /// `(d − D) + R ≥ 3u·(|d| + |d − D| + R) + 3ℓ/(σs)` for the row's dot `d`, `D = −α/s` and
 /// `R = (b/σ)·β/s` (short of under- and overflow, which the bounds on the inputs rule out).
 /// The test evaluates the left side from below and the right side from above in `i32`: `D`
-/// rounded up, `3u` by `2⁻²²`, and `R` from below through `log₂(1 + f) ∈ [f, f + 0.087)` on the
-/// mantissas: `b/σ ≥ 2^((16·(e_b − e_σ) + f_b − f_σ − 3)/16)` for the top four fraction bits
-/// `f_b`, `f_σ` and the exponents `e_b`, `e_σ`, times `β/s` rounded down to 24 bits and a power
-/// of two (a table of its sixteenths). It asks `σ ≥ 3ℓ/s`, so that `3ℓ/(σs) ≤ 1`.
+/// rounded up, `3u` by `2⁻²²`, and `R` from below through the mantissas: `b/σ ≥ 2^(e_b − e_σ)·
+/// (16 + f_b)/(17 + f_σ)` for the exponents `e_b`, `e_σ` and the top four fraction bits `f_b`,
+/// `f_σ`, times `(β/s)/(17 + f_σ)` rounded down to 14 bits and a power of two (a table of the 16
+/// values of `f_σ`). It asks `σ ≥ 3ℓ/s`, so that `3ℓ/(σs) ≤ 1`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct IntegerTest {
     /// At least `−α/s`, and at most `2²⁸ + 2⁸` in magnitude.
     d_high: i32,
-    /// At most `2^(i/16 + g_shift)·β/s` at `i`, from `2²²` to below `2²⁵`.
-    g_low: [i32; 16],
+    /// At most `2^(−g_shift)·(β/s)/(17 + i)` at `i`, from `2²⁴` to below `2²⁶`.
+    g_low: [u32; 16],
     /// The power of two of `g_low`.
     g_shift: i32,
     /// The bits of the least scale the test takes, at least `3ℓ/s`.
@@ -581,10 +581,10 @@ impl IntegerTest {
     const DOT_MAX: u32 = 1 << 28;
     /// Bits of `2⁴⁰`: scales and offsets the test takes are below it, so nothing overflows.
     const VALUE_MAX: u32 = (127 + 40) << 23;
-    /// `⌊2^(i/16)·2¹⁶⌋` for `i < 16`.
-    const SIXTEENTHS: [u32; 16] = [
-        65536, 68437, 71467, 74631, 77935, 81386, 84989, 88752, 92681, 96785, 101070, 105545,
-        110217, 115097, 120193, 125514,
+    /// `⌊2¹⁶/(17 + i)⌋` for `i < 16`.
+    const RECIPROCALS: [u32; 16] = [
+        3855, 3640, 3449, 3276, 3120, 2978, 2849, 2730, 2621, 2520, 2427, 2340, 2259, 2184, 2114,
+        2048,
     ];
 
     /// The test for `filter` at `step`, or `None` when its terms are out of the ranges its
@@ -615,14 +615,15 @@ impl IntegerTest {
         if e == 0 || e == 255 {
             return None;
         }
-        // `⌊⌊(m − 1)/2⁹⌋·p/2⁷⌋ ≤ (m − 1)·p/2¹⁶`, in `u32` (a single multiplication on a Cortex-M0).
-        let m = ((g & 0x7f_ffff | 0x80_0000) - 1) >> 9;
-        let g_low = Self::SIXTEENTHS.map(|p| ((m * p) >> 7) as i32);
+        // `⌊(m − 1)/2¹⁰⌋·r·2⁻⁶ ≤ (m − 1)/(17 + i)` for `r` the reciprocal at `i`, in `u32` (a
+        // single multiplication on a Cortex-M0).
+        let m = ((g & 0x7f_ffff | 0x80_0000) - 1) >> 10;
+        let g_low = Self::RECIPROCALS.map(|r| m * r);
         let scale_min = (3.0 * least / step * (1.0 + 1.0 / 1_048_576.0)).max(f32::MIN_POSITIVE);
         (scale_min < BIG).then_some(IntegerTest {
             d_high,
             g_low,
-            g_shift: e - 150,
+            g_shift: e - 156,
             scale_min: scale_min.to_bits(),
         })
     }
@@ -641,17 +642,21 @@ impl IntegerTest {
         let r_low = if e_b == 0 {
             0
         } else {
-            let (f_scale, f_b) = ((scale >> 19 & 15) as i32, (b >> 19 & 15) as i32);
-            let sixteenths = 16 * (e_b - e_scale) + f_b - f_scale - 3;
-            let g = self.g_low.get((sixteenths & 15) as usize);
-            let (shift, g) = ((sixteenths >> 4) + self.g_shift, g.copied().unwrap_or(0));
-            if shift >= 7 && g >= 1 << 22 {
-                // `R ≥ 2²²·2⁷ = 2²⁹`.
+            let g = self
+                .g_low
+                .get((scale >> 19 & 15) as usize)
+                .copied()
+                .unwrap_or(0);
+            // From 2²⁸ to below 2³¹ (or 0).
+            let low = (16 + (b >> 19 & 15)) * g;
+            let shift = e_b - e_scale + self.g_shift;
+            let cap = Self::CAP as u32;
+            if shift >= 1 && low >= cap >> 1 {
                 Self::CAP
             } else if shift >= 0 {
-                (g << shift.min(6)).min(Self::CAP)
+                low.min(cap) as i32
             } else {
-                g >> (-shift).min(31)
+                (low >> (-shift).min(31)).min(cap) as i32
             }
         };
         // `(d − D) + (1 − 2⁻²²)R` from below against `2⁻²²(|d| + |d − D|) + 1` from above.
@@ -999,9 +1004,8 @@ mod tests {
             }
         }
 
-        /// The same where the `f32` roundings matter most: a dot of up to 2²⁸ cancelling
-        /// `α/s` within a few units, and a small `R`, so that the margin is a few units of `σs`
-        /// against roundings of up to `3u·2²⁹` of them.
+        /// The same where the roundings matter most: a dot of 2¹⁶ to 2²⁸ cancelling `α/s` and
+        /// a small `R` within a few units of `σs`, against roundings of up to `3u·2²⁹` of them.
         #[test]
         fn the_integer_test_decides_only_rows_the_filter_decides_at_cancellation(
             step_exp in -20i32..10,
@@ -1012,24 +1016,64 @@ mod tests {
             mantissas in proptest::array::uniform3(1.0f64..2.0),
             offset in -24i64..25,
         ) {
-            let [m_step, m_beta, m_scale] = mantissas;
-            let step = (m_step * 2f64.powi(step_exp)) as f32;
-            let d = d_sign * 2f64.powf(d_exp);
-            let alpha = (-d * f64::from(step)) as f32;
-            let beta = m_beta as f32;
-            let scale = (m_scale * 2f64.powi(scale_exp)) as f32;
-            let b = (r * f64::from(scale) * f64::from(step) / f64::from(beta)) as f32;
-            let least = f32::MIN_POSITIVE;
-            let filter = Filter { per_scale: alpha, per_offset: beta, least, nonnegative: true };
-            let Some(test) = IntegerTest::new(&filter, step) else {
-                return Ok(());
+            let dot = |d: f64, r: f64| ((d - r).round() as i64 + offset) as i32;
+            check_near_boundary(step_exp, d_sign * 2f64.powf(d_exp), r, scale_exp, mantissas, dot)?;
+        }
+
+        /// The same where the bound on `b/σ` matters most: `R` of 2⁻⁴ to 2²⁶ units of `σs`,
+        /// the dot within a few 256ths of `R` of the boundary.
+        #[test]
+        fn the_integer_test_decides_only_rows_the_filter_decides_near_its_r_bound(
+            step_exp in -20i32..10,
+            d_exp in 0.0f64..28.0,
+            d_sign in prop_oneof![Just(-1.0f64), Just(1.0)],
+            r_exp in -4.0f64..26.0,
+            scale_exp in -30i32..10,
+            mantissas in proptest::array::uniform3(1.0f64..2.0),
+            offset in -24i64..25,
+        ) {
+            let dot = |d: f64, r: f64| {
+                ((d - r).round() as i64 + (offset as f64 * r / 256.0).round() as i64)
+                    .clamp(-(1 << 30), 1 << 30) as i32
             };
-            let dot = ((d - r).round() as i64 + offset) as i32;
+            let r = 2f64.powf(r_exp);
+            check_near_boundary(step_exp, d_sign * 2f64.powf(d_exp), r, scale_exp, mantissas, dot)?;
+        }
+    }
+
+    /// A filter with `D = −α/s = d` and a row with `R = r` units of `σs`, at the dot `dot(d, r)`:
+    /// if the integer test decides it, the filter's `f32` margin is at least its least.
+    fn check_near_boundary(
+        step_exp: i32,
+        d: f64,
+        r: f64,
+        scale_exp: i32,
+        [m_step, m_beta, m_scale]: [f64; 3],
+        dot: impl Fn(f64, f64) -> i32,
+    ) -> Result<(), TestCaseError> {
+        let step = (m_step * 2f64.powi(step_exp)) as f32;
+        let alpha = (-d * f64::from(step)) as f32;
+        let beta = m_beta as f32;
+        let scale = (m_scale * 2f64.powi(scale_exp)) as f32;
+        let b = (r * f64::from(scale) * f64::from(step) / f64::from(beta)) as f32;
+        let least = f32::MIN_POSITIVE;
+        let filter = Filter {
+            per_scale: alpha,
+            per_offset: beta,
+            least,
+            nonnegative: true,
+        };
+        if let Some(test) = IntegerTest::new(&filter, step) {
+            let dot = dot(d, r);
             let margin = scale * (step * dot as f32 + alpha) + b * beta;
             if test.decides(dot, scale, b) {
-                prop_assert!(margin >= least, "{test:?} decided {dot}, {scale}, {b}: {margin}");
+                prop_assert!(
+                    margin >= least,
+                    "{test:?} decided {dot}, {scale}, {b}: {margin}"
+                );
             }
         }
+        Ok(())
     }
 
     /// Rows whose exact margin is at least half of its terms and 64 units of `σ·s` are all
