@@ -24,6 +24,11 @@ use crate::half::Decoder;
 /// The kernel [`PassWeights::dot`] runs on this target.
 pub const KERNEL: &str = if cfg!(psm_dsp) { "SMLAD" } else { "portable" };
 
+/// Whether `f32` arithmetic is software on this target (an Arm target without the hard-float
+/// ABI, such as the Cortex-M0): there [`PassWeights::decided_run`] asks an integer test before
+/// the filter's `f32` operations.
+pub const SOFT_FLOAT: bool = cfg!(all(target_arch = "arm", not(target_abi = "eabihf")));
+
 /// Whether [`PassWeights::decided_run`] is one assembly loop at this `k` on this target: at
 /// `k = 16` and `k = 32` on the DSP extension with an FPU (`thumbv7em-none-eabihf`).
 pub const fn assembly_run(k: usize) -> bool {
@@ -218,7 +223,8 @@ impl<const K: usize> PassWeights<K> {
     /// with an FPU) the run is one assembly loop without the sign check, for a filter
     /// [`Filter::for_nonnegative_rows`], and no row is decided otherwise: the portable loop
     /// would cost a kilobyte of flash for bases no exporter writes. Elsewhere it is
-    /// [`PassWeights::decided_run_portable`].
+    /// [`PassWeights::decided_run_portable`], where [`SOFT_FLOAT`] holds with an integer test
+    /// first that decides most rows without `f32` operations, and only rows the filter decides.
     #[inline(never)]
     pub fn decided_run(
         &self,
@@ -235,17 +241,30 @@ impl<const K: usize> PassWeights<K> {
                 0
             };
         }
-        self.decided_run_portable(parts, start, limit, filter)
+        self.run_with(parts, start, limit, filter, SOFT_FLOAT)
     }
 
-    /// [`PassWeights::decided_run`] as a Rust loop over the rows (with [`PassWeights::dot`]):
-    /// the reference the assembly loop must match.
+    /// [`PassWeights::decided_run`] as a Rust loop over the rows (with [`PassWeights::dot`]) and
+    /// the filter's `f32` operations on each: the reference the assembly loop and the integer
+    /// test must match.
     pub fn decided_run_portable(
         &self,
         parts: &ArtifactParts<'_>,
         start: usize,
         limit: usize,
         filter: &Filter,
+    ) -> usize {
+        self.run_with(parts, start, limit, filter, false)
+    }
+
+    /// The portable run, with the integer test before the filter when `integer`.
+    fn run_with(
+        &self,
+        parts: &ArtifactParts<'_>,
+        start: usize,
+        limit: usize,
+        filter: &Filter,
+        integer: bool,
     ) -> usize {
         let (phi, _) = tail(parts.phi, start, K).as_chunks::<K>();
         // One loop per scheme: a branch on the scheme per row would cost more than the code.
@@ -257,7 +276,7 @@ impl<const K: usize> PassWeights<K> {
                     .iter()
                     .zip(offsets)
                     .map(|(&s, &b)| (f32::from_le_bytes(s), f32::from_le_bytes(b)));
-                self.run_portable(phi, values, limit, filter, self.step)
+                self.run_portable(phi, values, limit, filter, self.step, integer)
             }
             Some((scale_shift, b_shift)) => {
                 // The stored binary16 values without their shifts, which go into the
@@ -272,13 +291,13 @@ impl<const K: usize> PassWeights<K> {
                     )
                 });
                 let (folded, step) = filter.folded(scale_shift, b_shift, self.step);
-                self.run_portable(phi, values, limit, &folded, step)
+                self.run_portable(phi, values, limit, &folded, step, integer)
             }
         }
     }
 
-    /// The loop of [`PassWeights::decided_run_portable`] over rows and their `(σ, b)`, with the
-    /// pass's `step`.
+    /// The loop of the portable run over rows and their `(σ, b)`, with the pass's `step`, and
+    /// the integer test first when `integer`.
     #[inline(always)]
     fn run_portable(
         &self,
@@ -287,16 +306,13 @@ impl<const K: usize> PassWeights<K> {
         limit: usize,
         filter: &Filter,
         step: f32,
+        integer: bool,
     ) -> usize {
         let mut n = 0;
-        // On the Cortex-M4F (the hard-float ABI) the filter's five operations cost less than
-        // the test; elsewhere it runs: on the Cortex-M0's software floating point, and on the
-        // host, whose tests so check it on every solve (the same `w` bit for bit).
-        let fpu = cfg!(target_abi = "eabihf");
-        let test = if fpu {
-            None
-        } else {
+        let test = if integer {
             IntegerTest::new(filter, step)
+        } else {
+            None
         };
         for (q, (scale, b)) in phi.iter().zip(values).take(limit) {
             if (scale.to_bits() | b.to_bits()) >> 31 != 0 {
@@ -780,8 +796,8 @@ mod tests {
     }
 
     /// The same rows stored as `f32` and as binary16 (values both hold exactly): the run
-    /// decides the same rows from every start, the rows read back the same, and one sign bit
-    /// among the halves makes them not nonnegative.
+    /// decides the same rows from every start (with the integer test first or not), the rows
+    /// read back the same, and one sign bit among the halves makes them not nonnegative.
     #[test]
     fn binary16_rows_decide_as_their_f32_twins() {
         use crate::artifact::ArtifactSpec;
@@ -862,7 +878,8 @@ mod tests {
                 let run = |art: &crate::Artifact<'_>| {
                     let dispatched = weights.decided_run(art.parts(), start, rows, &filter);
                     let portable = weights.decided_run_portable(art.parts(), start, rows, &filter);
-                    assert_eq!(dispatched, portable);
+                    let integer = weights.run_with(art.parts(), start, rows, &filter, true);
+                    assert_eq!((dispatched, integer), (portable, portable));
                     portable
                 };
                 let n = run(&wide);
@@ -930,6 +947,11 @@ mod tests {
                     // Only rows within a few parts in 10⁴ of the row's range are left to f32.
                     prop_assert!(slack < 1.0e-3 * 128.0 * row.scale * l1 + 1.0e-5 * row.b);
                 }
+            }
+            // With the integer test first, every run from every row is the same.
+            for i in 0..32 {
+                let plain = weights.decided_run_portable(&parts, i, 32 - i, &filter);
+                prop_assert_eq!(weights.run_with(&parts, i, 32 - i, &filter, true), plain);
             }
             // The whole run stops at the first row it cannot decide.
             let run = weights.decided_run(&parts, 0, 32, &filter);

@@ -223,8 +223,9 @@ fn decode_tests<P: Platform>(runner: &mut Runner<'_, P>) -> Option<Artifact<'sta
 const KERNEL_POINTS: usize = 3;
 
 /// The row pass's dot product (the DSP kernel on Cortex-M4) and its decided runs (the assembly
-/// loop) against their portable references on every row of the artifact, at the first
-/// [`KERNEL_POINTS`] reference cases' `w` and at a `w` that saturates `ŵ`.
+/// loop on Cortex-M4, the integer test before the filter on Cortex-M0) against their portable
+/// references on every row of the artifact, at the first [`KERNEL_POINTS`] reference cases' `w`
+/// and at a `w` that saturates `ŵ`.
 #[inline(never)]
 fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut extreme = [0.0f32; K];
@@ -290,8 +291,13 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
     });
     let result = if mismatches == 0 && run_mismatches == 0 && rows > 0 && runs > 100 {
         Ok(line!(
-            "{} kernel equals the portable one on {rows} rows (checksum {sum}) and in {runs} decided runs, {} instructions",
+            "{} kernel equals the portable one on {rows} rows (checksum {sum}) and in {runs} decided runs{}, {} instructions",
             psm_core::fixed::KERNEL,
+            if psm_core::fixed::SOFT_FLOAT {
+                " (with the integer test)"
+            } else {
+                ""
+            },
             Count(instructions)
         ))
     } else {
