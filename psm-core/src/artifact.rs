@@ -1266,6 +1266,16 @@ pub(crate) mod tests {
         }
     }
 
+    /// A xorshift generator of 64-bit words from `state` (nonzero): the tests' fixed draws.
+    pub(crate) fn xorshift64(mut state: u64) -> impl FnMut() -> u64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        }
+    }
+
     /// Two states, one action, k = 2: rows bound `w` to the box `[-1, 1]²`.
     pub(crate) fn box_artifact() -> Owned {
         let q = [-127, 0, 0, -127, 0, 127, 127, 0];

@@ -1102,13 +1102,8 @@ mod tests {
     /// decided by the integer test, on 20 000 rows of a fixed draw.
     #[test]
     fn the_integer_test_decides_rows_with_room() {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::artifact::tests::xorshift64(0x2545_f491_4f6c_dd1d);
+        let mut uniform = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
         let (mut roomy, mut decided) = (0, 0);
         while roomy < 20_000 {
             let step = (2f64.powf(-20.0 + 24.0 * uniform())) as f32;

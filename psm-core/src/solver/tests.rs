@@ -116,13 +116,7 @@ fn random_artifact(n: u16, seed: u64) -> Owned {
 
 /// [`random_artifact`] with `k` coefficients a row.
 fn random_artifact_k(n: u16, k: usize, seed: u64) -> Owned {
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    };
+    let mut next = crate::artifact::tests::xorshift64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
     let rows = n as usize * 2 * n as usize;
     let q: Vec<i8> = (0..rows * k).map(|_| (next() % 255) as i8).collect();
     let b: Vec<f32> = (0..rows)
