@@ -50,7 +50,8 @@ impl SolverConfig {
     };
 
     pub(super) fn is_valid(&self) -> bool {
-        // Positive and finite (NaN fails both comparisons).
+        // Positive and finite: the bits of the positive finite floats, less one, lie below
+        // those of the largest one (zero, negatives, infinity and NaN wrap or exceed it).
         [
             self.gap_tol,
             self.violation_tol,
@@ -60,7 +61,7 @@ impl SolverConfig {
             self.prox,
         ]
         .iter()
-        .all(|&x| x > 0.0 && x < f32::INFINITY)
+        .all(|&x| x.to_bits().wrapping_sub(1) < f32::MAX.to_bits())
             && self.max_passes >= 4
             && self.updates > 0
             && self.newton > 0
@@ -85,5 +86,43 @@ impl SolverConfig {
 impl Default for SolverConfig {
     fn default() -> Self {
         Self::DEFAULT
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SolverConfig;
+
+    #[test]
+    fn a_setting_is_valid_exactly_when_positive_and_finite() {
+        let values = [
+            0.0,
+            -0.0,
+            -1.0,
+            f32::MIN_POSITIVE / 2.0,
+            f32::MIN_POSITIVE,
+            1.0,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+        ];
+        let setters: [fn(&mut SolverConfig, f32); 6] = [
+            |c, x| c.gap_tol = x,
+            |c, x| c.violation_tol = x,
+            |c, x| c.relative_violation_tol = x,
+            |c, x| c.trust_radius = x,
+            |c, x| c.penalty = x,
+            |c, x| c.prox = x,
+        ];
+        for set in setters {
+            for x in values {
+                let mut config = SolverConfig::DEFAULT;
+                set(&mut config, x);
+                assert_eq!(config.is_valid(), x > 0.0 && x < f32::INFINITY, "{x}");
+            }
+        }
+        assert!(SolverConfig::DEFAULT.is_valid());
     }
 }
