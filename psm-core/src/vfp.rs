@@ -349,44 +349,65 @@ pub(crate) unsafe extern "C" fn add_outer_lower(sign: f32, h: *mut f32, x: *cons
 
 /// Factors the symmetric positive definite matrix in the lower triangle of the row-major
 /// `k × k` matrix at `h` in place, `H = LLᵀ`, as the portable `cholesky` does: entry `(i, j)`,
-/// `j ≤ i` in order, is `hᵢⱼ − Σ_{m<j} lᵢₘlⱼₘ` (subtracted one product at a time, four per
-/// step), divided by `lⱼⱼ`, or its square root on the diagonal. Returns 0 at the first pivot
-/// that is not positive and finite (the factor is then partial), else 1.
+/// `j ≤ i` in order, is `hᵢⱼ − Σ_{m<j} lᵢₘlⱼₘ` (subtracted one product at a time), divided by
+/// `lⱼⱼ`, or its square root on the diagonal. The entries of a row go in pairs `(i, j)`,
+/// `(i, j + 1)` that share one pass over `lᵢ` (four products of each per step), the second
+/// then taking its last product `lᵢⱼlⱼ₊₁,ⱼ`; the last pair ends on the diagonal, and a row
+/// with an odd number of entries first takes `(i, 0)`, which has no products. Returns 0 at
+/// the first pivot that is not positive and finite (the factor is then partial), else 1.
 ///
 /// # Safety
 /// `h` must be valid for reads and writes of `k·k` `f32` (4-byte aligned), and `k ≥ 1`.
 #[unsafe(naked)]
 pub(crate) unsafe extern "C" fn cholesky_lower(h: *mut f32, k: usize) -> u32 {
-    // SAFETY (of the body): reads and writes only what the caller's contract names; r4-r8 are
-    // saved and restored, the rest are caller-saved.
+    // SAFETY (of the body): reads and writes only what the caller's contract names (rows
+    // `j, j + 1 ≤ i` of the factor); r4-r11 are saved and restored, the rest are caller-saved.
     core::arch::naked_asm!(
         ".fpu fpv4-sp-d16",
-        "push {{r4, r5, r6, r7, r8, lr}}",
-        // r0: h, r1: row stride in bytes, r2: row i, r3: i, r4: row j, r5: j.
+        "push {{r4, r5, r6, r7, r8, r9, r10, r11, lr}}",
+        // r0: h, r1: row stride in bytes, r2: row i, r3: i, r4: row j, r5: j, r10: entry
+        // (i, j), r11: the bits of the largest finite f32.
         "lsls r1, r1, #2",
         "mov r2, r0",
         "movs r3, #0",
-        "movw r8, #0",
-        "movt r8, #0x7f80",
-        "vmov s10, r8",
+        "movw r11, #0xffff",
+        "movt r11, #0x7f7f",
         "2:",
         "mov r4, r0",
         "movs r5, #0",
+        "mov r10, r2",
+        "vldr s0, [r2]",
+        // An even i (odd number of entries): (i, 0) on its own, the pivot when i = 0.
+        "tst r3, #1",
+        "bne 3f",
+        "cmp r3, #0",
+        "beq 9f",
+        "vldr s6, [r0]",
+        "vdiv.f32 s0, s0, s6",
+        "vstr s0, [r2]",
+        "movs r5, #1",
+        "add r4, r0, r1",
+        // The pair (i, j), (i, j + 1) with j + 1 ≤ i, against rows j (r7) and j + 1 (r9).
         "3:",
-        "add r8, r2, r5, lsl #2",
-        "vldr s0, [r8]",
-        // s0 -= Σ_{m<j} row_i[m]·row_j[m], in order.
+        "add r10, r2, r5, lsl #2",
+        "vldmia r10, {{s0-s1}}",
         "mov r6, r2",
         "mov r7, r4",
+        "add r9, r4, r1",
         "lsrs r12, r5, #2",
         "beq 5f",
         "4:",
         "vldmia r6!, {{s2-s5}}",
         "vldmia r7!, {{s6-s9}}",
+        "vldmia r9!, {{s10-s13}}",
         "vmls.f32 s0, s2, s6",
+        "vmls.f32 s1, s2, s10",
         "vmls.f32 s0, s3, s7",
+        "vmls.f32 s1, s3, s11",
         "vmls.f32 s0, s4, s8",
+        "vmls.f32 s1, s4, s12",
         "vmls.f32 s0, s5, s9",
+        "vmls.f32 s1, s5, s13",
         "subs r12, r12, #1",
         "bne 4b",
         "5:",
@@ -395,39 +416,50 @@ pub(crate) unsafe extern "C" fn cholesky_lower(h: *mut f32, k: usize) -> u32 {
         "6:",
         "vldmia r6!, {{s2}}",
         "vldmia r7!, {{s6}}",
+        "vldmia r9!, {{s10}}",
         "vmls.f32 s0, s2, s6",
+        "vmls.f32 s1, s2, s10",
         "subs lr, lr, #1",
         "bne 6b",
         "7:",
+        // r7 points at l_jj, r9 at l_{j+1,j}: l_ij itself, once stored, when j + 1 = i.
+        "vldr s6, [r7]",
+        "vdiv.f32 s0, s0, s6",
+        "vstr s0, [r10]",
+        "vldr s10, [r9]",
+        "vmls.f32 s1, s0, s10",
+        "adds r5, r5, #1",
         "cmp r5, r3",
         "beq 8f",
-        // Off the diagonal: divide by l_jj (r7 now points at it).
-        "vldr s1, [r7]",
-        "vdiv.f32 s0, s0, s1",
-        "vstr s0, [r8]",
+        "vldr s11, [r9, #4]",
+        "vdiv.f32 s1, s1, s11",
+        "vstr s1, [r10, #4]",
         "adds r5, r5, #1",
-        "add r4, r4, r1",
+        "add r4, r4, r1, lsl #1",
         "b 3b",
         "8:",
-        // The pivot: positive and below infinity (NaN fails the first test), then its root.
-        "vcmp.f32 s0, #0",
-        "vmrs APSR_nzcv, fpscr",
-        "ble 9f",
-        "vcmp.f32 s0, s10",
-        "vmrs APSR_nzcv, fpscr",
-        "bge 9f",
+        "vmov.f32 s0, s1",
+        "adds r10, r10, #4",
+        // The pivot s0 of entry r10: positive and finite (its bits less one below those of
+        // the largest finite f32; zero wraps, negatives, infinity and NaN lie above), then
+        // its root.
+        "9:",
+        "vmov r8, s0",
+        "subs r8, r8, #1",
+        "cmp r8, r11",
+        "bhs 10f",
         "vsqrt.f32 s0, s0",
-        "vstr s0, [r8]",
+        "vstr s0, [r10]",
         "add r2, r2, r1",
         "adds r3, r3, #1",
         "lsrs r12, r1, #2",
         "cmp r3, r12",
         "blo 2b",
         "movs r0, #1",
-        "pop {{r4, r5, r6, r7, r8, pc}}",
-        "9:",
+        "pop {{r4, r5, r6, r7, r8, r9, r10, r11, pc}}",
+        "10:",
         "movs r0, #0",
-        "pop {{r4, r5, r6, r7, r8, pc}}",
+        "pop {{r4, r5, r6, r7, r8, r9, r10, r11, pc}}",
     )
 }
 

@@ -308,6 +308,76 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
     runner.check("row pass kernel", result);
 }
 
+/// The solver's Cholesky factorization (the FPU kernel on the Cortex-M4F) against its portable
+/// loop, bit for bit, on matrices `BBᵀ/n + I/10` of sizes 5 and `K` from fixed draws, each
+/// also with one pivot made zero, negative, infinite or NaN (at a row of either parity).
+#[cfg(target_abi = "eabihf")]
+#[inline(never)]
+fn cholesky_test<P: Platform>(runner: &mut Runner<'_, P>) {
+    fn compare<const N: usize>(seed: u64) -> (u32, u32, u32) {
+        let mut state = seed;
+        let mut draw = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+        };
+        let mut b = [[0.0f32; N]; N];
+        b.iter_mut().flatten().for_each(|x| *x = draw());
+        let mut spd = [[0.0f32; N]; N];
+        for (i, row) in spd.iter_mut().enumerate() {
+            for (j, x) in row.iter_mut().enumerate() {
+                let dot: f32 = b[i].iter().zip(&b[j]).map(|(p, q)| p * q).sum();
+                *x = dot / N as f32 + if i == j { 0.1 } else { 0.0 };
+            }
+        }
+        let (mut cases, mut mismatches, mut failed) = (0, 0, 0);
+        let pivots = [
+            None,
+            Some(0.0),
+            Some(-1.0),
+            Some(f32::INFINITY),
+            Some(f32::NAN),
+        ];
+        for (n, pivot) in pivots.into_iter().enumerate() {
+            let mut h = spd;
+            if let Some(v) = pivot {
+                let i = (n * 7 + seed as usize) % N;
+                h[i][i] = v;
+            }
+            let mut portable = h;
+            let ok = psm_core::solver::cholesky(&mut h);
+            let ok_portable = psm_core::solver::cholesky_portable(&mut portable);
+            let same = h.iter().flatten().zip(portable.iter().flatten());
+            cases += 1;
+            failed += u32::from(!ok);
+            mismatches += u32::from(
+                ok != ok_portable || same.into_iter().any(|(x, y)| x.to_bits() != y.to_bits()),
+            );
+        }
+        (cases, mismatches, failed)
+    }
+    let (mut cases, mut mismatches, mut failed) = (0, 0, 0);
+    for seed in 1..=4u64 {
+        for (c, m, f) in [compare::<5>(seed), compare::<K>(seed)] {
+            cases += c;
+            mismatches += m;
+            failed += f;
+        }
+    }
+    let result = if mismatches == 0 && failed == 4 * 2 * 4 {
+        Ok(line!(
+            "the kernel equals the portable loop on {cases} matrices ({failed} with a bad pivot)"
+        ))
+    } else {
+        Err(line!(
+            "{mismatches} of {cases} matrices differ, {failed} failed (expected {})",
+            4 * 2 * 4
+        ))
+    };
+    runner.check("cholesky", result);
+}
+
 #[inline(never)]
 fn reward_tests<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>) {
     let mut solver = Solver::<K>::new();
@@ -555,6 +625,9 @@ fn run<P: Platform, F: Flash>(
             }
         }
     }
+    // Only the Cortex-M4F has a kernel to compare: elsewhere the solver runs the loop itself.
+    #[cfg(target_abi = "eabihf")]
+    cholesky_test(&mut runner);
     if CASES.is_empty() {
         runner.check(
             "reference cases",

@@ -197,9 +197,10 @@ pub(super) fn sub_products(mut s: f32, a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Factors the symmetric positive definite matrix in the lower triangle of `h` in place,
-/// `H = LLᵀ` (the upper triangle is left alone); `false` on a pivot that is not positive. On
-/// the Cortex-M4F one FPU kernel, the same operations in the same order.
-#[inline]
+/// `H = LLᵀ` (the upper triangle is left alone); `false` on a pivot that is not positive and
+/// finite. On the Cortex-M4F one FPU kernel, the same operations in the same order as
+/// [`cholesky_portable`].
+#[inline(always)]
 #[allow(unsafe_code)]
 pub(super) fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
     #[cfg(all(psm_dsp, target_abi = "eabihf"))]
@@ -207,6 +208,13 @@ pub(super) fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
         // SAFETY: `h` holds `K·K` contiguous `f32`.
         return unsafe { crate::vfp::cholesky_lower(h.as_mut_ptr().cast(), K) } != 0;
     }
+    cholesky_portable(h)
+}
+
+/// The loop [`cholesky`] runs where it has no kernel: entry `(i, j)`, row by row, is
+/// `hᵢⱼ − Σ_{m<j} lᵢₘlⱼₘ` (one product at a time, in order) over `lⱼⱼ`, or its root.
+#[inline(always)]
+pub(super) fn cholesky_portable<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
     for i in 0..K {
         let (done, rest) = h.split_at_mut(i);
         let Some(hi) = rest.first_mut() else {

@@ -89,6 +89,19 @@ mod working_set;
 
 pub use config::SolverConfig;
 
+/// Factors the symmetric positive definite matrix in the lower triangle of `h` in place as the
+/// solver factors its Newton matrix, `H = LLᵀ` (the FPU kernel on the Cortex-M4F); `false` at
+/// the first pivot that is not positive and finite, which leaves the factor partial.
+pub fn cholesky<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
+    linalg::cholesky(h)
+}
+
+/// [`cholesky`]'s portable loop on every target, which the device tests compare the kernel
+/// with bit for bit.
+pub fn cholesky_portable<const K: usize>(h: &mut [[f32; K]; K]) -> bool {
+    linalg::cholesky_portable(h)
+}
+
 use crate::artifact::Artifact;
 use crate::error::SolveError;
 use crate::fixed::rows_nonnegative;
