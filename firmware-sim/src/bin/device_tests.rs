@@ -315,15 +315,12 @@ fn kernel_test<P: Platform>(runner: &mut Runner<'_, P>, artifact: &Artifact<'_>)
 #[inline(never)]
 fn cholesky_test<P: Platform>(runner: &mut Runner<'_, P>) {
     fn compare<const N: usize>(seed: u64) -> (u32, u32, u32) {
-        let mut state = seed;
-        let mut draw = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-        };
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut b = [[0.0f32; N]; N];
-        b.iter_mut().flatten().for_each(|x| *x = draw());
+        b.iter_mut()
+            .flatten()
+            .for_each(|x| *x = rng.random_range(-1.0..1.0));
         let mut spd = [[0.0f32; N]; N];
         for (i, row) in spd.iter_mut().enumerate() {
             for (j, x) in row.iter_mut().enumerate() {
