@@ -21,8 +21,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-/// What [`readme_figures`] runs; the defaults make 12 pipeline runs (767 s on `fourrooms` on the
-/// project's 2-core machine).
+/// What [`readme_figures`] runs; the defaults make 12 pipeline runs (87 s on `fourrooms` with
+/// the closed form, 48 s with TD, on the project's 2-core machine).
 #[derive(Clone, Debug)]
 pub struct FigureConfig {
     /// Settings of every run; its seed and `k` are replaced by those below.
