@@ -124,9 +124,17 @@ pub struct ContinuousScores {
 pub(crate) struct ScoreList(pub(crate) Vec<(ContinuousKind, f64, f64)>);
 
 impl ScoreList {
-    pub(crate) fn push(&mut self, task: &ContinuousTask, o: Outcome, random: f64, reference: f64) {
+    /// Adds a task's outcome and returns its normalized return and success rate.
+    pub(crate) fn push(
+        &mut self,
+        task: &ContinuousTask,
+        o: Outcome,
+        random: f64,
+        reference: f64,
+    ) -> (f64, f64) {
         let n = normalize(o.mean_return, random, reference);
         self.0.push((task.kind, n, o.success_rate));
+        (n, o.success_rate)
     }
 
     pub(crate) fn mean(&self) -> ContinuousScores {

@@ -75,8 +75,8 @@ pub struct EvalArgs {
     quick: bool,
     /// Study: built-in worlds, comma-separated (default fourrooms,maze; --quick fourrooms);
     /// the continuous plants pointmass and pendulum run their own study into
-    /// DIR/continuous.json and DIR/continuous.md (--seeds, --tuning-seeds, --k, --codebook,
-    /// --methods, --threads apply).
+    /// DIR/continuous.json, DIR/continuous_tasks.json (every task's outcome per method) and
+    /// DIR/continuous.md (--seeds, --tuning-seeds, --k, --codebook, --methods, --threads apply).
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     worlds: Vec<String>,
     /// Study: slip probabilities, comma-separated (default 0,0.2; --quick 0).
@@ -382,7 +382,8 @@ fn command_line() -> String {
 }
 
 /// The continuous study of `worlds` (`--seeds`, `--k`, `--methods`, `--threads`,
-/// `--resamples` apply), written to DIR/continuous.json and DIR/continuous.md.
+/// `--resamples` apply), written to DIR/continuous.json, DIR/continuous_tasks.json and
+/// DIR/continuous.md.
 fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(), Failure> {
     let mut config = ContinuousStudyConfig {
         worlds,
@@ -404,17 +405,18 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
         config.methods = parse_methods(&args.methods)?;
     }
     let bar = progress::bar(continuous_study::job_count(&config) as u64, "eval");
-    let results = continuous_study::run(&config, &command_line(), || bar.inc(1))?;
+    let (results, tasks) = continuous_study::run(&config, &command_line(), || bar.inc(1))?;
     bar.finish_and_clear();
     write_json(&dir.join("continuous.json"), &results)?;
-    let markdown = continuous_study::markdown(&results);
+    write_json(&dir.join("continuous_tasks.json"), &tasks)?;
+    let markdown = continuous_study::markdown(&results) + &tasks.markdown(&results.order.methods);
     write_file(&dir.join("continuous.md"), &markdown)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
     } else {
         print!("{markdown}");
         println!(
-            "wrote {}/continuous.json and continuous.md ({:.0} s)",
+            "wrote {}/continuous.json, continuous_tasks.json and continuous.md ({:.0} s)",
             dir.display(),
             results.elapsed_seconds
         );

@@ -9,6 +9,7 @@
 //! and tasks), and the best mean normalized return there picks the configuration the
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
+use super::per_task::{ModelRegret, TaskOutcome, TaskRecord, TaskReport};
 use super::report::{Comparison, MethodResult, Metrics, Order, Results};
 use super::scoring::TaskScore;
 use super::{Candidate, Tuning};
@@ -22,7 +23,8 @@ use crate::eval::stats::{bootstrap, paired_test, CONFIDENCE, RESAMPLES};
 use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
 use crate::learn::training::Learner;
-use crate::methods::{Method, MethodConfig, Setting};
+use crate::methods::{model_based, Method, MethodConfig, Setting, ZeroShot};
+use crate::world::model::Policy;
 use crate::world::{PendulumEnv, PointMassEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -121,18 +123,22 @@ pub struct PlantInfo {
 /// plant a condition, without ablations (and without the Q error, which needs an exact `Q*`).
 pub type ContinuousResults = Results<ContinuousStudyConfig, PlantInfo>;
 
-/// One plant's results: what it was run on, and per method (in study order) the tuning, the result
-/// and the comparison of PSM with it (absent for PSM, or without PSM in the study).
+/// One plant's results: what it was run on, per method (in study order) the tuning, the result
+/// and the comparison of PSM with it (absent for PSM, or without PSM in the study), and the
+/// evaluation seeds' task records.
 struct PlantResults {
     info: PlantInfo,
     methods: Vec<(Tuning, MethodResult, Option<Comparison>)>,
+    tasks: Vec<TaskRecord>,
 }
 
-/// One seed of one plant: every method's scores, the reference's success and the coverage.
+/// One seed of one plant: every method's scores, the reference's success, the coverage and the
+/// seed's task records.
 struct SeedRun {
     methods: Vec<ContinuousScores>,
     reference_success: f64,
     coverage: f64,
+    tasks: Vec<TaskRecord>,
 }
 
 /// A plant's data settings: exploration ticks, task counts and `k`.
@@ -173,7 +179,10 @@ fn run_seed<E: TaskSource>(
             })
         })
         .collect::<Result<Vec<_>, String>>()?;
+    let planner = model_based::train(&setting, &model_based::Config::default());
+    let (ns, na) = (env.n_cells(), env.n_actions());
     let mut lists = vec![ScoreList::default(); trained.len()];
+    let mut records = Vec::with_capacity(tasks.len());
     let mut reference_success = 0.0;
     for (i, task) in tasks.iter().enumerate() {
         let from = starts(env, config.starts, seed ^ START_SEED ^ ((i as u64) << 24));
@@ -194,17 +203,37 @@ fn run_seed<E: TaskSource>(
         );
         reference_success += best.success_rate / tasks.len() as f64;
         let reward = task.cell_reward(env);
-        for (method, list) in trained.iter().zip(&mut lists) {
-            let actions = actions_of(&method.policy(&reward));
+        let q_model = planner.q_values(&reward);
+        let mut record = TaskRecord {
+            seed,
+            task: i,
+            kind: task.kind,
+            rewards: task.rewards.clone(),
+            model_value_max: q_model.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            methods: BTreeMap::new(),
+        };
+        for ((chosen, method), list) in methods.iter().zip(&trained).zip(&mut lists) {
+            let actions = actions_of(&Policy::greedy(&method.q_values(&reward), ns, na));
             let outcome = evaluate_cells(env, env, task, config.gamma, &runs, &actions);
-            list.push(task, outcome, random, best.mean_return);
+            let (normalized_return, success_rate) =
+                list.push(task, outcome, random, best.mean_return);
+            record.methods.insert(
+                chosen.method().name().to_string(),
+                TaskOutcome {
+                    normalized_return,
+                    success_rate,
+                    regret: ModelRegret::of(&q_model, &actions, na),
+                },
+            );
         }
+        records.push(record);
     }
     let methods = lists.iter().map(ScoreList::mean).collect();
     Ok(SeedRun {
         methods,
         reference_success,
         coverage: dataset.coverage(),
+        tasks: records,
     })
 }
 
@@ -350,7 +379,12 @@ fn run_world<E: TaskSource>(
         reference_success_rate: runs.iter().map(|r| r.reference_success).sum::<f64>() / n,
         coverage: runs.iter().map(|r| r.coverage).sum::<f64>() / n,
     };
-    Ok(PlantResults { info, methods })
+    let tasks = runs.into_iter().flat_map(|r| r.tasks).collect();
+    Ok(PlantResults {
+        info,
+        methods,
+        tasks,
+    })
 }
 
 /// Tuning and seed jobs of a study (for a progress bar).
@@ -366,12 +400,12 @@ pub fn job_count(config: &ContinuousStudyConfig) -> usize {
 }
 
 /// Runs the study, recording `command` as the command line that asked for it; `progress()` is
-/// called after each seed of each plant.
+/// called after each seed of each plant. Returns the results and every evaluation task's record.
 pub fn run(
     config: &ContinuousStudyConfig,
     command: &str,
     progress: impl Fn() + Sync,
-) -> Result<ContinuousResults, Box<dyn Error>> {
+) -> Result<(ContinuousResults, TaskReport), Box<dyn Error>> {
     let start = Instant::now();
     let mut results = ContinuousResults {
         command: command.to_string(),
@@ -383,6 +417,10 @@ pub fn run(
         tuning: BTreeMap::new(),
         ablations: None,
         order: Order::new(config.worlds.clone(), &config.methods),
+    };
+    let mut tasks = TaskReport {
+        command: command.to_string(),
+        plants: BTreeMap::new(),
     };
     for name in &config.worlds {
         let plant = match name.as_str() {
@@ -423,12 +461,13 @@ pub fn run(
             tuned.insert(method.name().to_string(), tuning);
         }
         results.tuning.insert(plant.info.world.clone(), tuned);
+        tasks.plants.insert(plant.info.world.clone(), plant.tasks);
         results
             .conditions
             .insert(plant.info.world.clone(), plant.info);
     }
     results.elapsed_seconds = start.elapsed().as_secs_f64();
-    Ok(results)
+    Ok((results, tasks))
 }
 
 /// The results as Markdown tables: one per plant, methods by row, with 95% intervals.
@@ -521,7 +560,12 @@ mod tests {
             transitions: (3000, 3000),
             tasks: ((2, 1), (1, 1)),
             starts: 10,
-            methods: vec![Method::Psm, Method::Gpi, Method::UniformSrGreedy],
+            methods: vec![
+                Method::Psm,
+                Method::Gpi,
+                Method::UniformSrGreedy,
+                Method::ModelBased,
+            ],
             reference: ReferenceConfig {
                 factor: 2,
                 samples: 8,
@@ -530,11 +574,11 @@ mod tests {
             resamples: 100,
             ..ContinuousStudyConfig::default()
         };
-        let results = run(&config, "test", || {}).unwrap();
+        let (results, tasks) = run(&config, "test", || {}).unwrap();
         let w = &results.conditions["pointmass"];
         assert_eq!((w.world.as_str(), w.n_cells), ("pointmass", 30));
-        assert_eq!(results.order.methods.len(), 3);
-        assert_eq!(results.methods.len(), 3);
+        assert_eq!(results.order.methods.len(), 4);
+        assert_eq!(results.methods.len(), 4);
         for (name, entry) in &results.methods {
             let r = &entry.conditions["pointmass"];
             assert_eq!(r.per_seed.len(), 2);
@@ -559,7 +603,7 @@ mod tests {
             assert_eq!(
                 (t.candidates.len(), tried.len()),
                 match name.as_str() {
-                    "uniform_sr_greedy" => (1, 0),
+                    "uniform_sr_greedy" | "model_based" => (1, 0),
                     _ => (4, 8),
                 }
             );
@@ -582,6 +626,33 @@ mod tests {
         assert!(json.get("ablations").is_none());
         // Tuning: PSM's and GPI's four candidates on two seeds; then the two evaluation seeds.
         assert_eq!(job_count(&config), 2 * 4 + 2 * 4 + 2);
+        // Every evaluation task is recorded, with each method; a seed's mean over its records
+        // is the seed's score, and planning on the data's model never acts below its own best.
+        let records = &tasks.plants["pointmass"];
+        assert_eq!(records.len(), 2 * 3);
+        for (name, entry) in &results.methods {
+            for (seed, score) in entry.conditions["pointmass"].per_seed.iter().enumerate() {
+                let of_seed: Vec<f64> = records
+                    .iter()
+                    .filter(|r| r.seed == seed as u64)
+                    .map(|r| r.methods[name].normalized_return)
+                    .collect();
+                let mean = of_seed.iter().sum::<f64>() / of_seed.len() as f64;
+                assert!(
+                    (mean - score.normalized_return).abs() < 1e-12,
+                    "{name} {seed}"
+                );
+            }
+        }
+        assert!(records
+            .iter()
+            .all(|r| r.methods["model_based"].regret.worse_cells == 0));
+        assert!(records
+            .iter()
+            .any(|r| r.methods["uniform_sr_greedy"].regret.worse_cells > 0));
+        assert!(tasks
+            .markdown(&results.order.methods)
+            .contains("### pointmass"));
         let table = markdown(&results);
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {

@@ -3,13 +3,14 @@
 //! validation tasks, scored on held-out tasks against value iteration on the true model, over
 //! several seeds; then the ablations of PSM. [`report`] turns the runs into means with bootstrap
 //! intervals and paired tests, [`figures`] into PNGs. [`continuous`] is the study of the
-//! continuous plants (`--worlds pointmass,pendulum`).
+//! continuous plants (`--worlds pointmass,pendulum`), [`per_task`] its record of every task.
 //!
 //! A seed changes the dataset, the task split, the codebook and every method's initialization.
 //! Tuning uses its own seeds (never the evaluation seeds) and the validation tasks only.
 
 pub mod continuous;
 pub mod figures;
+pub mod per_task;
 pub mod report;
 pub mod scoring;
 
