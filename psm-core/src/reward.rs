@@ -87,9 +87,8 @@ impl Reward<'_> {
                 0.0
             }
             Reward::Dense(values) => {
-                // An empty dense reward (validation rejects one) has no mean: NaN, not a panic.
                 let centre = if centred {
-                    values.iter().sum::<f32>() / values.len() as f32
+                    values.iter().sum::<f32>() / values.len().max(1) as f32
                 } else {
                     0.0
                 };

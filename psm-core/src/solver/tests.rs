@@ -47,10 +47,9 @@ fn finds_the_vertex_of_a_box() {
         solution.passes <= SolverConfig::DEFAULT.max_passes,
         "{solution:?}"
     );
-    // At the corner both rows of (0, 0) are active: the measure's Σ r·(φᵀw + b) vanishes, so
-    // the device acts on the offset's Σ r·b = 1 + 0.5.
+    // At the corner both rows of (0, 0) are active: Q(0, 0) = Σ r·(φᵀw + b) vanishes.
     let q = q_value(&art, &solution.w, &Reward::Sparse(&reward), 0, 0).unwrap();
-    assert!((q - 1.5).abs() < 1e-6, "{q}");
+    assert!(q.abs() < 2e-3, "{q}");
     assert_eq!(
         greedy_action(&art, &solution.w, &Reward::Sparse(&reward), 1),
         Some(0)

@@ -126,24 +126,9 @@ impl Basis {
             .collect()
     }
 
-    /// The `Q` the device acts on (psm-core's `q_value`): per `(s, a)` the larger of the
-    /// values of the measure at `w` and of the offset `b` alone, the uniform policy's measure.
-    pub fn acting_q_values(&self, w: &[f64], reward: &[f64]) -> Vec<f64> {
-        let q_b = self.q_values(&vec![0.0; self.k], reward);
-        let mut q = self.q_values(w, reward);
-        for (q, q_b) in q.iter_mut().zip(q_b) {
-            *q = q.max(q_b);
-        }
-        q
-    }
-
-    /// The greedy policy on [`Basis::acting_q_values`] for weights `w` and a reward.
+    /// The greedy policy on `Q` for weights `w` and a reward.
     pub fn greedy_policy(&self, w: &[f64], reward: &[f64]) -> Policy {
-        Policy::greedy(
-            &self.acting_q_values(w, reward),
-            self.n_states,
-            self.n_actions,
-        )
+        Policy::greedy(&self.q_values(w, reward), self.n_states, self.n_actions)
     }
 }
 

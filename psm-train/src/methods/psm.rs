@@ -253,7 +253,7 @@ impl ZeroShot for Psm {
                 let w = start
                     .solve(&problem)
                     .map_or_else(|_| vec![0.0; basis.k], |s| s.w);
-                basis.acting_q_values(&w, reward)
+                basis.q_values(&w, reward)
             }
         }
     }
