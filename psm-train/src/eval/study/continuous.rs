@@ -10,7 +10,10 @@
 //! evaluation seeds run. PSM and GPI use the study's codebook.
 
 use super::per_task::{ModelRegret, TaskOutcome, TaskRecord, TaskReport};
-use super::report::{Comparison, MethodResult, Metrics, Order, Results};
+use super::report::{
+    kind_comparison_markdown, kind_comparisons, Comparison, KindSeeds, MethodResult, Metrics,
+    Order, Results,
+};
 use super::scoring::TaskScore;
 use super::{Candidate, Tuning};
 use crate::data::codebook::CodebookKind;
@@ -319,6 +322,20 @@ fn run_world<E: TaskSource>(
     let successes =
         |m: usize| -> Vec<f64> { per_method[m].iter().map(|s| s.success_rate).collect() };
     let psm = config.methods.iter().position(|&m| m == Method::Psm);
+    let kind_seeds = |m: usize| -> KindSeeds {
+        let Some(first) = per_method[m].first() else {
+            return KindSeeds::new();
+        };
+        (0..first.per_kind.len())
+            .map(|j| {
+                let of: Vec<f64> = per_method[m]
+                    .iter()
+                    .map(|s| s.per_kind[j].normalized_return)
+                    .collect();
+                (first.per_kind[j].kind.name().to_string(), of)
+            })
+            .collect()
+    };
     let mut methods = Vec::new();
     for (m, tuning) in tuned.into_iter().enumerate() {
         let seeds = &per_method[m];
@@ -345,9 +362,16 @@ fn run_world<E: TaskSource>(
             let mut rng = ChaCha8Rng::seed_from_u64(0xC047_9A1D ^ m as u64);
             let mut test =
                 |a: &[f64], b: &[f64]| paired_test(a, b, config.resamples, CONFIDENCE, &mut rng);
+            let mut kind_rng = ChaCha8Rng::seed_from_u64(0xC047_4B1D ^ m as u64);
             Comparison {
                 normalized_return: test(&returns(p), &ret),
                 success_rate: test(&successes(p), &suc),
+                by_kind: kind_comparisons(
+                    &kind_seeds(p),
+                    &kind_seeds(m),
+                    config.resamples,
+                    &mut kind_rng,
+                ),
             }
         });
         let result = MethodResult {
@@ -544,7 +568,7 @@ pub fn markdown(results: &ContinuousResults) -> String {
         }
         out += "\n";
     }
-    out
+    out + &kind_comparison_markdown(results)
 }
 
 #[cfg(test)]
@@ -653,7 +677,24 @@ mod tests {
         assert!(tasks
             .markdown(&results.order.methods)
             .contains("### pointmass"));
+        // Per task kind, PSM is paired with each baseline over the seeds: the mean difference
+        // is the difference of the kinds' means.
+        let gpi = &results.comparisons["gpi"]["pointmass"];
+        for kind in ["reach", "reach_avoid"] {
+            let t = &gpi.by_kind[kind];
+            let mean = |m: &str| {
+                results.methods[m].conditions["pointmass"].by_kind[kind]
+                    .normalized_return
+                    .mean
+            };
+            assert_eq!(t.n, 2);
+            assert!(
+                (t.difference.mean - (mean("psm") - mean("gpi"))).abs() < 1e-12,
+                "{t:?}"
+            );
+        }
         let table = markdown(&results);
+        assert!(table.contains("| gpi | reach_avoid |"), "{table}");
         assert!(table.contains("| uniform_sr_greedy |") && table.contains("reach_avoid"));
         let bad = ContinuousStudyConfig {
             worlds: vec!["moon".into()],

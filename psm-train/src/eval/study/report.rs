@@ -73,6 +73,27 @@ pub struct Comparison {
     pub normalized_return: PairedComparison,
     /// On goal success.
     pub success_rate: PairedComparison,
+    /// On normalized return per task kind, each seed's mean over that kind's tasks paired.
+    pub by_kind: BTreeMap<String, PairedComparison>,
+}
+
+/// Per-seed values of one metric per task kind (a kind only where some seed has its tasks).
+pub type KindSeeds = BTreeMap<String, Vec<f64>>;
+
+/// The paired test of `psm` against `other` on every task kind both have, drawing the
+/// permutations from `rng` (its own stream, so the overall tests keep theirs).
+pub fn kind_comparisons(
+    psm: &KindSeeds,
+    other: &KindSeeds,
+    resamples: usize,
+    rng: &mut ChaCha8Rng,
+) -> BTreeMap<String, PairedComparison> {
+    psm.iter()
+        .filter_map(|(kind, a)| {
+            let b = other.get(kind).filter(|b| b.len() == a.len())?;
+            Some((kind.clone(), paired_test(a, b, resamples, CONFIDENCE, rng)))
+        })
+        .collect()
 }
 
 /// What a condition was run on.
@@ -274,6 +295,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
         ),
     };
     let mut per_seed_of: BTreeMap<(usize, Method), Vec<TaskScore>> = BTreeMap::new();
+    let mut kinds_of: BTreeMap<(usize, Method), KindSeeds> = BTreeMap::new();
     for (c, cond) in runs.conditions.iter().enumerate() {
         let seeds = &runs.seeds[c];
         let n_seeds = seeds.len().max(1) as f64;
@@ -296,6 +318,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                 .map(|s| TaskScore::mean(s.runs[m].scores.iter().copied()))
                 .collect();
             let mut by_kind = BTreeMap::new();
+            let mut kind_seeds = KindSeeds::new();
             for kind in TaskKind::ALL {
                 let of_kind: Vec<TaskScore> = seeds
                     .iter()
@@ -311,6 +334,7 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                     .filter(|s| s.normalized_return.is_finite())
                     .collect();
                 if !of_kind.is_empty() {
+                    kind_seeds.insert(kind.name().to_string(), metric(&of_kind, nr));
                     by_kind.insert(
                         kind.name().to_string(),
                         Metrics {
@@ -333,10 +357,12 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
             };
             results.insert_result(*method, &cond.key, result);
             per_seed_of.insert((c, *method), per_seed);
+            kinds_of.insert((c, *method), kind_seeds);
         }
         results.tuning.insert(cond.key.clone(), tuned);
     }
     if config.methods.contains(&Method::Psm) {
+        let mut kind_rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED ^ 0x4B1D);
         for (c, cond) in runs.conditions.iter().enumerate() {
             let psm = &per_seed_of[&(c, Method::Psm)];
             for &baseline in config.methods.iter().filter(|&&m| m != Method::Psm) {
@@ -355,6 +381,12 @@ pub fn summarize(config: &StudyConfig, runs: &StudyRuns, command: &str, elapsed:
                         resamples,
                         CONFIDENCE,
                         &mut rng,
+                    ),
+                    by_kind: kind_comparisons(
+                        &kinds_of[&(c, Method::Psm)],
+                        &kinds_of[&(c, baseline)],
+                        resamples,
+                        &mut kind_rng,
                     ),
                 };
                 results.insert_comparison(baseline, &cond.key, comparison);
@@ -521,6 +553,7 @@ pub fn markdown(results: &Results) -> String {
         let _ = writeln!(out, "| {method} | {} |", row.join(" | "));
     }
     out.push('\n');
+    out += &kind_comparison_markdown(results);
     let losses = not_won(results);
     if losses.is_empty() {
         let _ = writeln!(
@@ -533,6 +566,51 @@ pub fn markdown(results: &Results) -> String {
             let _ = writeln!(out, "- {line}");
         }
     }
+    out
+}
+
+/// The per-kind paired tests of PSM against every baseline as a Markdown table (baseline and
+/// kind by row, condition by column), or nothing without them.
+pub fn kind_comparison_markdown<C, I>(results: &Results<C, I>) -> String {
+    let conds = &results.order.conditions;
+    let mut rows = Vec::new();
+    for method in results.order.methods.iter().filter(|m| *m != "psm") {
+        let Some(of) = results.comparisons.get(method) else {
+            continue;
+        };
+        let kinds: Vec<&String> = {
+            let mut k: Vec<&String> = of.values().flat_map(|c| c.by_kind.keys()).collect();
+            k.sort();
+            k.dedup();
+            k
+        };
+        for kind in kinds {
+            let cells: Vec<String> = conds
+                .iter()
+                .map(|c| {
+                    of.get(c)
+                        .and_then(|cmp| cmp.by_kind.get(kind))
+                        .map_or("–".into(), |t| {
+                            format!("{:+.3}, p = {:.3}", t.difference.mean, t.p_value)
+                        })
+                })
+                .collect();
+            rows.push(format!("| {method} | {kind} | {} |", cells.join(" | ")));
+        }
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut out = String::from(
+        "**PSM − baseline by task kind, normalized return** (paired by seed: each seed's mean \
+         over the kind's tasks; sign-flip permutation p-value)\n\n",
+    );
+    let _ = writeln!(out, "| baseline | kind | {} |", conds.join(" | "));
+    let _ = writeln!(out, "|---|---|{}", "---|".repeat(conds.len()));
+    for row in rows {
+        let _ = writeln!(out, "{row}");
+    }
+    out.push('\n');
     out
 }
 
@@ -682,4 +760,41 @@ fn kind_markdown(results: &Results, rows: &[AblationResult]) -> String {
         out.push('\n');
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kinds_are_paired_by_seed_and_only_where_both_have_them() {
+        let seeds = |xs: &[(&str, &[f64])]| -> KindSeeds {
+            xs.iter()
+                .map(|(k, v)| (k.to_string(), v.to_vec()))
+                .collect()
+        };
+        // Hazards: PSM ahead on every one of 6 seeds, by 0.1 to 0.6 (2.0 in all); dense: a tie.
+        let psm = seeds(&[
+            ("goal_with_hazards", &[0.9, 0.8, 0.9, 0.7, 0.95, 0.85]),
+            ("dense", &[0.9, 0.8, 0.9, 0.8, 0.9, 0.8]),
+            ("weighted_goals", &[1.0; 6]),
+        ]);
+        let other = seeds(&[
+            ("goal_with_hazards", &[0.5, 0.6, 0.3, 0.6, 0.6, 0.5]),
+            ("dense", &[0.8, 0.9, 0.8, 0.9, 0.8, 0.9]),
+            ("weighted_goals", &[1.0; 5]),
+        ]);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let by_kind = kind_comparisons(&psm, &other, 1000, &mut rng);
+        // Seeds that do not pair (5 against 6) are not compared.
+        let kinds: Vec<&str> = by_kind.keys().map(String::as_str).collect();
+        assert_eq!(kinds, ["dense", "goal_with_hazards"]);
+        let hazards = &by_kind["goal_with_hazards"];
+        assert_eq!((hazards.n, hazards.wins, hazards.losses), (6, 6, 0));
+        assert!((hazards.difference.mean - 2.0 / 6.0).abs() < 1e-12);
+        // Six pairs all of one sign: the exact sign-flip test gives 2/64.
+        assert!((hazards.p_value - 2.0 / 64.0).abs() < 1e-12, "{hazards:?}");
+        let dense = &by_kind["dense"];
+        assert!(dense.difference.mean.abs() < 1e-12 && dense.p_value > 0.9);
+    }
 }
