@@ -116,9 +116,26 @@ pub fn evaluate_cells<E: ContinuousEnv>(
     runs: &Runs<'_, E::State>,
     actions: &[usize],
 ) -> Outcome {
-    evaluate(env, task, gamma, runs, &mut |p| {
-        cells.cell(&E::state_of(p)).map_or(0, |c| actions[c])
-    })
+    evaluate_cells_visits(env, cells, task, gamma, runs, actions).0
+}
+
+/// [`evaluate_cells`], with the number of ticks each cell of `cells` chose the action in.
+pub fn evaluate_cells_visits<E: ContinuousEnv>(
+    env: &E,
+    cells: &E,
+    task: &ContinuousTask,
+    gamma: f64,
+    runs: &Runs<'_, E::State>,
+    actions: &[usize],
+) -> (Outcome, Vec<usize>) {
+    let mut visits = vec![0; actions.len()];
+    let outcome = evaluate(env, task, gamma, runs, &mut |p| {
+        cells.cell(&E::state_of(p)).map_or(0, |c| {
+            visits[c] += 1;
+            actions[c]
+        })
+    });
+    (outcome, visits)
 }
 
 /// The outcome of uniformly random actions (the normalization's lower end).

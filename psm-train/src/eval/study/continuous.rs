@@ -20,7 +20,9 @@ use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
 use crate::eval::continuous_demo::{actions_of, ContinuousScores, ScoreList, TaskSource};
 use crate::eval::continuous_reference::{Reference, ReferenceConfig};
-use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
+use crate::eval::continuous_rollout::{
+    evaluate_cells, evaluate_cells_visits, evaluate_random, starts, Runs,
+};
 use crate::eval::continuous_tasks::ContinuousKind;
 use crate::eval::stats::{bootstrap, paired_test, CONFIDENCE, RESAMPLES};
 use crate::eval::study::run_parallel;
@@ -217,7 +219,8 @@ fn run_seed<E: TaskSource>(
         };
         for ((chosen, method), list) in methods.iter().zip(&trained).zip(&mut lists) {
             let actions = actions_of(&Policy::greedy(&method.q_values(&reward), ns, na));
-            let outcome = evaluate_cells(env, env, task, config.gamma, &runs, &actions);
+            let (outcome, visits) =
+                evaluate_cells_visits(env, env, task, config.gamma, &runs, &actions);
             let (normalized_return, success_rate) =
                 list.push(task, outcome, random, best.mean_return);
             record.methods.insert(
@@ -225,7 +228,7 @@ fn run_seed<E: TaskSource>(
                 TaskOutcome {
                     normalized_return,
                     success_rate,
-                    regret: ModelRegret::of(&q_model, &actions, na),
+                    regret: ModelRegret::of(&q_model, &actions, na, &visits),
                 },
             );
         }
@@ -673,7 +676,11 @@ mod tests {
             .all(|r| r.methods["model_based"].regret.worse_cells == 0));
         assert!(records
             .iter()
-            .any(|r| r.methods["uniform_sr_greedy"].regret.worse_cells > 0));
+            .any(|r| r.methods["uniform_sr_greedy"].regret.worse_ticks > 0.0));
+        assert!(records.iter().all(|r| r
+            .methods
+            .values()
+            .all(|o| (0.0..=1.0).contains(&o.regret.worse_ticks))));
         assert!(tasks
             .markdown(&results.order.methods)
             .contains("### pointmass"));

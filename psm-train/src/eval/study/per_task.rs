@@ -20,20 +20,35 @@ pub struct ModelRegret {
     /// The largest shortfall `max_a Q̂(s, a) − Q̂(s, π(s))` over the cells, in the task's reward
     /// units (`Q̂` is `(1−γ)`-normalized like every Q of the study).
     pub largest_gap: f64,
+    /// The share of the rollouts' ticks spent acting in those cells.
+    pub worse_ticks: f64,
 }
 
 impl ModelRegret {
     /// The regret of acting by `actions[s]` under the data model's `q_model` (laid out
-    /// `[s * n_actions + a]`); a cell counts only where its action is strictly worse.
-    pub fn of(q_model: &[f64], actions: &[usize], n_actions: usize) -> ModelRegret {
+    /// `[s * n_actions + a]`), with `visits[s]` the rollouts' ticks in cell `s`; a cell counts
+    /// only where its action is strictly worse.
+    pub fn of(
+        q_model: &[f64],
+        actions: &[usize],
+        n_actions: usize,
+        visits: &[usize],
+    ) -> ModelRegret {
         let mut regret = ModelRegret::default();
-        for (row, &a) in q_model.chunks_exact(n_actions).zip(actions) {
+        let mut worse_visits = 0;
+        let cells = q_model.chunks_exact(n_actions).zip(actions).zip(visits);
+        for ((row, &a), &v) in cells {
             let best = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let gap = best - row[a];
             if gap > 0.0 {
                 regret.worse_cells += 1;
                 regret.largest_gap = regret.largest_gap.max(gap);
+                worse_visits += v;
             }
+        }
+        let ticks: usize = visits.iter().sum();
+        if ticks > 0 {
+            regret.worse_ticks = worse_visits as f64 / ticks as f64;
         }
         regret
     }
@@ -113,7 +128,8 @@ impl TaskReport {
             }
             let _ = writeln!(
                 out,
-                "{header} PSM's worse cells | largest gap | largest value |\n{rule}---|---|---|"
+                "{header} PSM's worse cells | their share of ticks | largest gap | largest value |\n\
+                 {rule}---|---|---|---|"
             );
             for (r, _, _) in lagging {
                 let mut row = format!("| {} | {} | {} |", r.seed, r.task, r.kind.name());
@@ -128,8 +144,8 @@ impl TaskReport {
                 let regret = r.methods[psm].regret;
                 let _ = writeln!(
                     out,
-                    "{row} {} | {:.4} | {:.3} |",
-                    regret.worse_cells, regret.largest_gap, r.model_value_max
+                    "{row} {} | {:.3} | {:.4} | {:.3} |",
+                    regret.worse_cells, regret.worse_ticks, regret.largest_gap, r.model_value_max
                 );
             }
             out += "\n";
@@ -149,24 +165,33 @@ mod tests {
             regret: ModelRegret {
                 worse_cells,
                 largest_gap,
+                worse_ticks: 0.25,
             },
         }
     }
 
     #[test]
     fn regret_counts_only_strictly_worse_actions() {
-        // Three cells, two actions: best, a tie, and a shortfall of 0.25.
+        // Three cells, two actions: best, a tie, and a shortfall of 0.25; the rollouts spent
+        // 6, 2 and 2 ticks in them.
         let q = [1.0, 0.5, 0.3, 0.3, 0.0, 0.25];
+        let visits = [6, 2, 2];
         assert_eq!(
-            ModelRegret::of(&q, &[0, 1, 0], 2),
+            ModelRegret::of(&q, &[0, 1, 0], 2, &visits),
             ModelRegret {
                 worse_cells: 1,
-                largest_gap: 0.25
+                largest_gap: 0.25,
+                worse_ticks: 0.2,
             }
         );
-        assert_eq!(ModelRegret::of(&q, &[0, 0, 1], 2), ModelRegret::default());
-        let r = ModelRegret::of(&q, &[1, 1, 0], 2);
-        assert_eq!((r.worse_cells, r.largest_gap), (2, 0.5));
+        assert_eq!(
+            ModelRegret::of(&q, &[0, 0, 1], 2, &visits),
+            ModelRegret::default()
+        );
+        let r = ModelRegret::of(&q, &[1, 1, 0], 2, &visits);
+        assert_eq!((r.worse_cells, r.largest_gap, r.worse_ticks), (2, 0.5, 0.8));
+        // Without rollouts there is no share.
+        assert_eq!(ModelRegret::of(&q, &[1, 1, 0], 2, &[0; 3]).worse_ticks, 0.0);
     }
 
     #[test]
@@ -194,7 +219,9 @@ mod tests {
         let methods = ["psm".to_string(), "gpi".into(), "model_based".into()];
         let md = report.markdown(&methods);
         assert!(md.contains("(1 of 2)"), "{md}");
-        assert!(md.contains("| 3 | 1 | hold_angle | 0.520 | – | 0.940 | 7 | 0.0031 | 0.580 |"));
+        assert!(
+            md.contains("| 3 | 1 | hold_angle | 0.520 | – | 0.940 | 7 | 0.250 | 0.0031 | 0.580 |")
+        );
         assert!(!md.contains("| 3 | 0 |"), "{md}");
         let json = serde_json::to_value(&report).unwrap();
         let psm = &json["plants"]["pendulum"][1]["methods"]["psm"];
