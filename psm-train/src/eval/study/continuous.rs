@@ -29,7 +29,6 @@ use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
 use crate::learn::training::Learner;
 use crate::methods::{model_based, Method, MethodConfig, Setting, ZeroShot};
-use crate::world::model::Policy;
 use crate::world::{PendulumEnv, PointMassEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -185,7 +184,7 @@ fn run_seed<E: TaskSource>(
         })
         .collect::<Result<Vec<_>, String>>()?;
     let planner = model_based::train(&setting, &model_based::Config::default());
-    let (ns, na) = (env.n_cells(), env.n_actions());
+    let na = env.n_actions();
     let mut lists = vec![ScoreList::default(); trained.len()];
     let mut records = Vec::with_capacity(tasks.len());
     let mut reference_success = 0.0;
@@ -218,7 +217,7 @@ fn run_seed<E: TaskSource>(
             methods: BTreeMap::new(),
         };
         for ((chosen, method), list) in methods.iter().zip(&trained).zip(&mut lists) {
-            let actions = actions_of(&Policy::greedy(&method.q_values(&reward), ns, na));
+            let actions = actions_of(&method.policy(&reward));
             let (outcome, visits) =
                 evaluate_cells_visits(env, env, task, config.gamma, &runs, &actions);
             let (normalized_return, success_rate) =
