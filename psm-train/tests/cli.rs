@@ -1182,6 +1182,21 @@ fn eval_quick_runs_every_method_and_checks_psm_against_uniform_sr() {
         md.contains("**Q error against Q* on the greedy actions**"),
         "{md}"
     );
+    // Every test task's record (6 goals and one task of each other kind, 5 seeds): the same
+    // means as the report, and planning on the covered data never below Q*.
+    let tasks = json_file(&dir.0.join("tasks.json"));
+    let records = tasks["conditions"]["fourrooms"].as_array().unwrap();
+    assert_eq!(records.len(), 5 * 9);
+    let mean = records
+        .iter()
+        .map(|r| f(&r["methods"]["psm"]["normalized_return"]))
+        .sum::<f64>()
+        / records.len() as f64;
+    assert!((mean - nr("psm")).abs() < 1e-9, "{mean}");
+    for r in records {
+        assert_eq!(r["methods"].as_object().unwrap().len(), 7, "{r}");
+        assert_eq!(r["methods"]["model_based"]["worse_cells"], 0, "{r}");
+    }
     for png in [
         "comparison_return",
         "comparison_success",

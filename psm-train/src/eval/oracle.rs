@@ -178,6 +178,20 @@ pub fn successor_measure(model: &TabularModel, policy: &Policy, gamma: f64) -> V
     m
 }
 
+/// The discounted occupancy of acting from uniform start states,
+/// `(1-γ)/nS · 1ᵀ(I - γP^π)^{-1}`: the share of a discounted episode spent acting in each state
+/// (it sums to 1).
+///
+/// # Panics
+/// If dimensions mismatch or `γ ∉ [0, 1)`.
+pub fn occupancy(model: &TabularModel, policy: &Policy, gamma: f64) -> Vec<f64> {
+    let ns = model.n_states;
+    let (_, lu) = resolvent(model, policy, gamma);
+    let mut d = Mat::from_fn(ns, 1, |_, _| (1.0 - gamma) / ns as f64);
+    lu.solve_transpose_in_place(&mut d);
+    (0..ns).map(|s| d[(s, 0)]).collect()
+}
+
 /// `(mean V^π − mean V^rand) / (mean V* − mean V^rand)`, with `V^rand` the uniform policy's values and
 /// `V*` the exact values of the greedy policy of value iteration (tolerance 1e-12). Returns 1.0 when
 /// the denominator is below 1e-12 (every policy is then optimal, e.g. for a constant reward).
@@ -360,6 +374,38 @@ mod tests {
             .iter()
             .zip(&m.p)
             .all(|(x, p)| *x >= (1.0 - gamma) * p - 1e-14));
+    }
+
+    #[test]
+    fn occupancy_is_where_the_mean_value_is_earned() {
+        let w = world("fourrooms", 0.2);
+        let m = w.model();
+        let (ns, na) = (m.n_states, m.n_actions);
+        let gamma = 0.95;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let pi = random_policy(&mut rng, ns, na);
+        let d = occupancy(&m, &pi, gamma);
+        assert!((d.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(d.iter().all(|&x| x >= (1.0 - gamma) / ns as f64 - 1e-15));
+        // The mean over starts of V^π is the occupancy-weighted reward of the next arrival.
+        let r: Vec<f64> = (0..ns).map(|_| rng.random::<f64>()).collect();
+        let p_pi = m.state_transition(&pi);
+        let earned: f64 = (0..ns)
+            .map(|s| {
+                d[s] * p_pi[s * ns..(s + 1) * ns]
+                    .iter()
+                    .zip(&r)
+                    .map(|(p, r)| p * r)
+                    .sum::<f64>()
+            })
+            .sum();
+        let v = policy_evaluation(&m, &pi, &r, gamma);
+        let mean = v.iter().sum::<f64>() / ns as f64;
+        assert!((earned - mean).abs() < 1e-12, "{earned} {mean}");
+        // Staying put without slip: every start keeps its own state.
+        let m0 = world("fourrooms", 0.0).model();
+        let stay = occupancy(&m0, &Policy::deterministic(&vec![0; ns], na), gamma);
+        assert!(stay.iter().all(|&x| (x - 1.0 / ns as f64).abs() < 1e-14));
     }
 
     #[test]

@@ -12,6 +12,7 @@ use psm_train::eval::harness::{self, EvalConfig};
 use psm_train::eval::study::continuous::{
     self as continuous_study, ContinuousStudyConfig, CONTINUOUS_WORLDS,
 };
+use psm_train::eval::study::per_task::GridTaskReport;
 use psm_train::eval::study::{self, report, Ablation, DatasetSpec, StudyConfig, WorldSpec};
 use psm_train::eval::tasks::SuiteSize;
 use psm_train::learn::training::Learner;
@@ -66,7 +67,8 @@ pub struct EvalArgs {
     #[arg(long)]
     json: bool,
     /// Artifact mode: write the results as JSON to this file. Study: the directory that
-    /// receives results.json, results.csv, results.md and the PNG figures.
+    /// receives results.json, results.csv, results.md, tasks.json (every test task's outcome per
+    /// method) and the PNG figures.
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
     /// Study: the reduced study CI runs (fourrooms, slip 0, 5 seeds, 6 validation and 9 test tasks); it fails
@@ -353,7 +355,12 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     let results = report::summarize(&config, &runs, &command, start.elapsed().as_secs_f64());
     write_json(&dir.join("results.json"), &results)?;
     write_file(&dir.join("results.csv"), report::csv(&results))?;
-    let markdown = report::markdown(&results) + "\n" + &report::ablation_markdown(&results);
+    let tasks = GridTaskReport::of_study(&runs, command);
+    write_json(&dir.join("tasks.json"), &tasks)?;
+    let markdown = report::markdown(&results)
+        + "\n"
+        + &report::ablation_markdown(&results)
+        + &tasks.markdown(&results.order.methods);
     write_file(&dir.join("results.md"), &markdown)?;
     let figures = study::figures::write(&dir, &config, &runs, &results)?;
     if args.json {
@@ -361,7 +368,7 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     } else {
         print!("{markdown}");
         println!(
-            "wrote {}/results.json, results.csv, results.md and {} figures ({:.0} s)",
+            "wrote {}/results.json, results.csv, results.md, tasks.json and {} figures ({:.0} s)",
             dir.display(),
             figures.len(),
             results.elapsed_seconds

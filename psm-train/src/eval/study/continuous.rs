@@ -23,7 +23,7 @@ use crate::eval::continuous_reference::{Reference, ReferenceConfig};
 use crate::eval::continuous_rollout::{
     evaluate_cells, evaluate_cells_visits, evaluate_random, starts, Runs,
 };
-use crate::eval::continuous_tasks::ContinuousKind;
+use crate::eval::continuous_tasks::{ContinuousKind, Region};
 use crate::eval::stats::{bootstrap, paired_test, CONFIDENCE, RESAMPLES};
 use crate::eval::study::run_parallel;
 use crate::eval::study::TUNING_SEED_BASE;
@@ -127,13 +127,16 @@ pub struct PlantInfo {
 /// plant a condition, without ablations (and without the Q error, which needs an exact `Q*`).
 pub type ContinuousResults = Results<ContinuousStudyConfig, PlantInfo>;
 
+/// The continuous study's task records (`continuous_tasks.json`): reward terms are regions.
+pub type PlantTaskReport = TaskReport<(Region, f64)>;
+
 /// One plant's results: what it was run on, per method (in study order) the tuning, the result
 /// and the comparison of PSM with it (absent for PSM, or without PSM in the study), and the
 /// evaluation seeds' task records.
 struct PlantResults {
     info: PlantInfo,
     methods: Vec<(Tuning, MethodResult, Option<Comparison>)>,
-    tasks: Vec<TaskRecord>,
+    tasks: Vec<TaskRecord<(Region, f64)>>,
 }
 
 /// One seed of one plant: every method's scores, the reference's success, the coverage and the
@@ -142,7 +145,7 @@ struct SeedRun {
     methods: Vec<ContinuousScores>,
     reference_success: f64,
     coverage: f64,
-    tasks: Vec<TaskRecord>,
+    tasks: Vec<TaskRecord<(Region, f64)>>,
 }
 
 /// A plant's data settings: exploration ticks, task counts and `k`.
@@ -211,7 +214,7 @@ fn run_seed<E: TaskSource>(
         let mut record = TaskRecord {
             seed,
             task: i,
-            kind: task.kind,
+            kind: task.kind.name(),
             rewards: task.rewards.clone(),
             model_value_max: q_model.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             methods: BTreeMap::new(),
@@ -220,6 +223,7 @@ fn run_seed<E: TaskSource>(
             let actions = actions_of(&method.policy(&reward));
             let (outcome, visits) =
                 evaluate_cells_visits(env, env, task, config.gamma, &runs, &actions);
+            let ticks: Vec<f64> = visits.iter().map(|&v| v as f64).collect();
             let (normalized_return, success_rate) =
                 list.push(task, outcome, random, best.mean_return);
             record.methods.insert(
@@ -227,7 +231,7 @@ fn run_seed<E: TaskSource>(
                 TaskOutcome {
                     normalized_return,
                     success_rate,
-                    regret: ModelRegret::of(&q_model, &actions, na, &visits),
+                    regret: ModelRegret::of(&q_model, &actions, na, &ticks),
                 },
             );
         }
@@ -431,7 +435,7 @@ pub fn run(
     config: &ContinuousStudyConfig,
     command: &str,
     progress: impl Fn() + Sync,
-) -> Result<(ContinuousResults, TaskReport), Box<dyn Error>> {
+) -> Result<(ContinuousResults, PlantTaskReport), Box<dyn Error>> {
     let start = Instant::now();
     let mut results = ContinuousResults {
         command: command.to_string(),
@@ -444,10 +448,7 @@ pub fn run(
         ablations: None,
         order: Order::new(config.worlds.clone(), &config.methods),
     };
-    let mut tasks = TaskReport {
-        command: command.to_string(),
-        plants: BTreeMap::new(),
-    };
+    let mut tasks = TaskReport::new(command.to_string());
     for name in &config.worlds {
         let plant = match name.as_str() {
             "pointmass" => run_world(
@@ -487,7 +488,9 @@ pub fn run(
             tuned.insert(method.name().to_string(), tuning);
         }
         results.tuning.insert(plant.info.world.clone(), tuned);
-        tasks.plants.insert(plant.info.world.clone(), plant.tasks);
+        tasks
+            .conditions
+            .insert(plant.info.world.clone(), plant.tasks);
         results
             .conditions
             .insert(plant.info.world.clone(), plant.info);
@@ -654,7 +657,7 @@ mod tests {
         assert_eq!(job_count(&config), 2 * 4 + 2 * 4 + 2);
         // Every evaluation task is recorded, with each method; a seed's mean over its records
         // is the seed's score, and planning on the data's model never acts below its own best.
-        let records = &tasks.plants["pointmass"];
+        let records = &tasks.conditions["pointmass"];
         assert_eq!(records.len(), 2 * 3);
         for (name, entry) in &results.methods {
             for (seed, score) in entry.conditions["pointmass"].per_seed.iter().enumerate() {
@@ -675,11 +678,11 @@ mod tests {
             .all(|r| r.methods["model_based"].regret.worse_cells == 0));
         assert!(records
             .iter()
-            .any(|r| r.methods["uniform_sr_greedy"].regret.worse_ticks > 0.0));
+            .any(|r| r.methods["uniform_sr_greedy"].regret.worse_share > 0.0));
         assert!(records.iter().all(|r| r
             .methods
             .values()
-            .all(|o| (0.0..=1.0).contains(&o.regret.worse_ticks))));
+            .all(|o| (0.0..=1.0).contains(&o.regret.worse_share))));
         assert!(tasks
             .markdown(&results.order.methods)
             .contains("### pointmass"));

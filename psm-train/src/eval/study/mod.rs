@@ -24,6 +24,7 @@ use crate::methods::{Method, MethodConfig, Setting, ZeroShot};
 use crate::world::grid::GridWorld;
 use crate::world::maps::GridMap;
 use crate::world::model::TabularModel;
+use per_task::ModelRegret;
 use scoring::{TaskOracle, TaskScore};
 use serde::Serialize;
 use std::error::Error;
@@ -381,6 +382,8 @@ pub struct MethodRun {
     pub method: Method,
     /// Per test task, in split order.
     pub scores: Vec<TaskScore>,
+    /// Per test task, its greedy actions against `Q*`.
+    pub regrets: Vec<ModelRegret>,
     /// Greedy actions on the first test task (for the value heatmaps).
     pub first_task_actions: Vec<usize>,
 }
@@ -396,6 +399,8 @@ pub struct SeedRun {
     pub coverage: f64,
     /// The test tasks.
     pub tasks: Vec<Task>,
+    /// Per test task, the largest value of `Q*`.
+    pub value_max: Vec<f64>,
     /// Runs in method order.
     pub runs: Vec<MethodRun>,
 }
@@ -515,6 +520,16 @@ fn setting<'a>(config: &StudyConfig, data: &'a SeedData, k: usize, seed: u64) ->
     }
 }
 
+/// A method's scores on a list of tasks.
+struct Scored {
+    /// Per task.
+    scores: Vec<TaskScore>,
+    /// Per task, its greedy actions against `Q*`.
+    regrets: Vec<ModelRegret>,
+    /// Greedy actions on the first task.
+    first_task_actions: Vec<usize>,
+}
+
 /// Trains `method_config` on the seed's data and scores it on `tasks`.
 fn fit_and_score(
     config: &StudyConfig,
@@ -523,7 +538,7 @@ fn fit_and_score(
     method_config: &MethodConfig,
     tasks: &[TaskOracle],
     seed: u64,
-) -> Result<(Vec<TaskScore>, Vec<usize>), String> {
+) -> Result<Scored, String> {
     let method = method_config
         .train(&setting(config, data, k, seed), &data.world.map)
         .map_err(|e| format!("{}: {e}", method_config.method().name()))?;
@@ -536,21 +551,25 @@ fn score(
     data: &SeedData,
     method: &dyn ZeroShot,
     tasks: &[TaskOracle],
-) -> (Vec<TaskScore>, Vec<usize>) {
-    let mut first_actions = Vec::new();
-    let scores = tasks
-        .iter()
-        .enumerate()
-        .map(|(i, oracle)| {
-            let q = method.q_values(&oracle.reward);
-            let (score, policy) = oracle.score(&data.model, &q, config.gamma);
-            if i == 0 {
-                first_actions = (0..data.model.n_states).map(|s| policy.action(s)).collect();
-            }
-            score
-        })
-        .collect();
-    (scores, first_actions)
+) -> Scored {
+    let mut scored = Scored {
+        scores: Vec::with_capacity(tasks.len()),
+        regrets: Vec::with_capacity(tasks.len()),
+        first_task_actions: Vec::new(),
+    };
+    for (i, oracle) in tasks.iter().enumerate() {
+        let q = method.q_values(&oracle.reward);
+        let (score, policy) = oracle.score(&data.model, &q, config.gamma);
+        if i == 0 {
+            scored.first_task_actions =
+                (0..data.model.n_states).map(|s| policy.action(s)).collect();
+        }
+        scored.scores.push(score);
+        scored
+            .regrets
+            .push(oracle.regret(&data.model, &policy, config.gamma));
+    }
+    scored
 }
 
 /// Jobs of a study, for the progress bar.
@@ -597,9 +616,9 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             let cond = &conditions[*c];
             let map = &config.worlds[cond.world].map;
             let data = seed_data(config, map, cond.slip, config.dataset, config.split, *seed)?;
-            let (scores, _) =
+            let scored =
                 fit_and_score(config, &data, config.k, candidate, &data.validation, *seed)?;
-            Ok(TaskScore::mean(scores).normalized_return)
+            Ok(TaskScore::mean(scored.scores).normalized_return)
         },
         &progress,
     )?;
@@ -641,17 +660,18 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             let map = &config.worlds[cond.world].map;
             let data = seed_data(config, map, cond.slip, config.dataset, config.split, seed)?;
             let chosen = tuning[c][m].chosen_config();
-            let (scores, first_task_actions) =
-                fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
+            let scored = fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
             let run = MethodRun {
                 method: config.methods[m],
-                scores,
-                first_task_actions,
+                scores: scored.scores,
+                regrets: scored.regrets,
+                first_task_actions: scored.first_task_actions,
             };
             let seed_run = (m == 0).then(|| SeedRun {
                 seed,
                 transitions: data.dataset.transitions.len(),
                 coverage: data.dataset.coverage(),
+                value_max: data.test.iter().map(TaskOracle::value_max).collect(),
                 tasks: data.tasks,
                 runs: Vec::new(),
             });
@@ -722,14 +742,16 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
                                 c.encoding,
                             )
                             .map_err(err)?;
-                            scores
-                                .push(TaskScore::mean(score(config, &data, &method, &data.test).0));
+                            scores.push(TaskScore::mean(
+                                score(config, &data, &method, &data.test).scores,
+                            ));
                         }
                     }
                     other => {
                         let method = other.train(&setting, map).map_err(err)?;
-                        let mean =
-                            TaskScore::mean(score(config, &data, method.as_ref(), &data.test).0);
+                        let mean = TaskScore::mean(
+                            score(config, &data, method.as_ref(), &data.test).scores,
+                        );
                         per_variant.iter_mut().for_each(|scores| scores.push(mean));
                     }
                 }
@@ -944,6 +966,22 @@ mod tests {
             assert_eq!(t.candidates[t.chosen].validation_normalized_return[0], best);
             assert_eq!(runs.tuning[c][1].candidates.len(), 1);
         }
+        // Every test task's record: the oracle's actions are never below Q*; wherever greedy on
+        // the uniform policy's measure falls short, some action of it is.
+        let tasks = per_task::GridTaskReport::of_study(&runs, "test".into());
+        for records in tasks.conditions.values() {
+            assert_eq!(records.len(), 3 * 7);
+            for r in records {
+                assert_eq!(r.methods["model_based"].regret.worse_cells, 0, "{r:?}");
+                let usr = r.methods["uniform_sr_greedy"];
+                if usr.normalized_return < 1.0 - 1e-6 {
+                    let regret = usr.regret;
+                    assert!(regret.worse_cells > 0 && regret.worse_share > 0.0, "{r:?}");
+                    assert!(regret.largest_gap <= r.model_value_max, "{r:?}");
+                }
+            }
+        }
+        assert!(tasks.markdown(&["uniform_sr_greedy".into()]).is_empty());
         let results = report::summarize(&config, &runs, "test", 0.0);
         let mb = &results.methods["model_based"].conditions["open8_slip0.2"];
         assert!((mb.metrics.normalized_return.mean - 1.0).abs() < 1e-9);

@@ -1,9 +1,10 @@
-//! Per-task records of the continuous study (`DIR/continuous_tasks.json`): every task of every
-//! evaluation seed with each method's normalized return and success, and how far its greedy
-//! actions fall below the best under the seed's own data (value iteration on the empirical
-//! model, model-based planning's Q), so that a loss can be traced to the cells that decide it.
+//! Per-task records of a study (`DIR/tasks.json` for the grid worlds, `DIR/continuous_tasks.json`
+//! for the plants): every task of every evaluation seed with each method's normalized return and
+//! success, and how far its greedy actions fall below the best under a model (the true model's
+//! `Q*` on a grid; on a plant value iteration on the seed's own empirical model, model-based
+//! planning's Q), so that a loss can be traced to the cells that decide it.
 
-use crate::eval::continuous_tasks::{ContinuousKind, Region};
+use super::StudyRuns;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -12,43 +13,43 @@ use std::fmt::Write;
 /// this far below planning's.
 pub const LAGGING: f64 = 0.1;
 
-/// A method's greedy actions against the best under the data's model, on one task.
+/// Two actions whose values under the model differ by no more than this are tied (value
+/// iteration's rounding is far below it; the plants' near-ties that decide tasks far above).
+pub const TIE: f64 = 1e-9;
+
+/// A method's greedy actions against the best under a model, on one task.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct ModelRegret {
-    /// Cells whose greedy action is worse, under the data's model, than that cell's best action.
+    /// Cells whose greedy action is worse, under the model, than that cell's best action.
     pub worse_cells: usize,
     /// The largest shortfall `max_a Q̂(s, a) − Q̂(s, π(s))` over the cells, in the task's reward
     /// units (`Q̂` is `(1−γ)`-normalized like every Q of the study).
     pub largest_gap: f64,
-    /// The share of the rollouts' ticks spent acting in those cells.
-    pub worse_ticks: f64,
+    /// The share of the acting spent in those cells: of the rollouts' ticks on a plant, of the
+    /// discounted state occupancy from uniform starts on a grid.
+    pub worse_share: f64,
 }
 
 impl ModelRegret {
-    /// The regret of acting by `actions[s]` under the data model's `q_model` (laid out
-    /// `[s * n_actions + a]`), with `visits[s]` the rollouts' ticks in cell `s`; a cell counts
-    /// only where its action is strictly worse.
-    pub fn of(
-        q_model: &[f64],
-        actions: &[usize],
-        n_actions: usize,
-        visits: &[usize],
-    ) -> ModelRegret {
+    /// The regret of acting by `actions[s]` under the model's `q_model` (laid out
+    /// `[s * n_actions + a]`), with `time[s]` the acting spent in cell `s` (ticks, or an
+    /// occupancy); a cell counts only where its action is worse by more than [`TIE`].
+    pub fn of(q_model: &[f64], actions: &[usize], n_actions: usize, time: &[f64]) -> ModelRegret {
         let mut regret = ModelRegret::default();
-        let mut worse_visits = 0;
-        let cells = q_model.chunks_exact(n_actions).zip(actions).zip(visits);
-        for ((row, &a), &v) in cells {
+        let mut worse_time = 0.0;
+        let cells = q_model.chunks_exact(n_actions).zip(actions).zip(time);
+        for ((row, &a), &t) in cells {
             let best = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let gap = best - row[a];
-            if gap > 0.0 {
+            if gap > TIE {
                 regret.worse_cells += 1;
                 regret.largest_gap = regret.largest_gap.max(gap);
-                worse_visits += v;
+                worse_time += t;
             }
         }
-        let ticks: usize = visits.iter().sum();
-        if ticks > 0 {
-            regret.worse_ticks = worse_visits as f64 / ticks as f64;
+        let total: f64 = time.iter().sum();
+        if total > 0.0 {
+            regret.worse_share = worse_time / total;
         }
         regret
     }
@@ -66,40 +67,90 @@ pub struct TaskOutcome {
     pub regret: ModelRegret,
 }
 
-/// One task of one evaluation seed, with every method's outcome on it.
+/// One task of one evaluation seed, with every method's outcome on it; `R` is one reward term
+/// (a cell and its value on a grid, a region and its value on a plant).
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct TaskRecord {
+pub struct TaskRecord<R> {
     /// The evaluation seed.
     pub seed: u64,
     /// The task's index among the seed's tasks.
     pub task: usize,
-    /// The task's kind.
-    pub kind: ContinuousKind,
-    /// The task's reward regions and their values.
-    pub rewards: Vec<(Region, f64)>,
-    /// The largest value of any cell under the data's model: the scale of the gaps.
+    /// The task's kind, by its report name.
+    pub kind: &'static str,
+    /// The task's reward terms.
+    pub rewards: Vec<R>,
+    /// The largest value of any cell under the model: the scale of the gaps.
     pub model_value_max: f64,
     /// Per method (by report name), its outcome.
     pub methods: BTreeMap<String, TaskOutcome>,
 }
 
-/// Every plant's task records, in seed and task order.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct TaskReport {
+/// Every condition's task records, in seed and task order.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TaskReport<R> {
     /// The command line that asked for the study.
     pub command: String,
-    /// Per plant, its records.
-    pub plants: BTreeMap<String, Vec<TaskRecord>>,
+    /// Per condition (a plant, or a world at a slip), its records.
+    pub conditions: BTreeMap<String, Vec<TaskRecord<R>>>,
 }
 
-impl TaskReport {
-    /// Markdown: per plant, the tasks on which PSM is more than [`LAGGING`] below model-based
-    /// planning, with every method's return there and PSM's regret under the data's model.
+/// The grid study's task records (`tasks.json`): reward terms are cells.
+pub type GridTaskReport = TaskReport<(usize, f64)>;
+
+impl GridTaskReport {
+    /// The grid study's records: every test task of every evaluation seed and condition, each
+    /// method's scores on it and its greedy actions against `Q*`.
+    pub fn of_study(runs: &StudyRuns, command: String) -> GridTaskReport {
+        let mut report = TaskReport::new(command);
+        for (condition, seeds) in runs.conditions.iter().zip(&runs.seeds) {
+            let mut records = Vec::new();
+            for seed in seeds {
+                for (i, task) in seed.tasks.iter().enumerate() {
+                    let methods = seed
+                        .runs
+                        .iter()
+                        .map(|run| {
+                            let score = run.scores[i];
+                            let outcome = TaskOutcome {
+                                normalized_return: score.normalized_return,
+                                success_rate: score.success_rate,
+                                regret: run.regrets[i],
+                            };
+                            (run.method.name().to_string(), outcome)
+                        })
+                        .collect();
+                    records.push(TaskRecord {
+                        seed: seed.seed,
+                        task: i,
+                        kind: task.kind.name(),
+                        rewards: task.rewards.clone(),
+                        model_value_max: seed.value_max[i],
+                        methods,
+                    });
+                }
+            }
+            report.conditions.insert(condition.key.clone(), records);
+        }
+        report
+    }
+}
+
+impl<R> TaskReport<R> {
+    /// An empty report of `command`.
+    pub fn new(command: String) -> TaskReport<R> {
+        TaskReport {
+            command,
+            conditions: BTreeMap::new(),
+        }
+    }
+
+    /// Markdown: per condition, the tasks on which PSM is more than [`LAGGING`] below
+    /// model-based planning, with every method's return there and PSM's regret under the model.
     pub fn markdown(&self, methods: &[String]) -> String {
         let (psm, planner) = ("psm", "model_based");
         let mut out = String::new();
-        for (plant, records) in &self.plants {
-            let both: Vec<(&TaskRecord, f64, f64)> = records
+        for (condition, records) in &self.conditions {
+            let both: Vec<(&TaskRecord<R>, f64, f64)> = records
                 .iter()
                 .filter_map(|r| {
                     let p = r.methods.get(psm)?.normalized_return;
@@ -112,8 +163,8 @@ impl TaskReport {
             let lagging: Vec<_> = both.iter().filter(|(_, p, m)| p + LAGGING < *m).collect();
             let _ = writeln!(
                 out,
-                "### {plant}: tasks where PSM is more than {LAGGING} below model-based planning \
-                 ({} of {})\n",
+                "### {condition}: tasks where PSM is more than {LAGGING} below model-based \
+                 planning ({} of {})\n",
                 lagging.len(),
                 both.len()
             );
@@ -128,11 +179,11 @@ impl TaskReport {
             }
             let _ = writeln!(
                 out,
-                "{header} PSM's worse cells | their share of ticks | largest gap | largest value |\n\
+                "{header} PSM's worse cells | their share of acting | largest gap | largest value |\n\
                  {rule}---|---|---|---|"
             );
             for (r, _, _) in lagging {
-                let mut row = format!("| {} | {} | {} |", r.seed, r.task, r.kind.name());
+                let mut row = format!("| {} | {} | {} |", r.seed, r.task, r.kind);
                 for m in methods {
                     match r.methods.get(m) {
                         Some(o) => {
@@ -145,7 +196,7 @@ impl TaskReport {
                 let _ = writeln!(
                     out,
                     "{row} {} | {:.3} | {:.4} | {:.3} |",
-                    regret.worse_cells, regret.worse_ticks, regret.largest_gap, r.model_value_max
+                    regret.worse_cells, regret.worse_share, regret.largest_gap, r.model_value_max
                 );
             }
             out += "\n";
@@ -165,23 +216,23 @@ mod tests {
             regret: ModelRegret {
                 worse_cells,
                 largest_gap,
-                worse_ticks: 0.25,
+                worse_share: 0.25,
             },
         }
     }
 
     #[test]
     fn regret_counts_only_strictly_worse_actions() {
-        // Three cells, two actions: best, a tie, and a shortfall of 0.25; the rollouts spent
-        // 6, 2 and 2 ticks in them.
-        let q = [1.0, 0.5, 0.3, 0.3, 0.0, 0.25];
-        let visits = [6, 2, 2];
+        // Three cells, two actions: best, a tie (to within rounding), and a shortfall of 0.25;
+        // the rollouts spent 6, 2 and 2 ticks in them.
+        let q = [1.0, 0.5, 0.3, 0.3 + 1e-12, 0.0, 0.25];
+        let visits = [6.0, 2.0, 2.0];
         assert_eq!(
             ModelRegret::of(&q, &[0, 1, 0], 2, &visits),
             ModelRegret {
                 worse_cells: 1,
                 largest_gap: 0.25,
-                worse_ticks: 0.2,
+                worse_share: 0.2,
             }
         );
         assert_eq!(
@@ -189,9 +240,19 @@ mod tests {
             ModelRegret::default()
         );
         let r = ModelRegret::of(&q, &[1, 1, 0], 2, &visits);
-        assert_eq!((r.worse_cells, r.largest_gap, r.worse_ticks), (2, 0.5, 0.8));
+        assert_eq!((r.worse_cells, r.largest_gap, r.worse_share), (2, 0.5, 0.8));
+        // A tie is a tie either way; a gap just above the tolerance is not.
+        assert_eq!(ModelRegret::of(&q, &[0, 0, 0], 2, &visits).worse_cells, 1);
+        let q_gap = [1.0, 0.5, 0.3, 0.3 + 2.0 * TIE, 0.0, 0.25];
+        assert_eq!(
+            ModelRegret::of(&q_gap, &[0, 0, 1], 2, &visits).worse_cells,
+            1
+        );
         // Without rollouts there is no share.
-        assert_eq!(ModelRegret::of(&q, &[1, 1, 0], 2, &[0; 3]).worse_ticks, 0.0);
+        assert_eq!(
+            ModelRegret::of(&q, &[1, 1, 0], 2, &[0.0; 3]).worse_share,
+            0.0
+        );
     }
 
     #[test]
@@ -199,8 +260,8 @@ mod tests {
         let record = |task, psm, planner| TaskRecord {
             seed: 3,
             task,
-            kind: ContinuousKind::HoldAngle,
-            rewards: vec![],
+            kind: "hold_angle",
+            rewards: Vec::<(usize, f64)>::new(),
             model_value_max: 0.58,
             methods: [
                 ("psm".to_string(), outcome(psm, 7, 0.0031)),
@@ -210,7 +271,7 @@ mod tests {
         };
         let report = TaskReport {
             command: "test".into(),
-            plants: [(
+            conditions: [(
                 "pendulum".to_string(),
                 vec![record(0, 0.95, 0.96), record(1, 0.52, 0.94)],
             )]
@@ -224,12 +285,12 @@ mod tests {
         );
         assert!(!md.contains("| 3 | 0 |"), "{md}");
         let json = serde_json::to_value(&report).unwrap();
-        let psm = &json["plants"]["pendulum"][1]["methods"]["psm"];
+        let psm = &json["conditions"]["pendulum"][1]["methods"]["psm"];
         assert_eq!(psm["worse_cells"], 7);
         assert_eq!(psm["normalized_return"], 0.52);
         // Without model-based planning in the study there is nothing to compare with.
         let mut alone = report.clone();
-        for r in alone.plants.get_mut("pendulum").unwrap() {
+        for r in alone.conditions.get_mut("pendulum").unwrap() {
             r.methods.remove("model_based");
         }
         assert!(alone.markdown(&methods).is_empty());

@@ -2,7 +2,8 @@
 //! within the horizon and the Q error on the greedy actions, with the oracle's part of the work
 //! done once per task.
 
-use crate::eval::oracle::{policy_evaluation, success_probability, value_iteration};
+use super::per_task::ModelRegret;
+use crate::eval::oracle::{occupancy, policy_evaluation, success_probability, value_iteration};
 use crate::eval::scoring::horizons;
 use crate::eval::tasks::Task;
 use crate::world::grid::GridWorld;
@@ -122,6 +123,22 @@ impl TaskOracle {
         };
         (score, policy)
     }
+
+    /// How far `policy`'s actions fall below the best under `Q*`, weighted by its discounted
+    /// occupancy from uniform starts.
+    pub fn regret(&self, model: &TabularModel, policy: &Policy, gamma: f64) -> ModelRegret {
+        let actions: Vec<usize> = (0..model.n_states).map(|s| policy.action(s)).collect();
+        let time = occupancy(model, policy, gamma);
+        ModelRegret::of(&self.q_star, &actions, model.n_actions, &time)
+    }
+
+    /// The largest value of `Q*`: the scale of the regret's gaps.
+    pub fn value_max(&self) -> f64 {
+        self.q_star
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
 }
 
 #[cfg(test)]
@@ -157,6 +174,13 @@ mod tests {
                 s.normalized_return < 0.5 && s.q_error.unwrap() > 0.0,
                 "{s:?}"
             );
+            assert_eq!(oracle.regret(&model, &oracle.optimal, 0.95).worse_cells, 0);
+            let regret = oracle.regret(&model, &policy, 0.95);
+            assert!(
+                regret.worse_cells > 0 && regret.worse_share > 0.0,
+                "{regret:?}"
+            );
+            assert!(regret.largest_gap <= oracle.value_max() + 1e-12);
         }
     }
 }
