@@ -360,7 +360,7 @@ fn eval_study(args: &EvalArgs) -> Result<ExitCode, Failure> {
     let markdown = report::markdown(&results)
         + "\n"
         + &report::ablation_markdown(&results)
-        + &tasks.markdown(&results.order.methods);
+        + &tasks.markdown(&results.order);
     write_file(&dir.join("results.md"), &markdown)?;
     let figures = study::figures::write(&dir, &config, &runs, &results)?;
     if args.json {
@@ -416,7 +416,7 @@ fn eval_continuous(args: &EvalArgs, worlds: Vec<String>, dir: &Path) -> Result<(
     bar.finish_and_clear();
     write_json(&dir.join("continuous.json"), &results)?;
     write_json(&dir.join("continuous_tasks.json"), &tasks)?;
-    let markdown = continuous_study::markdown(&results) + &tasks.markdown(&results.order.methods);
+    let markdown = continuous_study::markdown(&results) + &tasks.markdown(&results.order);
     write_file(&dir.join("continuous.md"), &markdown)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&results)?);

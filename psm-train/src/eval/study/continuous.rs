@@ -683,9 +683,7 @@ mod tests {
             .methods
             .values()
             .all(|o| (0.0..=1.0).contains(&o.regret.worse_share))));
-        assert!(tasks
-            .markdown(&results.order.methods)
-            .contains("### pointmass"));
+        assert!(tasks.markdown(&results.order).contains("### pointmass"));
         // Per task kind, PSM is paired with each baseline over the seeds: the mean difference
         // is the difference of the kinds' means.
         let gpi = &results.comparisons["gpi"]["pointmass"];

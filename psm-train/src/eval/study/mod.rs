@@ -981,7 +981,12 @@ mod tests {
                 }
             }
         }
-        assert!(tasks.markdown(&["uniform_sr_greedy".into()]).is_empty());
+        assert!(tasks
+            .markdown(&report::Order::new(
+                keys.iter().map(|k| k.to_string()).collect(),
+                &config.methods
+            ))
+            .is_empty());
         let results = report::summarize(&config, &runs, "test", 0.0);
         let mb = &results.methods["model_based"].conditions["open8_slip0.2"];
         assert!((mb.metrics.normalized_return.mean - 1.0).abs() < 1e-9);

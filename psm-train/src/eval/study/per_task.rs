@@ -4,6 +4,7 @@
 //! `Q*` on a grid; on a plant value iteration on the seed's own empirical model, model-based
 //! planning's Q), so that a loss can be traced to the cells that decide it.
 
+use super::report::Order;
 use super::StudyRuns;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -144,12 +145,17 @@ impl<R> TaskReport<R> {
         }
     }
 
-    /// Markdown: per condition, the tasks on which PSM is more than [`LAGGING`] below
-    /// model-based planning, with every method's return there and PSM's regret under the model.
-    pub fn markdown(&self, methods: &[String]) -> String {
+    /// Markdown: per condition in `order`, the tasks on which PSM is more than [`LAGGING`]
+    /// below model-based planning, with the return there of every method in `order` and PSM's
+    /// regret under the model.
+    pub fn markdown(&self, order: &Order) -> String {
         let (psm, planner) = ("psm", "model_based");
+        let methods = &order.methods;
         let mut out = String::new();
-        for (condition, records) in &self.conditions {
+        for condition in &order.conditions {
+            let Some(records) = self.conditions.get(condition) else {
+                continue;
+            };
             let both: Vec<(&TaskRecord<R>, f64, f64)> = records
                 .iter()
                 .filter_map(|r| {
@@ -208,6 +214,7 @@ impl<R> TaskReport<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::methods::Method;
 
     fn outcome(normalized_return: f64, worse_cells: usize, largest_gap: f64) -> TaskOutcome {
         TaskOutcome {
@@ -271,15 +278,23 @@ mod tests {
         };
         let report = TaskReport {
             command: "test".into(),
-            conditions: [(
-                "pendulum".to_string(),
-                vec![record(0, 0.95, 0.96), record(1, 0.52, 0.94)],
-            )]
+            conditions: [
+                (
+                    "pendulum".to_string(),
+                    vec![record(0, 0.95, 0.96), record(1, 0.52, 0.94)],
+                ),
+                ("a_plant".to_string(), vec![record(5, 0.5, 1.0)]),
+            ]
             .into(),
         };
-        let methods = ["psm".to_string(), "gpi".into(), "model_based".into()];
-        let md = report.markdown(&methods);
-        assert!(md.contains("(1 of 2)"), "{md}");
+        let order = Order::new(
+            vec!["pendulum".into(), "a_plant".into()],
+            &[Method::Psm, Method::Gpi, Method::ModelBased],
+        );
+        let md = report.markdown(&order);
+        assert!(md.contains("(1 of 2)") && md.contains("(1 of 1)"), "{md}");
+        // The study's order of conditions, not the map's.
+        assert!(md.find("### pendulum") < md.find("### a_plant"), "{md}");
         assert!(
             md.contains("| 3 | 1 | hold_angle | 0.520 | – | 0.940 | 7 | 0.250 | 0.0031 | 0.580 |")
         );
@@ -290,9 +305,11 @@ mod tests {
         assert_eq!(psm["normalized_return"], 0.52);
         // Without model-based planning in the study there is nothing to compare with.
         let mut alone = report.clone();
-        for r in alone.conditions.get_mut("pendulum").unwrap() {
-            r.methods.remove("model_based");
+        for records in alone.conditions.values_mut() {
+            for r in records {
+                r.methods.remove("model_based");
+            }
         }
-        assert!(alone.markdown(&methods).is_empty());
+        assert!(alone.markdown(&order).is_empty());
     }
 }
