@@ -23,7 +23,7 @@ use crate::methods::psm::{self, Quantization};
 use crate::methods::{Method, MethodConfig, Setting, ZeroShot};
 use crate::world::grid::GridWorld;
 use crate::world::maps::GridMap;
-use crate::world::model::TabularModel;
+use crate::world::model::{Policy, TabularModel};
 use per_task::ModelRegret;
 use scoring::{TaskOracle, TaskScore};
 use serde::Serialize;
@@ -520,14 +520,12 @@ fn setting<'a>(config: &StudyConfig, data: &'a SeedData, k: usize, seed: u64) ->
     }
 }
 
-/// A method's scores on a list of tasks.
+/// A method's scores on a list of tasks, with its greedy policy on each.
 struct Scored {
     /// Per task.
     scores: Vec<TaskScore>,
-    /// Per task, its greedy actions against `Q*`.
-    regrets: Vec<ModelRegret>,
-    /// Greedy actions on the first task.
-    first_task_actions: Vec<usize>,
+    /// Per task, the greedy policy scored.
+    policies: Vec<Policy>,
 }
 
 /// Trains `method_config` on the seed's data and scores it on `tasks`.
@@ -545,31 +543,18 @@ fn fit_and_score(
     Ok(score(config, data, method.as_ref(), tasks))
 }
 
-/// Scores a trained method on `tasks`, with its greedy actions on the first.
+/// Scores a trained method on `tasks`.
 fn score(
     config: &StudyConfig,
     data: &SeedData,
     method: &dyn ZeroShot,
     tasks: &[TaskOracle],
 ) -> Scored {
-    let mut scored = Scored {
-        scores: Vec::with_capacity(tasks.len()),
-        regrets: Vec::with_capacity(tasks.len()),
-        first_task_actions: Vec::new(),
-    };
-    for (i, oracle) in tasks.iter().enumerate() {
-        let q = method.q_values(&oracle.reward);
-        let (score, policy) = oracle.score(&data.model, &q, config.gamma);
-        if i == 0 {
-            scored.first_task_actions =
-                (0..data.model.n_states).map(|s| policy.action(s)).collect();
-        }
-        scored.scores.push(score);
-        scored
-            .regrets
-            .push(oracle.regret(&data.model, &policy, config.gamma));
-    }
-    scored
+    let (scores, policies) = tasks
+        .iter()
+        .map(|oracle| oracle.score(&data.model, &method.q_values(&oracle.reward), config.gamma))
+        .unzip();
+    Scored { scores, policies }
 }
 
 /// Jobs of a study, for the progress bar.
@@ -661,11 +646,20 @@ pub fn run(config: &StudyConfig, progress: impl Fn() + Sync) -> Result<StudyRuns
             let data = seed_data(config, map, cond.slip, config.dataset, config.split, seed)?;
             let chosen = tuning[c][m].chosen_config();
             let scored = fit_and_score(config, &data, config.k, chosen, &data.test, seed)?;
+            let regrets = data
+                .test
+                .iter()
+                .zip(&scored.policies)
+                .map(|(oracle, policy)| oracle.regret(&data.model, policy, config.gamma))
+                .collect();
+            let first_task_actions = scored.policies.first().map_or_else(Vec::new, |p| {
+                (0..data.model.n_states).map(|s| p.action(s)).collect()
+            });
             let run = MethodRun {
                 method: config.methods[m],
                 scores: scored.scores,
-                regrets: scored.regrets,
-                first_task_actions: scored.first_task_actions,
+                regrets,
+                first_task_actions,
             };
             let seed_run = (m == 0).then(|| SeedRun {
                 seed,
