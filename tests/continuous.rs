@@ -105,12 +105,16 @@ fn psm_on_the_pendulum_is_far_above_random_and_near_the_baselines_on_the_same_da
         };
         let random = evaluate_random(&env, task, 0.95, &runs).mean_return;
         let best = reference.plan(task, 0.95);
-        let best = evaluate_cells(&env, &reference.fine, task, 0.95, &runs, &best).mean_return;
+        let best = evaluate_cells(&env, &reference.fine, task, 0.95, &runs, &best)
+            .0
+            .mean_return;
         let reward = task.cell_reward(&env);
         for (score, method) in scores.iter_mut().zip(&trained) {
             let policy = method.policy(&reward);
             let actions: Vec<usize> = (0..env.n_cells()).map(|s| policy.action(s)).collect();
-            let ret = evaluate_cells(&env, &env, task, 0.95, &runs, &actions).mean_return;
+            let ret = evaluate_cells(&env, &env, task, 0.95, &runs, &actions)
+                .0
+                .mean_return;
             *score += normalize(ret, random, best) / tasks.len() as f64;
         }
     }

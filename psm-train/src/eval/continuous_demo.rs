@@ -352,9 +352,9 @@ pub fn run<E: TaskSource>(
         };
         let random = evaluate_random(env, task, gamma, &runs).mean_return;
         let best_actions = reference.plan(task, gamma);
-        let best = evaluate_cells(env, &reference.fine, task, gamma, &runs, &best_actions);
+        let (best, _) = evaluate_cells(env, &reference.fine, task, gamma, &runs, &best_actions);
         random_total += random / tasks.len() as f64;
-        let cells = |actions: &[usize]| evaluate_cells(env, env, task, gamma, &runs, actions);
+        let cells = |actions: &[usize]| evaluate_cells(env, env, task, gamma, &runs, actions).0;
         dev.push(task, cells(&solved.actions), random, best.mean_return);
         let host_actions = actions_of(&basis.greedy_policy(&host_w, &reward));
         host.push(task, cells(&host_actions), random, best.mean_return);

@@ -107,7 +107,7 @@ mod tests {
         };
         for task in pointmass_tasks(&env, 3, 0, 2) {
             let actions = reference.plan(&task, 0.95);
-            let best = evaluate_cells(&env, &reference.fine, &task, 0.95, &runs, &actions);
+            let (best, _) = evaluate_cells(&env, &reference.fine, &task, 0.95, &runs, &actions);
             let random = evaluate_random(&env, &task, 0.95, &runs);
             assert!(best.success_rate >= 0.95, "{best:?}");
             assert!(

@@ -107,20 +107,9 @@ pub fn evaluate<'a, E: ContinuousEnv>(
 }
 
 /// The outcome of acting by `actions[cell]` in the cell of the true state of `cells` (a finer
-/// copy of `env` for the reference; action 0 where a state has no cell).
+/// copy of `env` for the reference; action 0 where a state has no cell), with the number of
+/// ticks each cell of `cells` chose the action in.
 pub fn evaluate_cells<E: ContinuousEnv>(
-    env: &E,
-    cells: &E,
-    task: &ContinuousTask,
-    gamma: f64,
-    runs: &Runs<'_, E::State>,
-    actions: &[usize],
-) -> Outcome {
-    evaluate_cells_visits(env, cells, task, gamma, runs, actions).0
-}
-
-/// [`evaluate_cells`], with the number of ticks each cell of `cells` chose the action in.
-pub fn evaluate_cells_visits<E: ContinuousEnv>(
     env: &E,
     cells: &E,
     task: &ContinuousTask,

@@ -20,9 +20,7 @@ use crate::data::codebook::CodebookKind;
 use crate::data::explore::{explore, ExploreConfig};
 use crate::eval::continuous_demo::{actions_of, ContinuousScores, ScoreList, TaskSource};
 use crate::eval::continuous_reference::{Reference, ReferenceConfig};
-use crate::eval::continuous_rollout::{
-    evaluate_cells, evaluate_cells_visits, evaluate_random, starts, Runs,
-};
+use crate::eval::continuous_rollout::{evaluate_cells, evaluate_random, starts, Runs};
 use crate::eval::continuous_tasks::{ContinuousKind, Region};
 use crate::eval::stats::{bootstrap, paired_test, CONFIDENCE, RESAMPLES};
 use crate::eval::study::run_parallel;
@@ -200,7 +198,7 @@ fn run_seed<E: TaskSource>(
         };
         let random = evaluate_random(env, task, config.gamma, &runs).mean_return;
         let best_actions = reference.plan(task, config.gamma);
-        let best = evaluate_cells(
+        let (best, _) = evaluate_cells(
             env,
             &reference.fine,
             task,
@@ -221,8 +219,7 @@ fn run_seed<E: TaskSource>(
         };
         for ((chosen, method), list) in methods.iter().zip(&trained).zip(&mut lists) {
             let actions = actions_of(&method.policy(&reward));
-            let (outcome, visits) =
-                evaluate_cells_visits(env, env, task, config.gamma, &runs, &actions);
+            let (outcome, visits) = evaluate_cells(env, env, task, config.gamma, &runs, &actions);
             let ticks: Vec<f64> = visits.iter().map(|&v| v as f64).collect();
             let (normalized_return, success_rate) =
                 list.push(task, outcome, random, best.mean_return);
